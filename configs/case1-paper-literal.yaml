@@ -11,9 +11,11 @@ overrides:
   controllers.MPC_p.params.p0_scale: 1.0     # (75) as printed
   controllers.MPC_p.params.ustar: zero       # (28) with u* = 0
   controllers.MPC_p.params.reference_sampling_time: null   # (74) per sample at every Ts, as printed
+  controllers.MPC_p.params.qw_steps: null    # (74)'s ratio 1e-2 between successive disturbance entries
   controllers.MPC_o.params.qw_scale: 1.0     # the paper gives no MPC_o tuning: the (74)-(75) rule for p = 0
   controllers.MPC_o.params.p0_scale: 1.0
   controllers.MPC_o.params.ustar: zero
   controllers.MPC_o.params.reference_sampling_time: null
+  controllers.MPC_o.params.qw_steps: null
   metrics.output: "true"                     # "the difference between the desired and real output"
   metrics.tau_hat: static                    # tau_hat = -(J_e L / R) xi_hat, dtau/dt neglected in (17)

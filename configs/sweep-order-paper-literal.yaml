@@ -9,4 +9,5 @@ overrides:
   controllers.MPC_p.params.p0_scale: 1.0
   controllers.MPC_p.params.ustar: zero
   controllers.MPC_p.params.reference_sampling_time: null
+  controllers.MPC_p.params.qw_steps: null
   metrics.tau_hat: static

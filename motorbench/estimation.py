@@ -225,6 +225,15 @@ def _geometric(lead: float, step: float, count: int) -> np.ndarray:
     return np.array([lead * step**j for j in range(count)])
 
 
+def _chained(lead: float, steps: Sequence[float], count: int) -> np.ndarray:
+    # lead, lead * steps[0], lead * steps[0] * steps[1], ..., the last step repeated.
+    ratios = np.asarray(steps, dtype=float).reshape(-1)
+    if ratios.size < 1 or not np.all(np.isfinite(ratios)) or np.any(ratios <= 0.0):
+        raise ParameterError(f"q_steps must be a non-empty sequence of finite values > 0, got {steps!r}")
+    padded = np.concatenate([ratios, np.full(max(count - 1 - ratios.size, 0), ratios[-1])])[: count - 1]
+    return lead * np.concatenate([[1.0], np.cumprod(padded)])
+
+
 def scaled_covariances(
     order: int,
     *,
@@ -233,6 +242,7 @@ def scaled_covariances(
     p_lead: float = 1e10,
     step: float = 1e-2,
     p_flat: Sequence[float] = (1e-4, 1e-4),
+    q_steps: Sequence[float] | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Process noise Qw and initial covariance P0 following the pattern of (74)-(75), for any order p.
 
@@ -241,6 +251,10 @@ def scaled_covariances(
     disturbance components (Section 4.6 scales the disturbance covariance "accordingly to p"). With the
     defaults and p = 4 this is exactly (74)-(75): ``Qw = diag(1e-8, 1e-8, 1e8, 1e6, 1e4, 1e2, 1e0)``,
     ``P0 = diag(1e-4, 1e-4, 1e10, 1e8, 1e6, 1e4, 1e2)``. Returned as full (n, n) matrices.
+
+    ``q_steps`` (None: ``step`` throughout) gives Qw's ratios of successive disturbance entries instead,
+    ``Qw[d_j] / Qw[d_{j-1}] = q_steps[j - 1]`` with the last ratio repeated, e.g. ``(0.3, 1e-4)`` for
+    ``q_lead * (1, 0.3, 3e-5, 3e-9, ...)``; P0 keeps ``step``.
     """
     p = _check_order(order)
     q_flat = np.asarray(flat, dtype=float).reshape(-1)
@@ -258,7 +272,9 @@ def scaled_covariances(
     if not (isinstance(step, numbers.Real) and np.isfinite(step) and 0.0 < step):
         raise ParameterError(f"step must be a finite number > 0, got {step!r}")
     n_p = p + 1
-    Qw = np.diag(np.concatenate([q_flat, _geometric(float(q_lead), float(step), n_p)]))
+    q_disturbance = _geometric(float(q_lead), float(step), n_p) if q_steps is None else \
+        _chained(float(q_lead), q_steps, n_p)
+    Qw = np.diag(np.concatenate([q_flat, q_disturbance]))
     P0 = np.diag(np.concatenate([p0_flat, _geometric(float(p_lead), float(step), n_p)]))
     return Qw, P0
 

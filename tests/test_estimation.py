@@ -191,6 +191,11 @@ def test_scaled_covariances_pattern(p):
     np.testing.assert_array_equal(Qw, np.diag(np.diag(Qw)))
     np.testing.assert_allclose(np.diag(Qw), [1e-6, 2e-6] + [5.0 * 0.1**j for j in range(p + 1)], rtol=1e-14)
     np.testing.assert_allclose(np.diag(P0), [1.0, 3.0] + [7.0 * 0.1**j for j in range(p + 1)], rtol=1e-14)
+    # q_steps: the ratios one by one, the last repeated; P0 keeps step
+    Qw3, P03 = scaled_covariances(p, q_lead=5.0, p_lead=7.0, step=0.1, q_steps=(0.5, 0.01))
+    expected = [5.0 * (0.5 if j >= 1 else 1.0) * 0.01 ** max(j - 1, 0) for j in range(p + 1)]
+    np.testing.assert_allclose(np.diag(Qw3)[2:], expected, rtol=1e-14)
+    np.testing.assert_array_equal(P03, scaled_covariances(p, q_lead=5.0, p_lead=7.0, step=0.1)[1])
     # non-decimal step goes through the plain formula
     Qw2, _ = scaled_covariances(p, step=0.3)
     np.testing.assert_allclose(np.diag(Qw2)[2:], [1e8 * 0.3**j for j in range(p + 1)], rtol=1e-14)
@@ -627,6 +632,8 @@ def test_numpy_integer_order_is_accepted():
         ({"flat": (-1e-8, 1e-8)}, r"flat must be a non-empty sequence of finite values >= 0"),
         ({"p_flat": (1e-4,)}, r"p_flat must be a sequence of 2 finite values > 0"),
         ({"p_flat": (0.0, 1e-4)}, r"p_flat must be a sequence of 2 finite values > 0"),
+        ({"q_steps": ()}, r"q_steps must be a non-empty sequence of finite values > 0"),
+        ({"q_steps": (0.3, -1.0)}, r"q_steps must be a non-empty sequence of finite values > 0"),
     ],
 )
 def test_scaled_covariances_rejects_bad_parameters(kwargs, pattern):

@@ -100,7 +100,8 @@ def test_steady_state_kalman_option_runs_and_matches_late_time_varying():
 
 
 def test_reference_sampling_time_carries_the_tuning_as_continuous_white_noise():
-    """Qw given at Ts_ref: flat entries scale with Ts/Ts_ref, disturbance entry j with (Ts/Ts_ref)^(2j+1)."""
+    """Qw given at Ts_ref: flat entries scale with Ts/Ts_ref, disturbance entry j with (Ts/Ts_ref)^(2j+1);
+    P(0) of d_j (a j-th difference per sample) with (Ts/Ts_ref)^(2j), the flat entries unchanged."""
     from motorbench.controllers.base import parse_params
     from motorbench.controllers.flat_mpc import FlatMPCParams, flat_kalman_filter
 
@@ -112,3 +113,21 @@ def test_reference_sampling_time_carries_the_tuning_as_continuous_white_noise():
     q_fast = np.diag(flat_kalman_filter(ctx_fast, same)._Q)
     q_plain = np.diag(flat_kalman_filter(ctx_fast, plain)._Q)
     np.testing.assert_allclose(q_fast / q_plain, [0.1, 0.1, 0.1, 1e-3, 1e-5], rtol=1e-12)
+    np.testing.assert_array_equal(flat_kalman_filter(ctx_ref, same)._P0, flat_kalman_filter(ctx_ref, plain)._P0)
+    p_fast = np.diag(flat_kalman_filter(ctx_fast, same)._P0)
+    p_plain = np.diag(flat_kalman_filter(ctx_fast, plain)._P0)
+    np.testing.assert_allclose(p_fast / p_plain, [1.0, 1.0, 1.0, 1e-2, 1e-4], rtol=1e-12)
+
+
+def test_qw_steps_set_the_ratios_of_successive_disturbance_entries():
+    from motorbench.controllers.base import parse_params
+    from motorbench.controllers.flat_mpc import FlatMPCParams, flat_kalman_filter
+
+    ctx = make_context(Ts=0.01)
+    params = parse_params(FlatMPCParams, {"order": 4, "qw_steps": [0.3, 1e-4]}, label="M")
+    kf = flat_kalman_filter(ctx, params)
+    np.testing.assert_allclose(np.diag(kf._Q)[2:], [1e8, 3e7, 3e3, 3e-1, 3e-5], rtol=1e-12)
+    np.testing.assert_array_equal(np.diag(kf._P0)[2:], [1e10, 1e8, 1e6, 1e4, 1e2])  # P(0) keeps cov_step
+    printed = parse_params(FlatMPCParams, {"order": 4, "qw_steps": [1e-2]}, label="M")
+    np.testing.assert_allclose(flat_kalman_filter(ctx, printed)._Q, flat_kalman_filter(
+        ctx, parse_params(FlatMPCParams, {"order": 4}, label="M"))._Q, rtol=1e-12)

@@ -71,10 +71,13 @@ class FlatMPCParams:
     p0_lead * cov_step^j, j = 0..p, flat-state entries ``qw_flat`` and ``p0_flat``. ``qw_scale`` multiplies the
     whole Qw (only Qw / Rv sets the steady-state gain, so it keeps the pattern of (74) and moves the filter's
     bandwidth; 1 is the print); ``p0_scale`` likewise multiplies the whole P(0) (the start-up transient).
-    ``reference_sampling_time`` (s; None = the print: Qw is per sample whatever Ts): Qw is given at that sampling
-    time and carried to the run's Ts as a continuous-time white-noise model would be: flat-state entries
-    multiplied by Ts / Ts_ref, disturbance entry j by (Ts / Ts_ref)^(2j + 1), so the same tuning means the same
-    filter in real time at 10 ms and at 1 ms.
+    ``qw_steps`` (None: ``cov_step`` throughout) sets Qw's ratios of successive disturbance entries one by one,
+    the last repeated (``estimation.scaled_covariances``); P(0) keeps ``cov_step``.
+    ``reference_sampling_time`` (s; None = the print: Qw and P(0) are per sample whatever Ts): the covariances
+    are given at that sampling time and carried to the run's Ts as a continuous-time white-noise model of the
+    chain would be. d_j is a j-th difference per sample, Ts^j times the j-th derivative, so P(0) of d_j is
+    multiplied by (Ts / Ts_ref)^(2j); Qw's flat-state entries by Ts / Ts_ref and its d_j entry by
+    (Ts / Ts_ref)^(2j + 1). The same tuning then means the same filter in real time at 10 ms and at 1 ms.
     ``lean`` selects the lean per-sample computation (module docstring; same inputs to within 1e-6 V, the default)
     or, False, the straightforward loop (Kalman update/predict, u*, ``TrackingQP.solve`` every sample).
     """
@@ -91,6 +94,7 @@ class FlatMPCParams:
     q_lead: float = 1e8
     p0_lead: float = 1e10
     cov_step: float = 1e-2
+    qw_steps: tuple[float, ...] | None = None
     qw_flat: tuple[float, float] = (1e-8, 1e-8)
     p0_flat: tuple[float, float] = (1e-4, 1e-4)
     qw_scale: float = 1.0
@@ -428,7 +432,8 @@ def flat_kalman_filter(context: ControlContext, p: FlatMPCParams, *, order: int 
     order = p.order if order is None else order
     A, B, C = prediction_model(context, order)
     qw, p0 = scaled_covariances(order, flat=tuple(p.qw_flat), q_lead=p.q_lead, p_lead=p.p0_lead,
-                                step=p.cov_step, p_flat=tuple(p.p0_flat))
+                                step=p.cov_step, p_flat=tuple(p.p0_flat),
+                                q_steps=None if p.qw_steps is None else tuple(p.qw_steps))
     if p.qw is not None and order == p.order:
         qw = _diagonal(label, "qw", p.qw, A.shape[0])
     if p.p0 is not None and order == p.order:
@@ -436,10 +441,11 @@ def flat_kalman_filter(context: ControlContext, p: FlatMPCParams, *, order: int 
     if p.reference_sampling_time is not None:
         ratio = context.sampling_time / check_number(label, "reference_sampling_time", p.reference_sampling_time,
                                                      low=0.0, low_open=True)
-        qw = qw.copy()
+        qw, p0 = qw.copy(), p0.copy()
         qw[:2, :2] *= ratio  # white noise on the flat states: variance per sample ~ Ts
         for j in range(order + 1):
             qw[2 + j, 2 + j] *= ratio ** (2 * j + 1)
+            p0[2 + j, 2 + j] *= ratio ** (2 * j)
     return KalmanFilter(A, B, C, p.qw_scale * qw, p.rv, p.p0_scale * p0, steady_state=p.kalman == "steady_state",
                         freeze_tol=freeze_tol, label=label)
 
