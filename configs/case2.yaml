@@ -38,20 +38,21 @@ controllers:
   - label: MPC_o
     type: flat_mpc
     # The offset-free MPC is the p = 0 case of the same controller with the same tuning (the paper gives none for it).
-    params: {order: 0, horizon: 100, qy: 1.0e5, qu: 1.0, qw_scale: 7.0e-10, qw_steps: [0.3, 1.0e-4], p0_scale: 1.0e-4,
+    params: {order: 0, horizon: 100, qy: 1.0e5, qu: 1.0, qw_scale: 7.0e-10, qw_steps: [0.3, 1.0e-4], p0_scale: 1.0e-5,
              reference_sampling_time: 0.01}
   - label: MPC_p
     type: flat_mpc
     # N, Qy, Qu printed. Kalman: (74)-(75) with R_v = sigma_y^2 as printed, the disturbance covariances CALIBRATED
     # to Table 1 (the order sweep, configs/sweep-order.yaml, runs this same filter):
     #   qw_scale 7e-10 scales Qw: Table 1's p = 0 RMSE (1.060 vs 1.0748);
-    #   qw_steps [0.3, 1e-4]: Qw of d_1 is 0.3 x that of d_0 (p = 1 RMSE 0.285 vs 0.2675), each further order 1e-4
+    #   qw_steps [0.3, 1e-4]: Qw of d_1 is 0.3 x that of d_0 (p = 1 RMSE 0.287 vs 0.2675), each further order 1e-4
     #     x the one before (printed: 1e-2 throughout), so p >= 2 add almost nothing (Table 1's "saturation");
-    #   p0_scale 1e-4 removes the start-up kick of P(0) = 1e10 (P(0) keeps the printed ratio 1e-2 per order);
+    #   p0_scale 1e-5 scales P(0) (pattern as printed): the start-up transient, where most of Sum du^2 comes from;
+    #     the smallest decade that keeps Table 1's p = 1 RMSE within 10 % (1e-6: +11.5 %);
     #   reference_sampling_time: Qw and P(0) are per 10 ms sample and carried to Ts = 1 ms as a continuous-time
     #     white-noise model of the chain (the printed per-sample numbers make the 1 ms filter 10x faster in real time).
     # docs/reproduction.md has the scans and the evidence behind these values.
-    params: {order: 4, horizon: 100, qy: 1.0e5, qu: 1.0, qw_scale: 7.0e-10, qw_steps: [0.3, 1.0e-4], p0_scale: 1.0e-4,
+    params: {order: 4, horizon: 100, qy: 1.0e5, qu: 1.0, qw_scale: 7.0e-10, qw_steps: [0.3, 1.0e-4], p0_scale: 1.0e-5,
              reference_sampling_time: 0.01}
 order_sweep:
   controller: MPC_p

@@ -266,21 +266,29 @@ def sweep_order(
         ),
     ] = None,
     out: Annotated[Path, typer.Option("--out", help="Results root.")] = Path("results"),
+    workers: WorkersOpt = None,
+    executor: ExecutorOpt = "process",
+    scheduler: SchedulerOpt = None,
 ) -> None:
     """Sensitivity of the disturbance estimate to the polynomial order p (Sec. 4.6, Table 1, Fig. 3)."""
+    from .executors import make_executor
     from .runner import parse_int_list
     from .scenario import load_scenario
 
     with _errors():
+        _check_executor(executor, scheduler)
+        n_workers = _workers(workers)
         chosen = parse_int_list(orders, option="--orders", what="orders") if orders is not None else None
         scenario = load_scenario(_resolve_config(config))
         run_order_sweep = _lazy("motorbench.sweep", "run_order_sweep", "sweep-order")
-        run_order_sweep(
-            scenario=scenario,
-            orders=chosen if chosen is not None else list(scenario.order_sweep.orders),
-            out=out,
-            progress=True,
-        )
+        with make_executor(executor, workers=n_workers, scheduler=scheduler) as engine:
+            run_order_sweep(
+                scenario=scenario,
+                orders=chosen if chosen is not None else list(scenario.order_sweep.orders),
+                out=out,
+                progress=True,
+                executor=engine,
+            )
 
 
 @app.command()
@@ -401,7 +409,8 @@ def reproduce(
     workers: WorkersOpt = None,
     force: Annotated[bool, typer.Option("--force", help="Rerun tasks whose results are complete.")] = False,
 ) -> None:
-    """Run every shipped case and order-sweep config, then write the side-by-side report (docs/reproduction.md)."""
+    """Run every shipped case and order-sweep config, then write the side-by-side report
+    (docs/reproduction-report.md)."""
     from .reproduce import reproduce as run_reproduction
 
     with _errors():

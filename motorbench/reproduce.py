@@ -10,6 +10,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from .executors import make_executor
 from .report import write_report
 from .runner import run_configs
 from .scenario import load_scenario
@@ -28,7 +29,8 @@ def reproduce(*, configs_dir: Path, out: Path, report: Path, workers: int | None
     sweep_scenarios = [load_scenario(p) for p in sweeps]  # validate everything before running anything
     summary = run_configs(configs=cases, out=out, workers=workers, force=force, progress=progress)
     folders = [r.folder for r in summary.scenarios]
-    for scenario in sweep_scenarios:
-        folders.append(run_order_sweep(scenario=scenario, orders=list(scenario.order_sweep.orders), out=out,
-                                       progress=progress))
+    with make_executor("process", workers=workers) as engine:
+        for scenario in sweep_scenarios:
+            folders.append(run_order_sweep(scenario=scenario, orders=list(scenario.order_sweep.orders), out=out,
+                                           progress=progress, executor=engine))
     return write_report(results=folders, out=report)

@@ -20,7 +20,9 @@ from __future__ import annotations
 import json
 import time
 from collections.abc import Callable, Sequence
+from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pandas as pd
@@ -28,11 +30,13 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, T
 
 from .controllers.base import parse_params
 from .controllers.flat_mpc import FlatMPCParams, flat_kalman_filter
+from .errors import ParameterError, TaskFailed
+from .executors import Executor, InlineExecutor
 from .flat import TorqueReconstructor, feedforward
 from .metrics import ESTIMATION_METRICS, estimation_metrics
 from .plots import plot_metric_grid, plot_order_sweep
 from .results import MANIFEST_FORMAT, ScenarioStore, atomic_write_text, command_line, jsonable, now_iso, provenance
-from .scenario import Scenario, dump_scenario
+from .scenario import Scenario, dump_scenario, parse_scenario
 from .worker import build_context, build_plant, build_signals, initial_state, run_scenario_controller
 
 SWEEP_COLUMNS = ("order", *ESTIMATION_METRICS)
@@ -70,6 +74,24 @@ def estimate_disturbance(scenario: Scenario, order: int, u: np.ndarray, y_meas: 
     return xi
 
 
+def estimation_row(scenario: Scenario, order: int, u: np.ndarray, y_meas: np.ndarray,
+                   tau_load: np.ndarray) -> dict[str, float]:
+    """One row of Table 1: the metrics of Sec. 4.6 on tau_L - tau_hat for the filter of order ``order``."""
+    reconstruct = TorqueReconstructor(build_context(scenario).params, scenario.sampling_time, scenario.metrics.tau_hat)
+    tau_hat = reconstruct(estimate_disturbance(scenario, order, u, y_meas))
+    return {"order": order, **estimation_metrics(tau_load, tau_hat)}
+
+
+def closed_loop_row(scenario: Scenario, order: int, seed: int) -> dict[str, float]:
+    """One row of the closed-loop variant: the sweep controller with order ``order`` (its tuning otherwise
+    unchanged) run on the scenario; tracking and estimation metrics and the step-time statistics."""
+    spec = scenario.sweep_controller()
+    run = scenario.select([spec.label]).with_overrides({f"controllers.{spec.label}.params.order": order})
+    out = run_scenario_controller(run, spec.label, seed)
+    return {"order": order, **out.metrics, "step_time_median": out.stats["step_time_median"],
+            "step_time_p99": out.stats["step_time_p99"], "qp_fallbacks": out.stats["qp_fallbacks"]}
+
+
 def order_sweep_table(
     scenario: Scenario,
     orders: Sequence[int] | None = None,
@@ -80,12 +102,10 @@ def order_sweep_table(
     """Table 1: RMSE, MAE, e_max and STD of tau_L - tau_hat for every order (Algorithm 1, lines 2-9)."""
     orders = list(scenario.order_sweep.orders if orders is None else orders)
     seed = scenario.seed if seed is None else seed
-    u, y_meas, tau_load = base_signals(scenario, seed)
-    reconstruct = TorqueReconstructor(build_context(scenario).params, scenario.sampling_time, scenario.metrics.tau_hat)
+    signals = base_signals(scenario, seed)
     rows = []
     for order in orders:
-        tau_hat = reconstruct(estimate_disturbance(scenario, order, u, y_meas))
-        rows.append({"order": order, **estimation_metrics(tau_load, tau_hat)})
+        rows.append(estimation_row(scenario, order, *signals))
         if on_order is not None:
             on_order(order)
     return pd.DataFrame(rows, columns=list(SWEEP_COLUMNS))
@@ -95,40 +115,83 @@ def closed_loop_order_table(scenario: Scenario, orders: Sequence[int], *, seed: 
                             on_order: Callable[[int], None] | None = None) -> pd.DataFrame:
     """The closed-loop variant: the sweep controller run on the scenario with each order p, tracking and
     estimation metrics per order (everything else of its tuning unchanged)."""
-    spec = scenario.sweep_controller()
     seed = scenario.seed if seed is None else seed
     rows = []
     for order in orders:
-        run = scenario.select([spec.label]).with_overrides({f"controllers.{spec.label}.params.order": order})
-        out = run_scenario_controller(run, spec.label, seed)
-        rows.append({"order": order, **out.metrics, "step_time_median": out.stats["step_time_median"],
-                     "step_time_p99": out.stats["step_time_p99"], "qp_fallbacks": out.stats["qp_fallbacks"]})
+        rows.append(closed_loop_row(scenario, order, seed))
         if on_order is not None:
             on_order(order)
     return pd.DataFrame(rows)
 
 
+@dataclass(frozen=True)
+class SweepTask:
+    """A picklable row of a sweep: the resolved scenario (``Scenario.to_dict()``), one order, and which table.
+
+    ``kind`` is ``"estimate"`` (Table 1: one filter over the fixed base signals ``signals`` = (u, y_m, tau_L)) or
+    ``"closed_loop"`` (the sweep controller in closed loop with this order, for ``seed``).
+    """
+
+    kind: str
+    scenario: dict[str, Any]
+    source: str
+    order: int
+    seed: int
+    signals: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
+
+    def __str__(self) -> str:
+        return f"p = {self.order} ({self.kind})"
+
+
+def run_sweep_task(task: SweepTask) -> dict[str, float]:
+    """The executor entry point: re-validate the resolved scenario and compute one row."""
+    scenario = parse_scenario(task.scenario, source=task.source)
+    if task.kind == "estimate":
+        if task.signals is None:
+            raise ParameterError(f"{task}: an estimate task needs its base signals")
+        return estimation_row(scenario, task.order, *task.signals)
+    return closed_loop_row(scenario, task.order, task.seed)
+
+
 def run_order_sweep(*, scenario: Scenario, orders: Sequence[int], out: Path, progress: bool = True,
-                    closed_loop: bool = True) -> Path:
+                    closed_loop: bool = True, executor: Executor | None = None) -> Path:
     """``motorbench sweep-order``: Table 1 (and its closed-loop variant) written to ``out/<scenario>/``.
 
-    Folder: config.yaml, manifest.json, order_sweep.csv, order_sweep_closed_loop.csv, plots/order_sweep.png,
-    plots/order_sweep_closed_loop.png; written complete in a temporary folder and swapped into place.
+    Every order's row of each table is one task on ``executor`` (default: in this process). If any fails, nothing
+    is written and TaskFailed names the order. Folder: config.yaml, manifest.json, order_sweep.csv,
+    order_sweep_closed_loop.csv, plots/order_sweep.png, plots/order_sweep_closed_loop.png; written complete in a
+    temporary folder and swapped into place.
     """
     started, t0 = now_iso(), time.perf_counter()
     orders = list(orders)
-    steps = len(orders) * (2 if closed_loop else 1)
+    seed = scenario.seed
+    resolved, source = scenario.to_dict(), scenario.source
+    signals = base_signals(scenario, seed)
+    tasks = [SweepTask("estimate", resolved, source, order, seed, signals) for order in orders]
+    if closed_loop:
+        tasks += [SweepTask("closed_loop", resolved, source, order, seed) for order in orders]
+    engine = executor if executor is not None else InlineExecutor()
+    rows: dict[tuple[str, int], dict[str, float]] = {}
+    failures: list[str] = []
     with Progress(TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
                   disable=not progress, transient=False) as bar:
-        task = bar.add_task(f"{scenario.name}: order sweep", total=steps)
-        advance = lambda _order: bar.advance(task)  # noqa: E731
-        table = order_sweep_table(scenario, orders, on_order=advance)
-        closed = closed_loop_order_table(scenario, orders, on_order=advance) if closed_loop else None
+        task_id = bar.add_task(f"{scenario.name}: order sweep", total=len(tasks))
+        for outcome in engine.map_unordered(run_sweep_task, tasks, describe=str):
+            if outcome.ok:
+                rows[(outcome.item.kind, outcome.item.order)] = outcome.result  # type: ignore[assignment]
+            else:
+                failures.append(f"{outcome.item}: {outcome.error}")
+            bar.advance(task_id)
+    if failures:
+        raise TaskFailed(f"{scenario.name}: order sweep failed, nothing written: " + "; ".join(failures))
+    table = pd.DataFrame([rows[("estimate", p)] for p in orders], columns=list(SWEEP_COLUMNS))
+    closed = pd.DataFrame([rows[("closed_loop", p)] for p in orders]) if closed_loop else None
     manifest = {
         "format": MANIFEST_FORMAT, "kind": "order_sweep", "scenario": scenario.name, "source": scenario.source,
         **provenance(), "date": started, "finished": now_iso(), "command": command_line(),
-        "wall_time": time.perf_counter() - t0, "seeds": [scenario.seed], "orders": orders,
+        "wall_time": time.perf_counter() - t0, "seeds": [seed], "orders": orders,
         "signals": scenario.order_sweep.signals, "controller": scenario.sweep_controller().label, "status": "ok",
+        "executor": {"name": engine.name, "workers": getattr(engine, "workers", 1)},
     }
 
     def write(folder: Path) -> None:

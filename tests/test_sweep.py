@@ -1,7 +1,10 @@
 """Algorithm 1: polynomial-order sensitivity of the disturbance estimate."""
 
 import numpy as np
+import pandas as pd
+import pytest
 
+from motorbench.errors import TaskFailed
 from motorbench.scenario import parse_scenario
 from motorbench.sweep import base_signals, order_sweep_table
 
@@ -37,3 +40,43 @@ def test_ramp_load_is_followed_by_p_ge_1_and_lagged_by_p_0():
     s = s.with_overrides({"measurement_noise.speed_std": 0.0})
     table = order_sweep_table(s).set_index("order")
     assert table.loc[1, "mae_tau"] < 0.2 * table.loc[0, "mae_tau"]
+
+
+def test_estimation_error_does_not_depend_on_the_input():
+    """Linear plant equal to the filter's model: x - x_hat obeys a recursion without u, so Algorithm 1's
+    open-loop and closed-loop base signals give the same Table 1 (up to round-off)."""
+    s = sweep_scenario().with_overrides({"reference": {"initial": 0.0, "transitions": [
+        {"start": 1.0, "end": 4.0, "to": 2.0}]}})
+    open_loop = order_sweep_table(s)
+    closed = order_sweep_table(s.with_overrides({"order_sweep.signals": "closed_loop"}))
+    u_open, _, _ = base_signals(s, 1)
+    u_closed, _, _ = base_signals(s.with_overrides({"order_sweep.signals": "closed_loop"}), 1)
+    assert np.ptp(u_closed) > 1.0 and np.ptp(u_open) == 0.0  # really different inputs
+    np.testing.assert_allclose(closed.to_numpy(), open_loop.to_numpy(), rtol=1e-7, atol=1e-9)
+
+
+def test_run_order_sweep_gives_the_same_tables_on_worker_processes(tmp_path):
+    from motorbench.executors import ProcessExecutor
+    from motorbench.sweep import run_order_sweep
+
+    s = sweep_scenario().with_overrides({"duration": 3.0})
+    inline = run_order_sweep(scenario=s, orders=[0, 1], out=tmp_path / "inline", progress=False)
+    with ProcessExecutor(2) as engine:
+        pooled = run_order_sweep(scenario=s, orders=[0, 1], out=tmp_path / "pool", progress=False, executor=engine)
+    for name in ("order_sweep.csv", "order_sweep_closed_loop.csv"):
+        a, b = pd.read_csv(inline / name), pd.read_csv(pooled / name)
+        timing = [c for c in a.columns if c.startswith("step_time")]
+        pd.testing.assert_frame_equal(a.drop(columns=timing), b.drop(columns=timing))
+
+
+def test_a_failed_order_writes_nothing_and_names_the_order(tmp_path, monkeypatch):
+    import motorbench.sweep as sweep
+
+    def broken(scenario, order, seed):
+        raise RuntimeError("solver exploded")
+
+    monkeypatch.setattr(sweep, "closed_loop_row", broken)
+    s = sweep_scenario().with_overrides({"duration": 1.0})
+    with pytest.raises(TaskFailed, match=r"sweep: order sweep failed, nothing written: p = 0 \(closed_loop\)"):
+        sweep.run_order_sweep(scenario=s, orders=[0], out=tmp_path, progress=False)
+    assert not (tmp_path / "sweep").exists()
