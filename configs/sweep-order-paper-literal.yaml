@@ -11,3 +11,6 @@ overrides:
   controllers.MPC_p.params.reference_sampling_time: null
   controllers.MPC_p.params.qw_steps: null
   metrics.tau_hat: static
+  # No closed-loop variant: with the literal tuning at 1 ms the MPC saturates for p >= 3 and the six closed loops
+  # take a minute; configs/case3-paper-literal.yaml shows the closed loop at p = 4.
+  order_sweep.closed_loop: false

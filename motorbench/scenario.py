@@ -175,6 +175,19 @@ class Integer:
 
 
 @dataclass(frozen=True)
+class Boolean:
+    """A YAML boolean (true/false; not 0/1, not a string)."""
+
+    def describe(self) -> str:
+        return "true or false"
+
+    def __call__(self, value: object, at: At) -> bool:
+        if not isinstance(value, bool):
+            raise at.expected(self.describe(), value)
+        return value
+
+
+@dataclass(frozen=True)
 class Text:
     """A string; optionally non-empty."""
 
@@ -587,6 +600,7 @@ class OrderSweepConfig(_Config):
     orders: tuple[int, ...]
     controller: str | None  # label; None = the first controller of type flat_mpc
     signals: str  # "open_loop" | "closed_loop"
+    closed_loop: bool  # also run the controller in closed loop for every order (order_sweep_closed_loop.csv)
 
 
 @dataclass(frozen=True)
@@ -882,6 +896,7 @@ _ORDER_SWEEP = Table(
         Key("orders", ListOf(Integer(ge=0), nonempty=True, unique=True), [0, 1, 2, 3, 4, 5]),
         Key("controller", Nullable(Name()), None),
         Key("signals", Choice(("open_loop", "closed_loop")), "open_loop"),
+        Key("closed_loop", Boolean(), True),
     ),
     OrderSweepConfig,
 )

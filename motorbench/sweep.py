@@ -154,9 +154,10 @@ def run_sweep_task(task: SweepTask) -> dict[str, float]:
 
 
 def run_order_sweep(*, scenario: Scenario, orders: Sequence[int], out: Path, progress: bool = True,
-                    closed_loop: bool = True, executor: Executor | None = None) -> Path:
+                    closed_loop: bool | None = None, executor: Executor | None = None) -> Path:
     """``motorbench sweep-order``: Table 1 (and its closed-loop variant) written to ``out/<scenario>/``.
 
+    ``closed_loop`` (default: the config's ``order_sweep.closed_loop``) adds the closed-loop variant.
     Every order's row of each table is one task on ``executor`` (default: in this process). If any fails, nothing
     is written and TaskFailed names the order. Folder: config.yaml, manifest.json, order_sweep.csv,
     order_sweep_closed_loop.csv, plots/order_sweep.png, plots/order_sweep_closed_loop.png; written complete in a
@@ -164,6 +165,7 @@ def run_order_sweep(*, scenario: Scenario, orders: Sequence[int], out: Path, pro
     """
     started, t0 = now_iso(), time.perf_counter()
     orders = list(orders)
+    closed_loop = scenario.order_sweep.closed_loop if closed_loop is None else closed_loop
     seed = scenario.seed
     resolved, source = scenario.to_dict(), scenario.source
     signals = base_signals(scenario, seed)

@@ -150,6 +150,8 @@ BAD = [
     ("controllers[0].type", "not a type", r"controllers\[0\]\.type: must be a registered controller type"),
     ("seeds", 3, r"seeds: must be null or a non-empty list, each item an integer >= 0, got 3"),
     ("order_sweep.orders", [0, "1"], r"order_sweep\.orders\[1\]: must be an integer >= 0, got '1'"),
+    ("order_sweep.closed_loop", "yes", r"order_sweep\.closed_loop: must be true or false, got 'yes'"),
+    ("order_sweep.closed_loop", 1, r"order_sweep\.closed_loop: must be true or false, got 1"),
     # booleans where numbers are expected
     ("sampling_time", True, r"sampling_time: must be a number > 0 \(seconds\), got True \(a YAML boolean"),
     ("seed", False, r"seed: must be an integer >= 0, got False \(a YAML boolean"),
@@ -261,7 +263,8 @@ BAD = [
 ]
 
 
-@pytest.mark.parametrize(("key", "value", "pattern"), BAD, ids=[f"{k}={v!r}"[:60] for k, v, _ in BAD])
+@pytest.mark.parametrize(("key", "value", "pattern"), BAD,
+                         ids=[f"{k}=<deleted>" if v is DELETE else f"{k}={v!r}"[:60] for k, v, _ in BAD])
 def test_bad_values_name_file_and_key(tmp_path: Path, key: str, value: Any, pattern: str) -> None:
     path = write(tmp_path, with_(MINIMAL, key, value))
     with pytest.raises(ConfigError, match=rf"^{re.escape(str(path))}: {pattern}") as info:
@@ -404,7 +407,8 @@ def test_defaults_filled(tmp_path: Path) -> None:
     assert s.input_limits == InputLimits(min=-48.0, max=48.0)
     assert s.metrics == MetricsConfig(output="true", tau_hat="first_order")
     assert s.controllers == (ControllerSpec(label="LQI", type="lqi", params={}),)
-    assert s.order_sweep == OrderSweepConfig(orders=(0, 1, 2, 3, 4, 5), controller=None, signals="open_loop")
+    assert s.order_sweep == OrderSweepConfig(orders=(0, 1, 2, 3, 4, 5), controller=None, signals="open_loop",
+                                            closed_loop=True)
 
 
 def test_composite_defaults_are_the_papers() -> None:
