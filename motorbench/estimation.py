@@ -38,6 +38,7 @@ from collections.abc import Sequence
 
 import numpy as np
 import scipy.linalg
+from numpy.typing import ArrayLike
 
 from motorbench.errors import ParameterError, SolverError
 
@@ -68,7 +69,7 @@ def _check_order(order: object, name: str = "order", label: str = "") -> int:
     return int(order)
 
 
-def _as_square(M: object, name: str, label: str, n: int | None = None) -> np.ndarray:
+def _as_square(M: ArrayLike, name: str, label: str, n: int | None = None) -> np.ndarray:
     arr = np.asarray(M, dtype=float)
     if (
         arr.ndim != 2
@@ -83,7 +84,7 @@ def _as_square(M: object, name: str, label: str, n: int | None = None) -> np.nda
     return np.array(arr, dtype=float, order="C")  # private copy
 
 
-def _as_vector(v: object, name: str, label: str, n: int, *, what: str) -> np.ndarray:
+def _as_vector(v: ArrayLike, name: str, label: str, n: int, *, what: str) -> np.ndarray:
     """Accept (n,), (n, 1) or (1, n); return a private (n,) copy."""
     arr = np.asarray(v, dtype=float)
     if arr.ndim == 2 and 1 in arr.shape:
@@ -98,7 +99,7 @@ def _as_vector(v: object, name: str, label: str, n: int, *, what: str) -> np.nda
     return arr.copy()
 
 
-def _as_covariance(M: object, name: str, label: str, n: int, *, definite: bool) -> np.ndarray:
+def _as_covariance(M: ArrayLike, name: str, label: str, n: int, *, definite: bool) -> np.ndarray:
     """Validate a covariance given as an (n, n) matrix or a length-n diagonal; return a private (n, n) copy.
 
     Symmetry and definiteness are judged on the diagonally scaled matrix D^-1/2 M D^-1/2 (unit diagonal), so

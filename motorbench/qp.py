@@ -613,7 +613,7 @@ class TrackingQP:
         guess = min(N - 1, max(1, N - round(self._tail_ratio * n_viol)))
         a, z = 0, N
         tries = 0
-        best = None
+        best = np.empty(0)  # the head of length a = 0
         tails, get = self._tails, self._tail_matrices
         m, step, direction = guess, 1, 0
         while z - a > 1:

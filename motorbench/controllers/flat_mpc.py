@@ -42,7 +42,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..errors import ParameterError
+from ..errors import MotorbenchError, ParameterError
 from ..estimation import KalmanFilter, augmented_flat_model, polynomial_chain, scaled_covariances
 from ..flat import FlatCoefficients, discrete_flat_model
 from ..qp import TrackingQP
@@ -112,6 +112,17 @@ class FlatMPC(Controller):
     type_name = "flat_mpc"
     Params = FlatMPCParams
     has_estimator = True
+
+    # Per-run state: set by _reset_state() and, in the lean loop, on entering the scheduled phase.
+    _scheduled: bool
+    _fused: bool
+    _u_prev: float
+    _xi: float
+    _solves: int
+    _fallbacks: int
+    _fast: int
+    _active_set: int
+    _xbuf: np.ndarray
 
     def __init__(self, context: ControlContext, *, label: str = "", **params: object) -> None:
         super().__init__(context, label=label, **params)
@@ -305,10 +316,14 @@ class FlatMPC(Controller):
             U += w
         elif self._scheduled:
             scheduled = True
+            tv = self._tv
+            if tv is None:  # _scheduled is only set while a gain schedule is loaded
+                raise MotorbenchError(f"{self.label}: lean loop in its scheduled phase without a gain schedule")
+            G_k = tv[k]
             n = self._z.size - 2
             z = self._z
             z[n + 1] = y_meas
-            x = np.dot(self._tv[k], z, out=self._xbuf)
+            x = np.dot(G_k, z, out=self._xbuf)
             U = np.dot(self._Kxd, x, out=self._U)
             U += w
             if self._Kp is not None:
@@ -336,7 +351,7 @@ class FlatMPC(Controller):
             z[n] = u
         elif scheduled:
             if k == self._tv_frozen_at:  # the gain froze at this sample: constant from now on
-                self._enter_fused(x, u, self._tv[k][:, n + 1].copy())
+                self._enter_fused(x, u, G_k[:, n + 1].copy())
             else:
                 z[:n] = x
                 z[n] = u
