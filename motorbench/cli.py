@@ -18,7 +18,7 @@ from __future__ import annotations
 import contextlib
 import importlib
 import sys
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 from typing import Annotated, Any, NoReturn
 
@@ -42,11 +42,14 @@ class _OneLineUsageErrors(TyperGroup):
     """Click's usage errors (unknown option, missing argument, bad value) as one line on stderr with their
     exit code (2), like motorbench's own errors, instead of the usage block and a framed message."""
 
-    def main(self, *args: Any, standalone_mode: bool = True, **kwargs: Any) -> Any:
+    def main(self, args: Sequence[str] | None = None, prog_name: str | None = None, complete_var: str | None = None,
+             standalone_mode: bool = True, windows_expand_args: bool = True, **extra: Any) -> Any:
         if not standalone_mode:
-            return super().main(*args, standalone_mode=False, **kwargs)
+            return super().main(args=args, prog_name=prog_name, complete_var=complete_var, standalone_mode=False,
+                                windows_expand_args=windows_expand_args, **extra)
         try:
-            code = super().main(*args, standalone_mode=False, **kwargs)
+            code = super().main(args=args, prog_name=prog_name, complete_var=complete_var, standalone_mode=False,
+                                windows_expand_args=windows_expand_args, **extra)
         except typer.Abort:
             typer.echo("Aborted!", err=True)
             sys.exit(1)
@@ -112,7 +115,7 @@ def _lazy(module: str, attr: str, command: str) -> Callable[..., Any]:
     fn = getattr(mod, attr, None)
     if fn is None:
         _fail(f"motorbench {command} is not available: {module} has no {attr}()", FAILED)
-    return fn  # type: ignore[no-any-return]
+    return fn
 
 
 def _version(value: bool) -> None:
@@ -424,4 +427,4 @@ def cli_main() -> None:  # pragma: no cover - ``python -m motorbench.cli``
 
 
 if __name__ == "__main__":  # pragma: no cover
-    sys.exit(cli_main())
+    cli_main()

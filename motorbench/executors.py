@@ -60,9 +60,16 @@ from collections.abc import Callable, Iterable, Iterator, Sequence
 from concurrent.futures import ALL_COMPLETED, FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass
-from typing import Any, Generic, Protocol, TypeVar
+from typing import TYPE_CHECKING, Any, Generic, Protocol, TypeVar
 
 from .errors import ParameterError
+
+if TYPE_CHECKING:
+    from multiprocessing.context import DefaultContext, ForkContext, ForkServerContext, SpawnContext
+    from typing import TypeAlias
+
+    #: A start method's context, as ``multiprocessing.get_context`` returns it (``BaseContext`` has no ``Process``).
+    MPContext: TypeAlias = DefaultContext | SpawnContext | ForkContext | ForkServerContext
 
 __all__ = [
     "EXECUTORS",
@@ -212,7 +219,7 @@ class InlineExecutor(_Base):
             yield _outcome(index, item, call_safely(fn, item))
 
 
-def default_context() -> multiprocessing.context.BaseContext:
+def default_context() -> MPContext:
     """``forkserver`` (with ``motorbench.worker`` preloaded) where available, else ``spawn``."""
     if "forkserver" in multiprocessing.get_all_start_methods():
         ctx = multiprocessing.get_context("forkserver")
@@ -246,13 +253,13 @@ class ProcessExecutor(_Base):
     name = "process"
 
     def __init__(self, workers: int | None = None, *,
-                 mp_context: multiprocessing.context.BaseContext | None = None) -> None:
+                 mp_context: MPContext | None = None) -> None:
         if workers is not None and workers < 1:
             raise ParameterError(f"workers: must be an integer >= 1, got {workers!r}")
         self.workers = workers or os.cpu_count() or 1
         self.mp_context = mp_context
 
-    def _context(self) -> multiprocessing.context.BaseContext:
+    def _context(self) -> MPContext:
         if self.mp_context is None:
             self.mp_context = default_context()
         return self.mp_context

@@ -366,7 +366,7 @@ class ScenarioStore:
         plot_files: list[str] = []
         plots_error: str | None = None
         if plots and ok:
-            first_seed = {}
+            first_seed: dict[str, TaskRecord] = {}
             for rec in ok:  # the first seed that succeeded, per label
                 first_seed.setdefault(rec.label, rec)
             series = {

@@ -170,7 +170,7 @@ def load_configs(
     loaded: list[Scenario] = []
     names: dict[str, str] = {}
     for path in configs:
-        scenario = load_scenario(path)
+        scenario = load_scenario(os.fspath(path))
         if scenario.name.startswith("."):
             raise ConfigError(
                 "must not start with '.' (reserved for internal folders of the results directory)",
@@ -191,8 +191,8 @@ def load_configs(
         known = {label for s in loaded for label in s.labels}
         missing = [label for label in wanted if label not in known]
         if missing:
-            labels = ", ".join(sorted(known))
-            raise ConfigError(f"--only: unknown controller label {missing[0]!r}; labels: {labels}")
+            listed = ", ".join(sorted(known))
+            raise ConfigError(f"--only: unknown controller label {missing[0]!r}; labels: {listed}")
     out: list[Scenario] = []
     for scenario in loaded:
         labels = [label for label in scenario.labels if not only or label in only]
