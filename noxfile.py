@@ -17,7 +17,7 @@ def tests(session: nox.Session) -> None:
 def lint(session: nox.Session) -> None:
     """Static style checks with ruff."""
     session.install("ruff")
-    session.run("ruff", "check", "motorbench", "tests", "benchmarks", "noxfile.py")
+    session.run("ruff", "check", "motorbench", "tests", "benchmarks", "docs/studies", "noxfile.py")
 
 
 @nox.session
