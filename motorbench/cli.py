@@ -380,8 +380,10 @@ def sweep(
     executor: ExecutorOpt = "process",
     scheduler: SchedulerOpt = None,
     plots: Annotated[bool, typer.Option("--plots/--no-plots", help="Write the PNGs into plots/.")] = True,
+    force: Annotated[bool, typer.Option("--force", help="Rerun tasks an earlier run of this sweep finished.")] = False,
 ) -> None:
-    """Run a scenario over a grid of config values (every combination of the --set values)."""
+    """Run a scenario over a grid of config values (every combination of the --set values); resumes finished
+    tasks."""
     from .runner import parse_seeds
     from .scenario import load_scenario
 
@@ -399,6 +401,8 @@ def sweep(
             extra.update(executor=executor, scheduler=scheduler)
         if not plots:
             extra["plots"] = False
+        if force:
+            extra["force"] = True
         run_grid(scenario=scenario, grid=grid, out=out, workers=n_workers, progress=True, **extra)
 
 

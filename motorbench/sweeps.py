@@ -14,8 +14,12 @@
    the same for every grid point and controller (common random numbers: differences between points are not
    noise realisations). Results do not depend on the executor or the number of workers.
 3. Write ``OUT/<scenario>-sweep/`` complete in a temporary folder and swap it into place
-   (``results.ScenarioStore.publish``). A sweep is not resumed: running it again recomputes every task and
-   replaces the folder.
+   (``results.ScenarioStore.publish``).
+
+Resume: every finished task is staged at once (``OUT/.staging/<scenario>-sweep/tasks/<fingerprint>.json``) and
+kept in the folder's ``tasks/``. A task is identified by ``results.task_fingerprint`` of its grid point's resolved
+scenario, controller and seed, so running a sweep again (interrupted, or with values added to the grid) runs only
+the tasks not found in staging or in the existing folder; ``force=True`` (``--force``) reruns everything.
 
 Folder layout::
 
@@ -31,7 +35,9 @@ Folder layout::
         timing.csv      per row of sweep.csv: point, swept keys, label, seed and the task's run statistics
                         (wall_time, step_time_median, step_time_p99, real_time_factor, QP counters)
         manifest.json   provenance (``results.provenance``), command, executor, grid, points, labels, seeds,
-                        status, one entry per task (status, error, statistics), files
+                        status, one entry per task (status, error, statistics, fingerprint, resumed), files
+        tasks/<fingerprint>.json   one finished task (label, type, seed, metrics, run statistics): what a later
+                        run of the sweep resumes from
         plots/<key>.png each metric against that key, for keys with at least two values
                         (``plots.plot_metric_grid``; for ``plant.mismatch.*`` keys
                         ``plots.plot_sensitivity`` with the nominal model marked), one line per controller,
@@ -43,6 +49,7 @@ after writing everything else. ``motorbench sweep-order`` (``sweep.py``) stays t
 
 from __future__ import annotations
 
+import contextlib
 import itertools
 import json
 import math
@@ -63,6 +70,7 @@ from .errors import ConfigError, ControllerNotFound, ParameterError, TaskFailed
 from .executors import make_executor
 from .results import (
     MANIFEST_FORMAT,
+    STAGING,
     ResultsTable,
     ScenarioStore,
     atomic_write_text,
@@ -70,6 +78,7 @@ from .results import (
     jsonable,
     now_iso,
     provenance,
+    task_fingerprint,
 )
 from .runner import SeedSpec, _seed_spec, progress_bar, validate_scenario
 from .scenario import Scenario, dump_scenario
@@ -82,6 +91,26 @@ SWEEP_KIND = "sweep"
 
 def sweep_folder_name(scenario: Scenario) -> str:
     return f"{scenario.name}-sweep"
+
+
+def _task_json(output: TaskOutput, fingerprint: str) -> str:
+    """A finished task as kept for resuming: everything but its time series."""
+    data = {"fingerprint": fingerprint, "label": output.label, "type": output.type, "seed": output.seed,
+            "metrics": output.metrics, "stats": output.stats}
+    return json.dumps(jsonable(data), indent=1, allow_nan=True) + "\n"
+
+
+def _finished_task(folder: Path, fingerprint: str) -> TaskOutput | None:
+    """The task with this fingerprint from ``folder/tasks/``, or None if it is not there (or unreadable)."""
+    try:
+        data = json.loads((folder / "tasks" / f"{fingerprint}.json").read_text(encoding="utf-8"))
+        if data.get("fingerprint") != fingerprint:
+            return None
+        return TaskOutput(label=str(data["label"]), type=str(data["type"]), seed=int(data["seed"]),
+                          metrics={k: float("nan") if v is None else float(v) for k, v in data["metrics"].items()},
+                          series=pd.DataFrame(), stats=dict(data["stats"]))
+    except (OSError, ValueError, TypeError, KeyError, AttributeError):
+        return None
 
 
 @dataclass(frozen=True)
@@ -259,8 +288,10 @@ def run_grid(
     scheduler: str | None = None,
     plots: bool = True,
     summary: bool = True,
+    force: bool = False,
 ) -> SweepResult:
-    """Run every (grid point, controller, seed) and write ``out/<scenario>-sweep/`` (module docstring).
+    """Run every (grid point, controller, seed) and write ``out/<scenario>-sweep/`` (module docstring); tasks
+    finished by an earlier run of the same sweep are reused unless ``force``.
 
     Raises ``ConfigError``/``ParameterError`` before running anything if the grid or an option is invalid, and
     ``TaskFailed`` after writing everything else if some task failed.
@@ -284,26 +315,42 @@ def run_grid(
         for label in point.scenario.labels:
             for seed in point.scenario.seed_list:
                 tasks.append((point, Task(scenario=data, source=point.scenario.source, label=label, seed=seed)))
+    store = ScenarioStore(root, sweep_folder_name(scenario))
+    store.recover()
+    if force:
+        store.clear_staging()
+    fingerprints = [task_fingerprint(task.scenario, task.label, task.seed) for _, task in tasks]
     outputs: dict[int, TaskOutput] = {}
+    for index, fingerprint in enumerate(fingerprints):
+        found = None if force else (_finished_task(store.staging, fingerprint)
+                                    or _finished_task(store.final, fingerprint))
+        if found is not None:
+            outputs[index] = found
+    resumed = set(outputs)
+    todo = [index for index in range(len(tasks)) if index not in resumed]
     errors: dict[int, Any] = {}
     bar = progress_bar(progress)
     with bar, engine:
-        bar_id = bar.add_task(f"{scenario.name}: sweep", total=len(tasks))
+        bar_id = bar.add_task(f"{scenario.name}: sweep", total=len(tasks), completed=len(resumed))
         names = {id(task): f"point {point.index} {task.key}" for point, task in tasks}
-        for outcome in engine.map_unordered(run_task, [t for _, t in tasks],
+        for outcome in engine.map_unordered(run_task, [tasks[i][1] for i in todo],
                                             describe=lambda t: names.get(id(t), t.key)):
-            if outcome.ok:
-                assert isinstance(outcome.result, TaskOutput)
-                outputs[outcome.index] = outcome.result
+            index = todo[outcome.index]
+            if outcome.ok and isinstance(outcome.result, TaskOutput):
+                outputs[index] = outcome.result
+                store.staging_tasks.mkdir(parents=True, exist_ok=True)
+                atomic_write_text(store.staging_tasks / f"{fingerprints[index]}.json",
+                                  _task_json(outcome.result, fingerprints[index]))
             else:
-                errors[outcome.index] = outcome.error
+                errors[index] = outcome.error
             bar.advance(bar_id)
 
     columns = swept_columns(keys)
     fronts, records, timing, entries = [], [], [], []
     for index, (point, task) in enumerate(tasks):
         front = {"point": point.index, **{columns[k]: _cell(v) for k, v in point.values.items()}}
-        entry: dict[str, Any] = {"point": point.index, "key": task.key, "label": task.label, "seed": task.seed}
+        entry: dict[str, Any] = {"point": point.index, "key": task.key, "label": task.label, "seed": task.seed,
+                                 "fingerprint": fingerprints[index], "resumed": index in resumed}
         if index in outputs:
             output = outputs[index]
             fronts.append(front)
@@ -341,6 +388,9 @@ def run_grid(
 
     def write(folder: Path) -> None:
         dump_scenario(scenario, folder / "config.yaml")
+        (folder / "tasks").mkdir()
+        for index, output in outputs.items():
+            atomic_write_text(folder / "tasks" / f"{fingerprints[index]}.json", _task_json(output, fingerprints[index]))
         atomic_write_text(folder / "sweep.csv", table.to_csv(index=False, lineterminator="\n"))
         atomic_write_text(folder / "summary.csv",
                           _summary(table, list(columns.values())).to_csv(index=False, lineterminator="\n"))
@@ -363,11 +413,15 @@ def run_grid(
         })
         atomic_write_text(folder / "manifest.json", json.dumps(jsonable(manifest), indent=2) + "\n")
 
-    folder = ScenarioStore(root, sweep_folder_name(scenario)).publish(write)
+    folder = store.publish(write)
+    store.clear_staging()
+    with contextlib.suppress(OSError):
+        (root / STAGING).rmdir()  # only if nothing else is staged
     result = SweepResult(folder=folder, table=table, failed=failed, wall_time=wall)
     if summary:
         console = Console()
-        heading = f"motorbench sweep {scenario.name} ({len(points)} points, {len(tasks)} tasks, {wall:.1f} s)"
+        reused = f", {len(resumed)} resumed" if resumed else ""
+        heading = f"motorbench sweep {scenario.name} ({len(points)} points, {len(tasks)} tasks{reused}, {wall:.1f} s)"
         print_sweep_summary(table, list(columns.values()), title=heading)
         for e in failed:
             console.print(f"[red]failed[/red] point {e['point']} {escape(e['key'])}: {escape(e['error'])}",

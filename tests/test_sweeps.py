@@ -50,7 +50,7 @@ def test_a_2x2_grid_writes_the_tidy_table(tmp_path, tiny):
     folder = tmp_path / "out" / "tiny-sweep"
     assert result.folder == folder
     assert sorted(p.name for p in folder.iterdir()) == [
-        "config.yaml", "manifest.json", "plots", "summary.csv", "sweep.csv", "timing.csv"]
+        "config.yaml", "manifest.json", "plots", "summary.csv", "sweep.csv", "tasks", "timing.csv"]
     table = pd.read_csv(folder / "sweep.csv")
     labels = list(tiny.labels)
     assert table.shape[0] == 4 * len(labels) * 2  # points x controllers x seeds
@@ -188,3 +188,37 @@ def test_report_shows_a_sweep_folder(tmp_path, tiny):
     assert "Sweep of tiny-sweep" in report and "| sampling_time | Controller | n |" in report
     rows = [line for line in report.splitlines() if line.startswith("| 0.02 | PID |")]
     assert len(rows) == 1 and not any(math.isnan(float(c)) for c in rows[0].split("|")[4:-1] if c.strip())
+
+
+def test_a_grown_grid_runs_only_the_new_points(tmp_path, tiny):
+    first = quiet(scenario=tiny, grid={"sampling_time": [0.01]}, out=tmp_path / "out", plots=False)
+    folder = first.folder
+    second = quiet(scenario=tiny, grid={"sampling_time": [0.01, 0.02]}, out=tmp_path / "out", plots=False)
+    manifest = json.loads((folder / "manifest.json").read_text())
+    assert [t["resumed"] for t in manifest["tasks"]] == [t["point"] == 0 for t in manifest["tasks"]]
+    again = second.table[second.table["point"] == 0].reset_index(drop=True)
+    pd.testing.assert_frame_equal(again, first.table)  # reused rows are the earlier rows, exactly
+    assert not (tmp_path / "out" / ".staging").exists()
+
+
+def test_an_interrupted_sweep_resumes_from_staging_and_force_reruns(tmp_path, tiny, monkeypatch):
+    from motorbench.results import ScenarioStore
+
+    def crash(self, write):
+        raise KeyboardInterrupt
+
+    with monkeypatch.context() as m:
+        m.setattr(ScenarioStore, "publish", crash)
+        with pytest.raises(KeyboardInterrupt):
+            quiet(scenario=tiny, grid={"sampling_time": [0.01, 0.02]}, out=tmp_path / "out", plots=False)
+    assert not (tmp_path / "out" / "tiny-sweep").exists()
+    staged = list((tmp_path / "out" / ".staging" / "tiny-sweep" / "tasks").glob("*.json"))
+    assert len(staged) == 2 * len(tiny.labels)
+    resumed = quiet(scenario=tiny, grid={"sampling_time": [0.01, 0.02]}, out=tmp_path / "out", plots=False)
+    manifest = json.loads((resumed.folder / "manifest.json").read_text())
+    assert all(t["resumed"] for t in manifest["tasks"])
+    forced = quiet(scenario=tiny, grid={"sampling_time": [0.01, 0.02]}, out=tmp_path / "out", plots=False,
+                   force=True)
+    manifest = json.loads((forced.folder / "manifest.json").read_text())
+    assert not any(t["resumed"] for t in manifest["tasks"])
+    pd.testing.assert_frame_equal(forced.table, resumed.table)
