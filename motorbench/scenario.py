@@ -33,6 +33,7 @@ import yaml
 
 from motorbench.atomic import atomic_write_text
 from motorbench.errors import ConfigError
+from motorbench.plant import MOTOR_INERTIA_FRACTION
 
 __all__ = [
     "AR1Config",
@@ -481,6 +482,7 @@ class PlantConfig(_Config):
     coulomb_friction: float  # N m
     coulomb_smoothing: float  # rad/s; 0 = sign function
     backlash: float  # rad
+    motor_inertia_fraction: float  # J_m / J_e of the backlash model's motor side
 
 
 @dataclass(frozen=True)
@@ -802,6 +804,7 @@ _PLANT = Table(
         Key("coulomb_friction", Number(ge=0, unit="N m"), 0.0),
         Key("coulomb_smoothing", Number(ge=0, unit="rad/s"), 0.0),
         Key("backlash", Number(ge=0, unit="rad"), 0.0),
+        Key("motor_inertia_fraction", Number(gt=0, lt=1), MOTOR_INERTIA_FRACTION),
     ),
     PlantConfig,
 )

@@ -104,7 +104,8 @@ def build_signals(scenario: Scenario, seed: int) -> ScenarioSignals:
 def build_plant(scenario: Scenario) -> DiscretePlant:
     p = scenario.plant
     return DiscretePlant(true_parameters(scenario), scenario.sampling_time, substeps=p.substeps,
-                         coulomb=p.coulomb_friction, smoothing=p.coulomb_smoothing, backlash=p.backlash)
+                         coulomb=p.coulomb_friction, smoothing=p.coulomb_smoothing, backlash=p.backlash,
+                         motor_inertia_fraction=p.motor_inertia_fraction)
 
 
 def build_context(scenario: Scenario) -> ControlContext:

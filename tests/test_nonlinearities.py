@@ -116,8 +116,10 @@ def test_coulomb_friction_raises_the_steady_state_current_by_tau_c_over_eta_km()
 
 
 def test_build_plant_passes_every_nonlinearity():
-    plant = build_plant(scenario(coulomb_friction=0.5, coulomb_smoothing=0.01, substeps=3, backlash=0.02))
+    plant = build_plant(scenario(coulomb_friction=0.5, coulomb_smoothing=0.01, substeps=3, backlash=0.02,
+                                 motor_inertia_fraction=0.3))
     assert (plant.coulomb, plant.smoothing, plant.substeps, plant.backlash) == (0.5, 0.01, 3, 0.02)
+    assert plant.motor_inertia_fraction == 0.3
 
 
 # ----------------------------------------------------------------------------------------------------------

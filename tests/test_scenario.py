@@ -152,6 +152,7 @@ BAD = [
     ("order_sweep.orders", [0, "1"], r"order_sweep\.orders\[1\]: must be an integer >= 0, got '1'"),
     ("order_sweep.closed_loop", "yes", r"order_sweep\.closed_loop: must be true or false, got 'yes'"),
     ("order_sweep.closed_loop", 1, r"order_sweep\.closed_loop: must be true or false, got 1"),
+    ("plant.motor_inertia_fraction", 1.0, r"plant\.motor_inertia_fraction: must be a number > 0 and < 1, got 1\.0"),
     # booleans where numbers are expected
     ("sampling_time", True, r"sampling_time: must be a number > 0 \(seconds\), got True \(a YAML boolean"),
     ("seed", False, r"seed: must be an integer >= 0, got False \(a YAML boolean"),
@@ -397,7 +398,7 @@ def test_defaults_filled(tmp_path: Path) -> None:
     assert s.seed_list == (0,)
     assert s.plant == PlantConfig(
         parameters={}, mismatch={}, substeps=1, initial_state="steady", coulomb_friction=0.0,
-        coulomb_smoothing=0.0, backlash=0.0,
+        coulomb_smoothing=0.0, backlash=0.0, motor_inertia_fraction=0.15,
     )  # fmt: skip
     assert s.reference == ReferenceConfig(initial=0.0, transitions=())
     assert s.load_torque.kind == "none"
