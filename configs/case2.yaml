@@ -27,9 +27,12 @@ metrics:
 controllers:
   - label: LQI
     type: lqi
-    # CALIBRATED (weights not printed): best fit to the LQI rows of Tables 3-5 (NRMSE stays ~2.2x, ITAE ~0.2-0.6x the
-    # paper's for every weight tried: docs/reproduction.md)
-    params: {q_speed: 0.2316, q_current: 0.1330, q_integral: 189.0, r: 1.0}
+    # feedforward: flat, INFERRED: (45) about the flat reference trajectory, u = u* - K_xe (x_e - x_e*) - k_I x_I.
+    #   The published LQI rows have no transition-lag error (Case I ITAE/IAE = 16.5 s: the error comes after the
+    #   8 s load step); the pure feedback (45) as printed cannot track the reference that closely (its best fit has
+    #   NRMSE 2.2x, ITAE 0.2-0.6x the paper's; docs/reproduction.md). The paper-literal variant keeps (45).
+    # Weights CALIBRATED (not printed): best fit to the LQI rows of Tables 3-5 with the feed-forward.
+    params: {q_speed: 0.3257, q_current: 0.0174, q_integral: 0.03312, r: 1.0, feedforward: flat}
   - label: PID
     type: pid
     # CALIBRATED (gains not printed): best fit to the PID rows of Tables 3-5; kp, kd are pinned by ||du||2 under noise,

@@ -1,7 +1,7 @@
 # Case III, FORENSIC variant: the calibrated case3.yaml plus the smallest named deviation from the print that
 # reconciles the published baseline rows: the load torque acts on the output shaft with load_gain times the
 # effect Table 2 implies (DEVIATION, fitted; docs/reproduction.md gives the evidence: the Case I / Case II ||u||2
-# gap, the PID integral identity and the LQI's late errors all need about 3.2x). Not the paper's plant.
+# gap and the PID integral identity both need about 3.2x). Not the paper's plant.
 extends: case3.yaml
 name: case3-forensic
 variant: forensic
@@ -10,4 +10,4 @@ overrides:
   plant.parameters.load_gain: 3.246          # DEVIATION from eq. (2): fitted to ||u||2 of Cases I and II together
   reference.transitions[0].to: 2.200         # INFERRED with the deviation: ||u||2 of Cases II/III
   controllers.PID.params: {kp: 0.1763, ki: 4.050, kd: 0.00715}                 # CALIBRATED on the forensic plant
-  controllers.LQI.params: {q_speed: 0.2330, q_current: 0.1441, q_integral: 217.4, r: 1.0}   # CALIBRATED on the forensic plant
+  controllers.LQI.params: {q_speed: 1.0016, q_current: 0.00894, q_integral: 0.8411, r: 1.0, feedforward: flat}   # CALIBRATED on the forensic plant

@@ -61,9 +61,10 @@ def flat_from_physical(p: MotorParameters, omega: float, current: float, tau_loa
     return np.array([omega, dy])
 
 
-def physical_from_flat(p: MotorParameters, y: float, dy: float, tau_load: float) -> np.ndarray:
+def physical_from_flat(p: MotorParameters, y: np.ndarray | float, dy: np.ndarray | float,
+                       tau_load: np.ndarray | float) -> np.ndarray:
     """Physical state (omega_1, i) from the flat state: omega_1 = y and (12), corrected to
-    i = (J_e y' + b_e y + tau_L) / (eta k_m)."""
+    i = (J_e y' + b_e y + tau_L) / (eta k_m). Arrays give a (2, n) result."""
     return np.array([y, (p.J_e * dy + p.b_e * y + p.load_gain * tau_load) / (p.eta * p.k_m)])
 
 

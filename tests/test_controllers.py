@@ -39,6 +39,28 @@ def test_lqi_augmented_model_is_eqs_39_41():
     assert B[2, 0] == 0.0 and E[2, 0] == 0.0 and Br[2, 0] == 0.01
 
 
+def test_lqi_flat_feedforward_is_45_about_the_reference_trajectory():
+    """u = u*(k) - K_xe (x_e - x_e*(k)) - k_I x_I: on the reference trajectory (x_e = x_e*, x_I = 0) the input is
+    the flat feed-forward (48); without load or noise the tracking error shrinks by over an order of magnitude."""
+    from motorbench.flat import feedforward, physical_from_flat
+
+    ctx = make_context(Ts=0.01, T=4.0, level=2.0)
+    params = {"q_speed": 1.0, "q_current": 0.01, "q_integral": 1.0, "r": 1.0}
+    lqi = build_controller("lqi", ctx, label="LQI", params={**params, "feedforward": "flat"})
+    k = 120
+    y, dy, ddy = ctx.reference.evaluate(np.array([k * 0.01]))
+    speed, current = physical_from_flat(ctx.params, y[0], dy[0], 0.0)
+    lqi.reset()
+    lqi._integral = 0.0
+    assert lqi.step(k, float(speed), float(current)) == pytest.approx(float(feedforward(ctx.params, y, dy, ddy)[0]),
+                                                                      rel=1e-12)
+    plant = DiscretePlant(ctx.params, ctx.sampling_time)
+    no_load = constant_load_signals(ctx, magnitude=0.0, at=0.0)
+    plain = simulate(build_controller("lqi", ctx, label="LQI", params=params), plant, no_load)
+    fed = simulate(build_controller("lqi", ctx, label="LQI", params={**params, "feedforward": "flat"}), plant, no_load)
+    assert np.max(np.abs(fed.y - fed.y_ref)) < 0.05 * np.max(np.abs(plain.y - plain.y_ref))
+
+
 def test_pid_feedforward_is_eq_48_with_forward_differences():
     ctx = make_context(Ts=0.01)
     pid = build_controller("pid", ctx, label="PID", params={})
@@ -118,6 +140,7 @@ def test_unknown_type_lists_available():
         ("lqi", {"q_speed": -1.0}, r"X: q_speed must be a finite number >= 0"),
         ("pid", {"kp": float("nan")}, r"X: kp must be a finite number >= 0"),
         ("pid", {"feedforward": "magic"}, r"X: feedforward must be one of forward_difference, analytic, none"),
+        ("lqi", {"feedforward": "pid"}, r"X: feedforward must be one of none, flat"),
     ],
 )
 def test_bad_params_name_label_and_parameter(type_name, params, message):

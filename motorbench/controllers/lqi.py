@@ -7,8 +7,15 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.linalg import solve_discrete_are
 
+from ..errors import ParameterError
+from ..flat import feedforward, physical_from_flat
 from ..plant import discretise, physical_model
 from .base import ControlContext, Controller, check_number
+
+#: ``none``: the law (45) as printed, pure feedback. ``flat``: (45) about the flat reference trajectory,
+#: u(k) = u*(k) - K_xe (x_e(k) - x_e*(k)) - k_I x_I(k), with u* the flat feed-forward (48) and x_e* = (y*, i*)
+#: from (12), both at zero load and from the reference's analytic derivatives.
+FEEDFORWARD_MODES = ("none", "flat")
 
 
 @dataclass(frozen=True)
@@ -16,12 +23,14 @@ class LQIParams:
     """Q = diag(q_speed, q_current, q_integral) of (42) on (omega_1, i, x_I) and the input weight R_u.
 
     The paper prints neither; the defaults are motorbench's (see configs for what each case uses).
+    ``feedforward``: ``none`` is (45) as printed; ``flat`` adds the reference feed-forward (FEEDFORWARD_MODES).
     """
 
     q_speed: float = 1.0
     q_current: float = 0.0
     q_integral: float = 100.0
     r: float = 0.01
+    feedforward: str = "none"
 
 
 def lqi_augmented_model(context: ControlContext) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
@@ -45,7 +54,8 @@ def lqi_gain(A: np.ndarray, B: np.ndarray, Q: np.ndarray, R: float) -> np.ndarra
 
 
 class LQI(Controller):
-    """u(k) = -K_xe x_e(k) - k_I x_I(k) (45), x_I(k+1) = x_I(k) + Ts (y*(k) - y(k)) (37).
+    """u(k) = -K_xe x_e(k) - k_I x_I(k) (45), x_I(k+1) = x_I(k) + Ts (y*(k) - y(k)) (37); with
+    ``feedforward: flat``, u(k) = u*(k) - K_xe (x_e(k) - x_e*(k)) - k_I x_I(k) (FEEDFORWARD_MODES).
 
     Feeds back the measured speed and the armature current; the current measurement is exact unless the
     scenario sets ``measurement_noise.current_std`` (a noisy current sensor).
@@ -60,17 +70,30 @@ class LQI(Controller):
         for name in ("q_speed", "q_current", "q_integral"):
             check_number(self.label, name, getattr(p, name), low=0.0)
         check_number(self.label, "r", p.r, low=0.0, low_open=True)
+        if p.feedforward not in FEEDFORWARD_MODES:
+            raise ParameterError(f"{self.label}: feedforward must be one of {', '.join(FEEDFORWARD_MODES)}, "
+                                 f"got {p.feedforward!r}")
         A, B, _, _ = lqi_augmented_model(context)
         self.gain = lqi_gain(A, B, np.diag([p.q_speed, p.q_current, p.q_integral]), p.r)
         self._k_speed, self._k_current, self._k_integral = (float(v) for v in self.gain[0])
         self._ref = context.reference_samples().tolist()
         self._Ts = context.sampling_time
+        n = context.n_steps
+        if p.feedforward == "flat":
+            y, dy, ddy = context.reference.evaluate(np.arange(n) * context.sampling_time)
+            speed, current = physical_from_flat(context.params, y, dy, 0.0)
+            # u*(k) + K_xe x_e*(k), so that the law keeps the form of (45): u = offset(k) - K_xe x_e - k_I x_I
+            offset = feedforward(context.params, y, dy, ddy) + self._k_speed * speed + self._k_current * current
+        else:
+            offset = np.zeros(n)
+        self._offset = np.asarray(offset, dtype=float).tolist()
         self.reset()
 
     def reset(self) -> None:
         self._integral = 0.0
 
     def step(self, k: int, y_meas: float, current_meas: float) -> float:
-        u = -(self._k_speed * y_meas + self._k_current * current_meas + self._k_integral * self._integral)
+        u = self._offset[k] - (self._k_speed * y_meas + self._k_current * current_meas
+                               + self._k_integral * self._integral)
         self._integral += self._Ts * (self._ref[k] - y_meas)
         return self.saturate(u)
