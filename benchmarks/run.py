@@ -417,7 +417,8 @@ def render_parallel(d: dict[str, Any], w, targets: list[list[str]]) -> None:
       "share two cores (with BLAS limited to one thread, one worker is not slower either). Limiting BLAS to one "
       "thread per worker process removes it: the environment above set before the forkserver starts (in "
       "`executors.default_context`), or `threadpoolctl` in the worker initializer (not installed here). "
-      "`executors.py` is not part of issue #6's files; this is the fix to make there.")
+      "`executors.py` does the former (its forkserver preloads `motorbench._worker_env`), so the two variants "
+      "differ only in the parent process's environment; a gap between them is the scatter of this shared machine.")
     w("")
     default = variants.get("default", {})
     best = max((v for v in variants.values() if "speedup" in v), key=lambda v: v["speedup"])
@@ -427,7 +428,7 @@ def render_parallel(d: dict[str, Any], w, targets: list[list[str]]) -> None:
         text += f"; {best['speedup']:.2f}x with BLAS limited to 1 thread per worker"
     targets.append(["2 workers >= 1.7x faster than 1 (16 seeds)", text,
                     verdict(ok) + ("" if ok else f" by {TARGET_SPEEDUP - default.get('speedup', 0.0):.2f}x "
-                                   "(executors.py: see the 1 vs 2 workers section)")])
+                                   "(see the 1 vs 2 workers section)")])
 
 
 def render_reproduction(d: dict[str, Any], w, targets: list[list[str]]) -> None:
