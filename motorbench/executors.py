@@ -284,16 +284,19 @@ class ProcessExecutor(_Base):
     def _run_pool(self, fn: Callable[[Any], Any], items: list[Any], todo: deque[int],
                   suspects: list[int]) -> Iterator[Outcome[Any, Any]]:
         """Run items from ``todo`` until it is empty or the pool breaks (then the in-flight ones go to
-        ``suspects``). At most ``workers`` items are in flight, so only those can be to blame for a break."""
+        ``suspects``). At most ``queue_depth`` items per worker are in flight, so only those can be to blame for
+        a break; the queued ones keep the workers busy while the caller handles an outcome (writes results,
+        renders plots)."""
         size = min(self.workers, len(todo))
         pool = self._pool(size)
+        depth = size * self.queue_depth
         running: dict[Future[Any], int] = {}
         clean = stuck = False
         done: set[Future[Any]] | None = None
         try:
             broken = False
             while (todo or running) and not broken:
-                broken = self._fill(pool, fn, items, todo, running, size)
+                broken = self._fill(pool, fn, items, todo, running, depth)
                 if not running:
                     break
                 done = self._wait(pool, running, FIRST_COMPLETED)
@@ -310,7 +313,7 @@ class ProcessExecutor(_Base):
                     else:
                         finished.append(outcome)
                 if not broken:  # keep the workers busy while the caller handles the outcomes
-                    broken = self._fill(pool, fn, items, todo, running, size)
+                    broken = self._fill(pool, fn, items, todo, running, depth)
                 yield from finished
             if running and not stuck:  # the pool broke: the others in flight fail too, unless they finished
                 done = self._wait(pool, running, ALL_COMPLETED)
@@ -330,6 +333,9 @@ class ProcessExecutor(_Base):
                 pool.shutdown(wait=True)
             else:  # interrupted (Ctrl-C, generator closed) or stuck: do not wait for running tasks
                 _terminate(pool)
+
+    #: Items in flight per worker: 2 keeps a worker's next task queued while the caller is busy with an outcome.
+    queue_depth = 2
 
     #: Seconds between checks for dead workers while waiting, and how long a dead worker may go unnoticed by
     #: the pool before the pool is considered stuck.

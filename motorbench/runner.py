@@ -213,6 +213,15 @@ def load_configs(
 # ----------------------------------------------------------------------------------------------------------
 
 
+#: Relative cost of a step per controller type, for ordering tasks only (flat MPC: Kalman update and QP).
+_STEP_COST = {"flat_mpc": 10.0}
+
+
+def _estimated_cost(scenario: Scenario, type_name: str) -> float:
+    """A rough relative cost of one task (steps x a per-type weight), used to run the longest tasks first."""
+    return scenario.n_steps * _STEP_COST.get(type_name, 1.0)
+
+
 def progress_bar(progress: bool = True) -> Progress:
     """The progress bar of a run (on stderr, and only on a terminal: no bar in logs and captured output)."""
     console = Console(stderr=True)
@@ -388,6 +397,9 @@ def run_configs(
         )
 
     todo = [(i, task) for i, plan in enumerate(plans) for task in plan.tasks if task.key not in plan.records]
+    # Longest first, so that no long task starts last while the other workers idle (the results do not depend
+    # on the order: tasks are independent and every scenario's rows are assembled in its own order).
+    todo.sort(key=lambda it: -_estimated_cost(plans[it[0]].scenario, types[(plans[it[0]].scenario.name, it[1].label)]))
     bar = progress_bar(progress)
     total = sum(len(p.tasks) for p in plans)
     try:

@@ -169,9 +169,8 @@ def run_order_sweep(*, scenario: Scenario, orders: Sequence[int], out: Path, pro
     seed = scenario.seed
     resolved, source = scenario.to_dict(), scenario.source
     signals = base_signals(scenario, seed)
-    tasks = [SweepTask("estimate", resolved, source, order, seed, signals) for order in orders]
-    if closed_loop:
-        tasks += [SweepTask("closed_loop", resolved, source, order, seed) for order in orders]
+    tasks = [SweepTask("closed_loop", resolved, source, order, seed) for order in orders] if closed_loop else []
+    tasks += [SweepTask("estimate", resolved, source, order, seed, signals) for order in orders]  # the short ones last
     engine = executor if executor is not None else InlineExecutor()
     rows: dict[tuple[str, int], dict[str, float]] = {}
     failures: list[str] = []

@@ -80,7 +80,7 @@ from .results import (
     provenance,
     task_fingerprint,
 )
-from .runner import SeedSpec, _seed_spec, progress_bar, validate_scenario
+from .runner import SeedSpec, _estimated_cost, _seed_spec, progress_bar, validate_scenario
 from .scenario import Scenario, dump_scenario
 from .worker import Task, TaskOutput, run_task
 
@@ -328,6 +328,12 @@ def run_grid(
             outputs[index] = found
     resumed = set(outputs)
     todo = [index for index in range(len(tasks)) if index not in resumed]
+
+    def cost(index: int) -> float:
+        point, task = tasks[index]
+        return _estimated_cost(point.scenario, point.scenario.controller(task.label).type)
+
+    todo.sort(key=lambda i: -cost(i))  # longest first (runner.run_configs says why)
     errors: dict[int, Any] = {}
     bar = progress_bar(progress)
     with bar, engine:
