@@ -231,8 +231,8 @@ def _chained(lead: float, steps: Sequence[float], count: int) -> np.ndarray:
     ratios = np.asarray(steps, dtype=float).reshape(-1)
     if ratios.size < 1 or not np.all(np.isfinite(ratios)) or np.any(ratios <= 0.0):
         raise ParameterError(f"q_steps must be a non-empty sequence of finite values > 0, got {steps!r}")
-    padded = np.concatenate([ratios, np.full(max(count - 1 - ratios.size, 0), ratios[-1])])[: count - 1]
-    return lead * np.concatenate([[1.0], np.cumprod(padded)])
+    used = ratios[np.minimum(np.arange(count - 1), ratios.size - 1)]  # steps[j - 1] for d_j, the last repeated
+    return lead * np.concatenate([[1.0], np.cumprod(used)])
 
 
 def scaled_covariances(

@@ -111,19 +111,6 @@ def order_sweep_table(
     return pd.DataFrame(rows, columns=list(SWEEP_COLUMNS))
 
 
-def closed_loop_order_table(scenario: Scenario, orders: Sequence[int], *, seed: int | None = None,
-                            on_order: Callable[[int], None] | None = None) -> pd.DataFrame:
-    """The closed-loop variant: the sweep controller run on the scenario with each order p, tracking and
-    estimation metrics per order (everything else of its tuning unchanged)."""
-    seed = scenario.seed if seed is None else seed
-    rows = []
-    for order in orders:
-        rows.append(closed_loop_row(scenario, order, seed))
-        if on_order is not None:
-            on_order(order)
-    return pd.DataFrame(rows)
-
-
 @dataclass(frozen=True)
 class SweepTask:
     """A picklable row of a sweep: the resolved scenario (``Scenario.to_dict()``), one order, and which table.

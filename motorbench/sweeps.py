@@ -36,8 +36,8 @@ Folder layout::
                         (wall_time, step_time_median, step_time_p99, real_time_factor, QP counters)
         manifest.json   provenance (``results.provenance``), command, executor, grid, points, labels, seeds,
                         status, one entry per task (status, error, statistics, fingerprint, resumed), files
-        tasks/<fingerprint>.json   one finished task (label, type, seed, metrics, run statistics): what a later
-                        run of the sweep resumes from
+        tasks/<fingerprint>.json   one finished task (``results.TaskRecord``: label, type, seed, metrics record,
+                        run statistics): what a later run of the sweep resumes from
         plots/<key>.png each metric against that key, for keys with at least two values
                         (``plots.plot_metric_grid``; for ``plant.mismatch.*`` keys
                         ``plots.plot_sensitivity`` with the nominal model marked), one line per controller,
@@ -73,6 +73,7 @@ from .results import (
     STAGING,
     ResultsTable,
     ScenarioStore,
+    TaskRecord,
     atomic_write_text,
     command_line,
     jsonable,
@@ -80,7 +81,7 @@ from .results import (
     provenance,
     task_fingerprint,
 )
-from .runner import SeedSpec, _estimated_cost, _seed_spec, progress_bar, validate_scenario
+from .runner import SeedSpec, _estimated_cost, _record, _seed_spec, progress_bar, validate_scenario
 from .scenario import Scenario, dump_scenario
 from .worker import Task, TaskOutput, run_task
 
@@ -93,24 +94,13 @@ def sweep_folder_name(scenario: Scenario) -> str:
     return f"{scenario.name}-sweep"
 
 
-def _task_json(output: TaskOutput, fingerprint: str) -> str:
-    """A finished task as kept for resuming: everything but its time series."""
-    data = {"fingerprint": fingerprint, "label": output.label, "type": output.type, "seed": output.seed,
-            "metrics": output.metrics, "stats": output.stats}
-    return json.dumps(jsonable(data), indent=1, allow_nan=True) + "\n"
-
-
-def _finished_task(folder: Path, fingerprint: str) -> TaskOutput | None:
-    """The task with this fingerprint from ``folder/tasks/``, or None if it is not there (or unreadable)."""
+def _finished_task(folder: Path, fingerprint: str) -> TaskRecord | None:
+    """The successful task with this fingerprint from ``folder/tasks/``, or None if it is not there (or unreadable)."""
     try:
-        data = json.loads((folder / "tasks" / f"{fingerprint}.json").read_text(encoding="utf-8"))
-        if data.get("fingerprint") != fingerprint:
-            return None
-        return TaskOutput(label=str(data["label"]), type=str(data["type"]), seed=int(data["seed"]),
-                          metrics={k: float("nan") if v is None else float(v) for k, v in data["metrics"].items()},
-                          series=pd.DataFrame(), stats=dict(data["stats"]))
-    except (OSError, ValueError, TypeError, KeyError, AttributeError):
+        record = TaskRecord.from_json((folder / "tasks" / f"{fingerprint}.json").read_text(encoding="utf-8"))
+    except (OSError, ValueError, TypeError):
         return None
+    return record if record.ok and record.fingerprint == fingerprint else None
 
 
 @dataclass(frozen=True)
@@ -320,13 +310,13 @@ def run_grid(
     if force:
         store.clear_staging()
     fingerprints = [task_fingerprint(task.scenario, task.label, task.seed) for _, task in tasks]
-    outputs: dict[int, TaskOutput] = {}
+    done: dict[int, TaskRecord] = {}
     for index, fingerprint in enumerate(fingerprints):
         found = None if force else (_finished_task(store.staging, fingerprint)
                                     or _finished_task(store.final, fingerprint))
         if found is not None:
-            outputs[index] = found
-    resumed = set(outputs)
+            done[index] = found
+    resumed = set(done)
     todo = [index for index in range(len(tasks)) if index not in resumed]
 
     def cost(index: int) -> float:
@@ -343,10 +333,9 @@ def run_grid(
                                             describe=lambda t: names.get(id(t), t.key)):
             index = todo[outcome.index]
             if outcome.ok and isinstance(outcome.result, TaskOutput):
-                outputs[index] = outcome.result
+                done[index] = _record(tasks[index][1], fingerprints[index], output=outcome.result)
                 store.staging_tasks.mkdir(parents=True, exist_ok=True)
-                atomic_write_text(store.staging_tasks / f"{fingerprints[index]}.json",
-                                  _task_json(outcome.result, fingerprints[index]))
+                atomic_write_text(store.staging_tasks / f"{fingerprints[index]}.json", done[index].to_json())
             else:
                 errors[index] = outcome.error
             bar.advance(bar_id)
@@ -357,13 +346,13 @@ def run_grid(
         front = {"point": point.index, **{columns[k]: _cell(v) for k, v in point.values.items()}}
         entry: dict[str, Any] = {"point": point.index, "key": task.key, "label": task.label, "seed": task.seed,
                                  "fingerprint": fingerprints[index], "resumed": index in resumed}
-        if index in outputs:
-            output = outputs[index]
+        if index in done:
+            rec = done[index]
             fronts.append(front)
-            records.append(output.record())
+            records.append(rec.record)
             timing.append({**front, "label": task.label, "seed": task.seed,
-                           **{k: v for k, v in output.stats.items() if isinstance(v, (int, float))}})
-            entry.update(type=output.type, status="ok", wall_time=output.stats.get("wall_time"), stats=output.stats)
+                           **{k: v for k, v in rec.stats.items() if isinstance(v, (int, float))}})
+            entry.update(type=rec.type, status="ok", wall_time=rec.stats.get("wall_time"), stats=rec.stats)
         else:
             error = errors[index]
             entry.update(type=point.scenario.controller(task.label).type, status="failed", error=str(error),
@@ -395,8 +384,8 @@ def run_grid(
     def write(folder: Path) -> None:
         dump_scenario(scenario, folder / "config.yaml")
         (folder / "tasks").mkdir()
-        for index, output in outputs.items():
-            atomic_write_text(folder / "tasks" / f"{fingerprints[index]}.json", _task_json(output, fingerprints[index]))
+        for index, rec in done.items():
+            atomic_write_text(folder / "tasks" / f"{fingerprints[index]}.json", rec.to_json())
         atomic_write_text(folder / "sweep.csv", table.to_csv(index=False, lineterminator="\n"))
         atomic_write_text(folder / "summary.csv",
                           _summary(table, list(columns.values())).to_csv(index=False, lineterminator="\n"))

@@ -33,3 +33,12 @@ def context():
 @pytest.fixture
 def plant(params):
     return DiscretePlant(params, 0.01)
+
+
+def quadprog_box(H, g, lo, hi):
+    """min 1/2 U'HU + g'U subject to lo <= U <= hi, by quadprog (an independent QP solver for cross-checks)."""
+    quadprog = pytest.importorskip("quadprog")
+    N = g.size
+    G = np.hstack([np.eye(N), -np.eye(N)])
+    b = np.r_[np.full(N, lo), np.full(N, -hi)]
+    return quadprog.solve_qp(np.array(H, dtype=float), -g, G, b, 0)[0]

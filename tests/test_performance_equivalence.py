@@ -21,6 +21,8 @@ from motorbench.qp import TrackingQP
 from motorbench.scenario import parse_scenario
 from motorbench.worker import build_context, run_scenario_controller
 
+from .conftest import quadprog_box
+
 #: The calibrated Kalman scaling of configs/case2.yaml and configs/case3.yaml.
 CALIBRATED = {"qw_scale": 1e-8, "p0_scale": 1e-4}
 TOL_U = 1e-6  # lean vs straightforward loop, V (the brief's bound; PIQP's plan accuracy is ~1e-5 V, u[0] ~1e-8 V)
@@ -64,14 +66,6 @@ def assert_metrics_equal(lean, ref, rtol=TOL_METRIC):
 # ----------------------------------------------------------------------------------------------------------
 # the QP layer
 # ----------------------------------------------------------------------------------------------------------
-def quadprog_box(H, g, lo, hi):
-    quadprog = pytest.importorskip("quadprog")
-    N = g.size
-    G = np.hstack([np.eye(N), -np.eye(N)])
-    b = np.r_[np.full(N, lo), np.full(N, -hi)]
-    return quadprog.solve_qp(np.array(H, dtype=float), -g, G, b, 0)[0]
-
-
 def motor_qp(Ts=0.001, order=4, N=100, limit=20.0, constrained="active_set", **kw):
     sc = scenario({}, Ts=Ts, duration=1.0)
     A, B, C = prediction_model(build_context(sc), order)

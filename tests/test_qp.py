@@ -10,6 +10,8 @@ import scipy.linalg
 from motorbench.errors import ParameterError
 from motorbench.qp import QPSolution, TrackingQP, condense
 
+from .conftest import quadprog_box
+
 U_MAX = 48.0
 
 # Tolerances the tests state (PIQP with TrackingQP's default tolerances; see the module docstring's study).
@@ -60,14 +62,6 @@ def cost(A, B, C, x0, U, r, ustar, u_prev, qy, qu, qdu):
     y = simulate_outputs(A, B, C, x0, U)
     du = np.diff(np.r_[u_prev, U])
     return qy * np.sum((y - r) ** 2) + qu * np.sum((U - ustar) ** 2) + qdu * np.sum(du**2)
-
-
-def quadprog_box(H, g, lo, hi):
-    quadprog = pytest.importorskip("quadprog")
-    N = g.size
-    G = np.hstack([np.eye(N), -np.eye(N)])
-    b = np.r_[np.full(N, lo), np.full(N, -hi)]
-    return quadprog.solve_qp(np.array(H, dtype=float), -g, G, b, 0)[0]
 
 
 def daqp_box(H, g, lo, hi):
