@@ -23,7 +23,7 @@ import pandas as pd
 from scipy.optimize import minimize
 
 from .errors import ConfigError
-from .report import paper_tables
+from .paper import paper_tables
 from .scenario import Scenario, load_scenario
 from .sweep import order_sweep_table
 from .worker import run_scenario_controller

@@ -50,16 +50,17 @@ import math
 import os
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
-from functools import lru_cache
-from importlib import resources
 from pathlib import Path
 from typing import Any
 
 import pandas as pd
 
 from .errors import ConfigError
-from .metrics import ESTIMATION_METRICS, TRACKING_METRICS
+from .metrics import ESTIMATION_METRICS
+from .paper import ALL_METRICS, CASE_TABLES, REFERENCE, SWEEP_TABLE, TABLE_METRICS, paper_table, paper_tables
 from .results import load_results, provenance
+from .statistics import defined_metrics, ordered_labels, paired_comparison, seed_statistics, several_seeds
+from .sweeps import swept_columns
 
 __all__ = [
     "CRITERIA",
@@ -77,25 +78,13 @@ __all__ = [
     "load_folder",
     "long_results",
     "metrics_table",
-    "paired_comparison",
-    "paper_table",
-    "paper_tables",
     "render_latex",
     "render_markdown",
-    "seed_statistics",
     "side_by_side",
     "sweep_table",
     "timing_table",
     "write_report",
 ]
-
-REFERENCE = "MPC_p"
-CASE_TABLES = ("Table 3", "Table 4", "Table 5")
-SWEEP_TABLE = "Table 1"
-#: The columns of Tables 3-5, in the paper's order.
-TABLE_METRICS: tuple[str, ...] = ("nrmse", "iae", "u_l2", "du_l2", "itae")
-ALL_METRICS: tuple[str, ...] = (*TABLE_METRICS, *[m for m in TRACKING_METRICS if m not in TABLE_METRICS],
-                                 *ESTIMATION_METRICS)
 
 HEADERS = {
     "nrmse": "NRMSE", "iae": "IAE", "u_l2": "‖u‖₂", "du_l2": "‖Δu‖₂", "itae": "ITAE",
@@ -133,53 +122,15 @@ CLAIMS = {
 
 
 # ----------------------------------------------------------------------------------------------------------
-# The paper's numbers
-# ----------------------------------------------------------------------------------------------------------
-
-
-@lru_cache(maxsize=1)
-def _paper_tables_cached() -> pd.DataFrame:
-    with resources.files("motorbench").joinpath("data/paper_tables.csv").open("r", encoding="utf-8") as fh:
-        dtypes = {"table": str, "row": str, "metric": str, "value": float, "source": str}
-        return pd.read_csv(fh, dtype=dtypes)
-
-
-def paper_tables() -> pd.DataFrame:
-    """``data/paper_tables.csv``: one row per published cell (``table, row, metric, value, source``)."""
-    return _paper_tables_cached().copy()
-
-
-def paper_table(table: str, paper: pd.DataFrame | None = None) -> pd.DataFrame:
-    """One published table, wide: index = the printed rows (strings), columns = metrics in printed order."""
-    paper = paper_tables() if paper is None else paper
-    cells = paper[paper["table"] == table]
-    rows = list(dict.fromkeys(cells["row"]))
-    metrics = list(dict.fromkeys(cells["metric"]))
-    wide = cells.pivot(index="row", columns="metric", values="value").reindex(index=rows, columns=metrics)
-    wide.index.name, wide.columns.name = "row", None
-    return wide
-
-
-# ----------------------------------------------------------------------------------------------------------
 # Tables of one folder (pure)
 # ----------------------------------------------------------------------------------------------------------
-
-
-def _ordered_labels(frame: pd.DataFrame, labels: Sequence[str] = ()) -> list[str]:
-    present = list(dict.fromkeys(frame["label"]))
-    return [lab for lab in labels if lab in present] + [lab for lab in present if lab not in labels]
-
-
-def _defined(frame: pd.DataFrame, names: Sequence[str]) -> list[str]:
-    """The metrics of ``names`` that are columns of ``frame`` with at least one finite value."""
-    return [n for n in names if n in frame.columns and pd.to_numeric(frame[n], errors="coerce").notna().any()]
 
 
 def metrics_table(metrics: pd.DataFrame, labels: Sequence[str] = ()) -> pd.DataFrame:
     """Tables 3-5 layout: index = controller (``labels`` order first), columns NRMSE, IAE, ||u||2, ||du||2,
     ITAE and the estimation metrics where any controller defines them; the mean over seeds."""
-    order = _ordered_labels(metrics, labels)
-    columns = [m for m in TABLE_METRICS if m in metrics.columns] + _defined(metrics, ESTIMATION_METRICS)
+    order = ordered_labels(metrics, labels)
+    columns = [m for m in TABLE_METRICS if m in metrics.columns] + defined_metrics(metrics, ESTIMATION_METRICS)
     table = metrics.groupby("label", sort=False)[columns].mean().reindex(order)
     table.index.name = "controller"
     return table
@@ -196,7 +147,7 @@ def sweep_table(sweep: pd.DataFrame) -> pd.DataFrame:
 
 def closed_loop_sweep_table(frame: pd.DataFrame) -> pd.DataFrame:
     """Closed-loop order sweep: index = order; tracking metrics (paper order), estimation metrics, others."""
-    known = [m for m in TABLE_METRICS if m in frame.columns] + _defined(frame, ESTIMATION_METRICS)
+    known = [m for m in TABLE_METRICS if m in frame.columns] + defined_metrics(frame, ESTIMATION_METRICS)
     extras = [c for c in frame.columns if c not in (*ALL_METRICS, "order", "seed", "label", "type")
               and pd.api.types.is_numeric_dtype(frame[c])]
     table = frame.groupby("order", sort=True)[known + extras].mean()
@@ -263,85 +214,6 @@ def _num(value: Any) -> float:
     if isinstance(value, bool) or not isinstance(value, (int, float)):
         return math.nan
     return float(value)
-
-
-# ----------------------------------------------------------------------------------------------------------
-# Monte Carlo statistics (pure)
-# ----------------------------------------------------------------------------------------------------------
-
-
-def _metric_columns(metrics: pd.DataFrame) -> list[str]:
-    extras = [c for c in metrics.columns if c not in (*ALL_METRICS, "label", "type", "seed")
-              and pd.api.types.is_numeric_dtype(metrics[c])]
-    return _defined(metrics, ALL_METRICS) + extras
-
-
-def _t_half_width(std: float, n: int, level: float = 0.95) -> float:
-    from scipy.stats import t
-
-    if n < 2 or not math.isfinite(std):
-        return math.nan
-    return float(t.ppf(0.5 + level / 2, n - 1)) * std / math.sqrt(n)
-
-
-def seed_statistics(metrics_df: pd.DataFrame) -> pd.DataFrame:
-    """Per controller and metric over seeds: ``label, metric, n, mean, std`` (ddof=1) and the 95 % confidence
-    interval of the mean from the t-distribution, ``ci_low, ci_high`` (NaN with fewer than two seeds).
-
-    Labels in first-seen order, metrics in the paper's order (then further metric columns); NaN values (e.g.
-    the estimation metrics of a controller without an estimator) are left out, and a (label, metric) with no
-    finite value has no row."""
-    rows = []
-    for label in _ordered_labels(metrics_df):
-        group = metrics_df[metrics_df["label"] == label]
-        for metric in _metric_columns(metrics_df):
-            values = pd.to_numeric(group[metric], errors="coerce").dropna().astype(float)
-            n = len(values)
-            if n == 0:
-                continue
-            mean = float(values.mean())
-            std = float(values.std(ddof=1)) if n > 1 else math.nan
-            half = _t_half_width(std, n)
-            rows.append({"label": label, "metric": metric, "n": n, "mean": mean, "std": std,
-                         "ci_low": mean - half, "ci_high": mean + half})
-    return pd.DataFrame(rows, columns=["label", "metric", "n", "mean", "std", "ci_low", "ci_high"])
-
-
-def paired_comparison(metrics_df: pd.DataFrame, reference: str = REFERENCE) -> pd.DataFrame:
-    """``reference`` against every other controller over their common seeds, per metric.
-
-    Columns ``other, metric, n`` (common seeds with finite values), ``mean_reference, mean_other``,
-    ``mean_diff`` (mean of reference - other: negative = reference lower = better), ``ci_low, ci_high``
-    (paired 95 % t interval of that mean; NaN with n < 2) and ``frac_better`` (fraction of the seeds where the
-    reference is strictly lower). Empty if the reference is absent."""
-    columns = ["other", "metric", "n", "mean_reference", "mean_other", "mean_diff", "ci_low", "ci_high",
-               "frac_better"]
-    labels = _ordered_labels(metrics_df)
-    if reference not in labels:
-        return pd.DataFrame([], columns=columns)
-    frame = metrics_df.drop_duplicates(["label", "seed"])
-    ref = frame[frame["label"] == reference].set_index("seed")
-    rows = []
-    for other in (lab for lab in labels if lab != reference):
-        oth = frame[frame["label"] == other].set_index("seed")
-        for metric in _metric_columns(metrics_df):
-            pair = pd.concat([pd.to_numeric(ref[metric], errors="coerce").rename("r"),
-                              pd.to_numeric(oth[metric], errors="coerce").rename("o")], axis=1, join="inner")
-            pair = pair.dropna().astype(float)
-            n = len(pair)
-            if n == 0:
-                continue
-            diff = pair["r"] - pair["o"]
-            mean = float(diff.mean())
-            half = _t_half_width(float(diff.std(ddof=1)) if n > 1 else math.nan, n)
-            rows.append({"other": other, "metric": metric, "n": n, "mean_reference": float(pair["r"].mean()),
-                         "mean_other": float(pair["o"].mean()), "mean_diff": mean, "ci_low": mean - half,
-                         "ci_high": mean + half, "frac_better": float((pair["r"] < pair["o"]).mean())})
-    return pd.DataFrame(rows, columns=columns)
-
-
-def several_seeds(metrics: pd.DataFrame) -> bool:
-    return bool(len(metrics)) and int(metrics.groupby("label")["seed"].nunique().max()) > 1
 
 
 # ----------------------------------------------------------------------------------------------------------
@@ -837,7 +709,7 @@ def grid_table(grid: pd.DataFrame, keys: Sequence[str]) -> pd.DataFrame:
     """A ``motorbench sweep`` table (sweep.csv) as one row per grid point and controller: the swept keys'
     columns, ``label``, ``n`` (seeds) and the mean over seeds of each tracking and estimation metric."""
     keys = [k for k in keys if k in grid.columns]
-    metrics = [m for m in TABLE_METRICS if m in grid.columns] + _defined(grid, ESTIMATION_METRICS)
+    metrics = [m for m in TABLE_METRICS if m in grid.columns] + defined_metrics(grid, ESTIMATION_METRICS)
     if grid.empty:
         return pd.DataFrame(columns=["point", *keys, "label", "n", *metrics])
     grouped = grid.groupby(["point", "label"], sort=False)
@@ -849,8 +721,6 @@ def grid_table(grid: pd.DataFrame, keys: Sequence[str]) -> pd.DataFrame:
 
 
 def grid_block(folder: FolderResults) -> Table:
-    from .sweeps import swept_columns
-
     grid = folder.grid if folder.grid is not None else pd.DataFrame(columns=["point", "label"])
     columns = list(swept_columns(list(folder.manifest.get("grid") or {})).values())
     table = grid_table(grid, columns)

@@ -11,10 +11,10 @@ Layout (``OUT`` is ``--out``, ``results`` by default)::
                                then any further metrics; failed tasks have no row (they are in the manifest)
         summary.csv            only when the run has several seeds: Monte Carlo statistics per controller and
                                metric (``label, metric, n, mean, std, ci_low, ci_high``; 95 % t-interval of
-                               the mean, ``report.seed_statistics``)
+                               the mean, ``statistics.seed_statistics``)
         paired.csv             ... and MPC_p against each other controller over the common seeds
-                               (``report.paired_comparison``: mean difference, its paired 95 % interval and
-                               the fraction of seeds where MPC_p is lower)
+                               (``statistics.paired_comparison``: mean difference, its paired 95 % interval,
+                               the paired t-test's p-value and the fraction of seeds where MPC_p is lower)
         timeseries/<label>.csv            the time series of docs/architecture.md, one seed run
         timeseries/<label>@seed<S>.csv    ... when the run has several seeds
         tasks/<label>@seed<S>.json        per-task record (metrics, statistics, fingerprint); used to resume
@@ -88,7 +88,9 @@ import pandas as pd
 from . import __version__
 from .atomic import atomic_write_text, current_umask
 from .errors import ConfigError
+from .paper import REFERENCE
 from .scenario import Scenario, dump_scenario
+from .statistics import paired_comparison, seed_statistics
 
 __all__ = [
     "MANIFEST_FORMAT",
@@ -414,11 +416,9 @@ class ScenarioStore:
 
 
 def write_seed_statistics(folder: Path, metrics: pd.DataFrame) -> dict[str, str]:
-    """Monte Carlo statistics of a several-seed run: ``summary.csv`` (``report.seed_statistics``: per label and
+    """Monte Carlo statistics of a several-seed run: ``summary.csv`` (``statistics.seed_statistics``: per label and
     metric n, mean, std, 95 % t-interval of the mean) and, when MPC_p and another controller ran,
-    ``paired.csv`` (``report.paired_comparison`` of MPC_p with each other controller over the common seeds)."""
-    from .report import REFERENCE, paired_comparison, seed_statistics
-
+    ``paired.csv`` (``statistics.paired_comparison`` of MPC_p with each other controller over the common seeds)."""
     written = {}
     if len(metrics):
         atomic_write_text(folder / "summary.csv", seed_statistics(metrics).to_csv(index=False, lineterminator="\n"))

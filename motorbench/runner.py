@@ -119,7 +119,7 @@ def parse_seeds(text: str) -> SeedSpec:
         raise ParameterError(f"--seeds: must be {allowed}, got {text!r}") from None
 
 
-def _seed_spec(seeds: SeedSpec | Sequence[int] | None) -> SeedSpec:
+def seed_spec(seeds: SeedSpec | Sequence[int] | None) -> SeedSpec:
     if seeds is None or isinstance(seeds, SeedSpec):
         return seeds or SeedSpec()
     values = tuple(int(s) for s in seeds)
@@ -166,7 +166,7 @@ def load_configs(
     """
     if not configs:
         raise ConfigError("no config files given")
-    spec = _seed_spec(seeds)
+    spec = seed_spec(seeds)
     loaded: list[Scenario] = []
     names: dict[str, str] = {}
     for path in configs:
@@ -217,7 +217,7 @@ def load_configs(
 _STEP_COST = {"flat_mpc": 10.0}
 
 
-def _estimated_cost(scenario: Scenario, type_name: str) -> float:
+def estimated_cost(scenario: Scenario, type_name: str) -> float:
     """A rough relative cost of one task (steps x a per-type weight), used to run the longest tasks first."""
     return scenario.n_steps * _STEP_COST.get(type_name, 1.0)
 
@@ -293,7 +293,7 @@ class _Plan:
         return [self.records[t.key] for t in self.tasks]
 
 
-def _record(
+def task_record(
     task: Task,
     fingerprint: str,
     *,
@@ -399,7 +399,7 @@ def run_configs(
     todo = [(i, task) for i, plan in enumerate(plans) for task in plan.tasks if task.key not in plan.records]
     # Longest first, so that no long task starts last while the other workers idle (the results do not depend
     # on the order: tasks are independent and every scenario's rows are assembled in its own order).
-    todo.sort(key=lambda it: -_estimated_cost(plans[it[0]].scenario, types[(plans[it[0]].scenario.name, it[1].label)]))
+    todo.sort(key=lambda it: -estimated_cost(plans[it[0]].scenario, types[(plans[it[0]].scenario.name, it[1].label)]))
     bar = progress_bar(progress)
     total = sum(len(p.tasks) for p in plans)
     try:
@@ -426,10 +426,10 @@ def run_configs(
                 if outcome.ok:
                     assert isinstance(outcome.result, TaskOutput)
                     rec = plan.store.save(
-                        _record(task, fingerprint, output=outcome.result), outcome.result.series
+                        task_record(task, fingerprint, output=outcome.result), outcome.result.series
                     )
                 else:
-                    rec = _record(
+                    rec = task_record(
                         task,
                         fingerprint,
                         error=outcome.error,

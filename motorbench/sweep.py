@@ -34,6 +34,7 @@ from .errors import ParameterError, TaskFailed
 from .executors import Executor, InlineExecutor
 from .flat import TorqueReconstructor, feedforward
 from .metrics import ESTIMATION_METRICS, estimation_metrics
+from .paper import SWEEP_TABLE, paper_tables
 from .plots import plot_metric_grid, plot_order_sweep
 from .results import MANIFEST_FORMAT, ScenarioStore, atomic_write_text, command_line, jsonable, now_iso, provenance
 from .scenario import Scenario, dump_scenario, parse_scenario
@@ -199,10 +200,8 @@ def run_order_sweep(*, scenario: Scenario, orders: Sequence[int], out: Path, pro
 
 def _with_paper(table: pd.DataFrame, scenario: Scenario) -> pd.DataFrame:
     """The sweep table plus, when the scenario reproduces Table 1, the paper's rows as a second curve."""
-    if scenario.paper_table != "Table 1":
+    if scenario.paper_table != SWEEP_TABLE:
         return table
-    from .report import paper_tables  # the published numbers, data/paper_tables.csv (report imports sweep's peers)
-
     paper = paper_tables()
     paper = paper[paper.table == "Table 1"].pivot_table(index="row", columns="metric", values="value")
     paper = paper.reset_index().rename(columns={"row": "order"}).astype({"order": int})

@@ -31,7 +31,7 @@ Folder layout::
                         JSON), then the columns of metrics.csv (label, type, seed, metrics).
                         Deterministic: the same config, grid and seeds give a byte-identical file
         summary.csv     per (grid point, controller, metric): point, the swept keys, label, metric, n, mean,
-                        std, ci_low, ci_high (``report.seed_statistics``: t-interval of the mean over seeds)
+                        std, ci_low, ci_high (``statistics.seed_statistics``: t-interval of the mean over seeds)
         timing.csv      per row of sweep.csv: point, swept keys, label, seed and the task's run statistics
                         (wall_time, step_time_median, step_time_p99, real_time_factor, QP counters)
         manifest.json   provenance (``results.provenance``), command, executor, grid, points, labels, seeds,
@@ -81,8 +81,9 @@ from .results import (
     provenance,
     task_fingerprint,
 )
-from .runner import SeedSpec, _estimated_cost, _record, _seed_spec, progress_bar, validate_scenario
+from .runner import SeedSpec, estimated_cost, progress_bar, seed_spec, task_record, validate_scenario
 from .scenario import Scenario, dump_scenario
+from .statistics import seed_statistics
 from .worker import Task, TaskOutput, run_task
 
 __all__ = ["GridPoint", "SweepResult", "expand_grid", "run_grid", "swept_columns", "sweep_folder_name"]
@@ -207,8 +208,6 @@ def _plot_name(key: str) -> str:
 
 
 def _summary(table: pd.DataFrame, keys: Sequence[str]) -> pd.DataFrame:
-    from .report import seed_statistics
-
     frames = []
     for point, group in table.groupby("point", sort=True):
         stats = seed_statistics(group.drop(columns=["point", *keys]))
@@ -289,7 +288,7 @@ def run_grid(
     t_start, date = time.perf_counter(), now_iso()
     if workers is not None and (isinstance(workers, bool) or not isinstance(workers, int) or workers < 1):
         raise ParameterError(f"--workers: must be an integer >= 1, got {workers!r}")
-    chosen = _seed_spec(seeds).resolve(scenario)
+    chosen = seed_spec(seeds).resolve(scenario)
     if chosen != tuple(scenario.seed_list) or scenario.seeds is not None:
         scenario = scenario.with_overrides({"seeds": list(chosen)})
     points = expand_grid(scenario, grid)
@@ -321,7 +320,7 @@ def run_grid(
 
     def cost(index: int) -> float:
         point, task = tasks[index]
-        return _estimated_cost(point.scenario, point.scenario.controller(task.label).type)
+        return estimated_cost(point.scenario, point.scenario.controller(task.label).type)
 
     todo.sort(key=lambda i: -cost(i))  # longest first (runner.run_configs says why)
     errors: dict[int, Any] = {}
@@ -333,7 +332,7 @@ def run_grid(
                                             describe=lambda t: names.get(id(t), t.key)):
             index = todo[outcome.index]
             if outcome.ok and isinstance(outcome.result, TaskOutput):
-                done[index] = _record(tasks[index][1], fingerprints[index], output=outcome.result)
+                done[index] = task_record(tasks[index][1], fingerprints[index], output=outcome.result)
                 store.staging_tasks.mkdir(parents=True, exist_ok=True)
                 atomic_write_text(store.staging_tasks / f"{fingerprints[index]}.json", done[index].to_json())
             else:

@@ -6,16 +6,15 @@ from __future__ import annotations
 
 import json
 import math
-import re
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
 import pytest
 import yaml
-from scipy import stats
 
 from motorbench import report
+from motorbench.paper import paper_table, paper_tables
 from motorbench.report import (
     NOT_EVALUATED,
     NOT_REPRODUCED,
@@ -27,16 +26,10 @@ from motorbench.report import (
     check_reductions,
     check_saturation,
     evaluate_claims,
-    paired_comparison,
-    paper_table,
-    paper_tables,
-    seed_statistics,
     side_by_side,
 )
 from motorbench.results import ResultsTable
 
-# shared/ lies beside the checkout (here and in CI)
-PAPER_TEXT = Path(__file__).resolve().parents[2] / "shared" / "paper" / "000_7862a649e005c25f.txt"
 TYPES = {"LQI": "lqi", "PID": "pid", "MPC_o": "flat_mpc", "MPC_p": "flat_mpc"}
 
 
@@ -128,75 +121,6 @@ def paper_sweep():
 
 
 # ----------------------------------------------------------------------------------------------------------
-# The paper's numbers
-# ----------------------------------------------------------------------------------------------------------
-
-
-def test_paper_tables_hold_every_published_cell():
-    paper = paper_tables()
-    assert list(paper.columns) == ["table", "row", "metric", "value", "source"]
-    assert len(paper) == 4 * 5 * 3 + 6 * 4 == 84
-    assert not paper.duplicated(["table", "row", "metric"]).any()
-    for t in ("Table 3", "Table 4", "Table 5"):
-        cells = paper[paper["table"] == t]
-        assert set(cells["row"]) == {"LQI", "PID", "MPC_o", "MPC_p"}
-        assert set(cells["metric"]) == {"nrmse", "iae", "u_l2", "du_l2", "itae"}
-        assert len(cells) == 20
-    sweep = paper[paper["table"] == "Table 1"]
-    assert set(sweep["row"]) == {str(p) for p in range(6)}
-    assert set(sweep["metric"]) == {"rmse_tau", "mae_tau", "emax_tau", "std_tau"}
-    assert all(r.source.startswith(r.table) and r.row in r.source for r in paper.itertuples())
-    assert paper["value"].notna().all()
-
-
-@pytest.mark.parametrize(("table", "row", "metric", "value"), [
-    ("Table 5", "PID", "du_l2", 8.429),
-    ("Table 1", "0", "rmse_tau", 1.0748),
-    ("Table 1", "5", "std_tau", 0.2621),
-    ("Table 1", "3", "emax_tau", 2.8850),
-    ("Table 3", "LQI", "u_l2", 1167.550),
-    ("Table 3", "MPC_p", "nrmse", 0.001),
-    ("Table 3", "MPC_o", "itae", 5.279),
-    ("Table 4", "MPC_p", "itae", 15.663),
-    ("Table 4", "PID", "du_l2", 0.335),
-    ("Table 5", "MPC_o", "u_l2", 3778.084),
-    ("Table 5", "LQI", "iae", 1.902),
-])
-def test_paper_tables_spot_values(table, row, metric, value):
-    paper = paper_tables()
-    cell = paper[(paper["table"] == table) & (paper["row"] == row) & (paper["metric"] == metric)]
-    assert cell["value"].tolist() == [value]
-
-
-@pytest.mark.skipif(not PAPER_TEXT.is_file(), reason="paper text not available")
-def test_paper_tables_match_the_paper_text():
-    """Every cell against an independent parse of the printed tables."""
-    lines = PAPER_TEXT.read_text(encoding="utf-8").splitlines()
-    names = {"LQI": "LQI", "PID": "PID", "MPC _o": "MPC_o", "MPC _p": "MPC_p"}
-    paper = paper_tables().set_index(["table", "row", "metric"])["value"]
-    seen = 0
-    for table, metrics in [("Table 1", ["rmse_tau", "mae_tau", "emax_tau", "std_tau"]),
-                           *[(t, ["nrmse", "iae", "u_l2", "du_l2", "itae"]) for t in ("Table 3", "Table 4",
-                                                                                          "Table 5")]]:
-        start = next(i for i, line in enumerate(lines) if line.startswith(table + "."))
-        body = [line.split("\t") for line in lines[start + 1:start + 12] if "\t" in line][1:]
-        body = [cells for cells in body if cells[0] in names or re.fullmatch(r"\d", cells[0])][:6]
-        for cells in body:
-            row = names.get(cells[0], cells[0])
-            for metric, text in zip(metrics, cells[1:], strict=True):
-                assert paper[(table, row, metric)] == float(text), (table, row, metric)
-                seen += 1
-    assert seen == 84
-
-
-def test_paper_table_is_wide_in_printed_order():
-    t3 = paper_table("Table 3")
-    assert list(t3.index) == ["LQI", "PID", "MPC_o", "MPC_p"]
-    assert list(t3.columns) == ["nrmse", "iae", "u_l2", "du_l2", "itae"]
-    assert t3.at["PID", "itae"] == 2.894
-
-
-# ----------------------------------------------------------------------------------------------------------
 # Side by side
 # ----------------------------------------------------------------------------------------------------------
 
@@ -233,62 +157,6 @@ def test_number_formatting_follows_the_paper_without_hiding_differences():
     assert report._fmt(float("nan"), 3) == "–"
     assert report._fmt_rel(0.1) == "+10.0 %"
     assert report._fmt_rel(-0.0004) == "-0.04 %"
-
-
-# ----------------------------------------------------------------------------------------------------------
-# Monte Carlo statistics
-# ----------------------------------------------------------------------------------------------------------
-
-
-def _mc_frame():
-    rows = []
-    mpc = {1: 0.010, 2: 0.012, 3: 0.008, 4: 0.011}
-    pid = {1: 0.015, 2: 0.011, 3: 0.014, 4: 0.016, 5: 0.020}  # seed 5 only for PID
-    for label, values in (("PID", pid), ("MPC_p", mpc)):
-        for seed, v in values.items():
-            rows.append({"label": label, "type": "x", "seed": seed, "nrmse": v, "itae": 10 * v,
-                         "rmse_tau": 0.3 if label == "MPC_p" else math.nan})
-    return pd.DataFrame(rows)
-
-
-def test_seed_statistics_against_scipy():
-    frame = _mc_frame()
-    st = seed_statistics(frame).set_index(["label", "metric"])
-    values = np.array([0.010, 0.012, 0.008, 0.011])
-    row = st.loc[("MPC_p", "nrmse")]
-    assert row["n"] == 4
-    assert row["mean"] == pytest.approx(values.mean())
-    assert row["std"] == pytest.approx(values.std(ddof=1))
-    lo, hi = stats.t.interval(0.95, 3, loc=values.mean(), scale=stats.sem(values))
-    assert (row["ci_low"], row["ci_high"]) == pytest.approx((lo, hi))
-    pid = np.array([0.015, 0.011, 0.014, 0.016, 0.020])
-    lo, hi = stats.t.interval(0.95, 4, loc=pid.mean(), scale=stats.sem(pid))
-    pid_row = st.loc[("PID", "nrmse")]
-    assert (pid_row["ci_low"], pid_row["ci_high"]) == pytest.approx((lo, hi))
-    assert ("PID", "rmse_tau") not in st.index  # no estimate: no row
-    assert st.loc[("MPC_p", "rmse_tau"), "std"] == pytest.approx(0.0)
-    assert list(dict.fromkeys(st.index.get_level_values(0))) == ["PID", "MPC_p"]
-
-
-def test_seed_statistics_with_one_seed_has_no_interval():
-    frame = _mc_frame()
-    st = seed_statistics(frame[frame["seed"] == 1]).set_index(["label", "metric"])
-    assert st.loc[("PID", "nrmse"), "n"] == 1
-    assert math.isnan(st.loc[("PID", "nrmse"), "std"]) and math.isnan(st.loc[("PID", "nrmse"), "ci_low"])
-
-
-def test_paired_comparison_on_common_seeds():
-    pc = paired_comparison(_mc_frame()).set_index(["other", "metric"])
-    row = pc.loc[("PID", "nrmse")]
-    diff = np.array([0.010 - 0.015, 0.012 - 0.011, 0.008 - 0.014, 0.011 - 0.016])  # seeds 1-4 only
-    assert row["n"] == 4
-    assert row["mean_diff"] == pytest.approx(diff.mean())
-    lo, hi = stats.t.interval(0.95, 3, loc=diff.mean(), scale=stats.sem(diff))
-    assert (row["ci_low"], row["ci_high"]) == pytest.approx((lo, hi))
-    assert row["frac_better"] == pytest.approx(0.75)  # seed 2: MPC_p 0.012 > PID 0.011
-    assert row["mean_other"] == pytest.approx(np.mean([0.015, 0.011, 0.014, 0.016]))
-    assert ("PID", "rmse_tau") not in pc.index
-    assert paired_comparison(_mc_frame(), reference="nobody").empty
 
 
 # ----------------------------------------------------------------------------------------------------------
@@ -530,7 +398,7 @@ def test_claims_are_judged_per_variant():
                   "controllers": [{"label": "PID", "type": "pid"}, {"label": "MPC_p", "type": "flat_mpc"}]}
         return report.FolderResults(name=name, config=config, manifest={}, metrics=metrics)
 
-    blocks = report.claims_blocks([folder("a", "good", 0.005), folder("b", "bad", 0.02)], report.paper_tables())
+    blocks = report.claims_blocks([folder("a", "good", 0.005), folder("b", "bad", 0.02)], paper_tables())
     titles = [b.text for b in blocks if isinstance(b, report.Heading)]
     assert titles == ["Claims of the paper", "Claims: variant good", "Claims: variant bad"]
     tables = [b for b in blocks if isinstance(b, report.Table)]
