@@ -1,7 +1,7 @@
 """Speed-up from 1 to 2 worker processes on a batch of 16 seeds (every controller of the scenario: 16 tasks each).
 
-The tasks are what ``motorbench run`` submits (``worker.Task``, one per seed) and the executor is
-``motorbench.executors.make_executor("process", workers=w)`` with the worker function ``worker.run_task``, as in
+The tasks are what ``motorbench run`` submits (``closed_loop.Task``, one per seed) and the executor is
+``motorbench.executors.make_executor("process", workers=w)`` with the worker function ``closed_loop.run_task``, as in
 ``runner.run_configs``; the results are not written. Wall time of the whole batch, including the start of the
 pool (forkserver), medians over the repeats.
 """
@@ -13,9 +13,9 @@ from typing import Any
 
 from bench_common import ROOT, case_like, load, med
 
+from motorbench.closed_loop import Task, run_task
 from motorbench.executors import make_executor
 from motorbench.scenario import load_scenario, parse_scenario
-from motorbench.worker import Task, run_task
 
 
 def batch(quick: bool) -> tuple[str, list[Task]]:

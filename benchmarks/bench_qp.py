@@ -32,10 +32,10 @@ import numpy as np
 from bench_common import case_like, med, pct
 
 from motorbench.controllers import build_controller
+from motorbench.factory import build_context, build_plant, build_signals, initial_state
 from motorbench.qp import TrackingQP
 from motorbench.scenario import Scenario, load_scenario, parse_scenario
 from motorbench.simulate import simulate
-from motorbench.worker import build_context, build_plant, build_signals, initial_state
 
 FAST_SOLVERS = ("lean layer", "fast path + PIQP", "DAQP")
 

@@ -1,6 +1,6 @@
 """Per-step controller time and whole-scenario wall time, every controller of every shipped config.
 
-Each (config, controller) runs ``repeats`` times in this process through ``worker.run_scenario_controller``
+Each (config, controller) runs ``repeats`` times in this process through ``closed_loop.run_scenario_controller``
 (the code path of ``motorbench run``; ``simulate`` times every ``controller.step`` with ``perf_counter``). Per
 run: median, p99 and max of the per-step times and the wall time of the whole task (build, simulate, metrics).
 Reported: the median over the repeats of each statistic.
@@ -15,9 +15,10 @@ from typing import Any
 import numpy as np
 from bench_common import case_like, med, shipped_configs
 
+from motorbench.closed_loop import run_scenario_controller
 from motorbench.controllers import build_controller
+from motorbench.factory import build_context
 from motorbench.scenario import Scenario, load_scenario, parse_scenario
-from motorbench.worker import build_context, run_scenario_controller
 
 
 def scenarios(quick: bool) -> list[tuple[str, Scenario]]:
@@ -108,8 +109,8 @@ def exact_check(sc: Scenario, label: str, u_lean: np.ndarray) -> dict[str, Any]:
     straightforward loop, records the QP data of those samples and solves them with quadprog."""
     import quadprog
 
+    from motorbench.factory import build_plant, build_signals, initial_state
     from motorbench.simulate import simulate
-    from motorbench.worker import build_plant, build_signals, initial_state
 
     spec = next(c for c in sc.controllers if c.label == label)
     ctx = build_context(sc)

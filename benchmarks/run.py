@@ -197,8 +197,9 @@ def render_steps(d: dict[str, Any], w, targets: list[list[str]]) -> None:
     rows = d["steps"]["rows"]
     w("## Per-step controller time")
     w("")
-    w("Every controller of every `configs/*.yaml` at the time of the run, through `worker.run_scenario_controller` "
-      "(what `motorbench run` executes). Step time = the wall time of `controller.step` as `simulate` measures it; "
+    w("Every controller of every `configs/*.yaml` at the time of the run, through "
+      "`closed_loop.run_scenario_controller` (what `motorbench run` executes). Step time = the wall time of "
+      "`controller.step` as `simulate` measures it; "
       "real-time factor = p99 / Ts (< 1: real-time capable). Task wall = build + closed loop + metrics of one "
       "(controller, seed). QP columns: samples on the fast path / with a bound violated (of these, solved by the "
       "exact active set).")
@@ -392,7 +393,7 @@ def render_parallel(d: dict[str, Any], w, targets: list[list[str]]) -> None:
         targets.append(["2 workers >= 1.7x faster than 1 (16 seeds)", "not measured", "n/a"])
         return
     w(f"{first['tasks']} tasks ({first['title']}, seeds 0..15 of each controller) on "
-      "`executors.make_executor('process', workers=w)` with `worker.run_task`, as `runner.run_configs` submits "
+      "`executors.make_executor('process', workers=w)` with `closed_loop.run_task`, as `runner.run_configs` submits "
       "them (results not written); wall time of the batch including the start of the pool's workers (the "
       "forkserver is started once before). Each variant runs in a fresh process; \"BLAS 1 thread\" sets "
       "OPENBLAS_NUM_THREADS=OMP_NUM_THREADS=MKL_NUM_THREADS=1 for it (and so for its workers).")

@@ -22,11 +22,11 @@ import numpy as np
 import pandas as pd
 from scipy.optimize import minimize
 
+from .closed_loop import run_scenario_controller
 from .errors import ConfigError
+from .order_sweep import order_sweep_table
 from .paper import paper_tables
 from .scenario import Scenario, load_scenario
-from .sweep import order_sweep_table
-from .worker import run_scenario_controller
 
 TRACKING_TARGETS = ("nrmse", "iae", "itae", "du_l2")
 

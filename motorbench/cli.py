@@ -7,8 +7,8 @@ motorbench checks itself (``--seeds``, ``--orders``, ``--workers``, ``--set``) a
 with one line that names the option and what is allowed.
 
 Commands delegate to: ``runner.run_configs`` (run), ``runner.load_configs`` (validate),
-``sweep.run_order_sweep(scenario=, orders=, out=, progress=)`` (sweep-order),
-``report.write_report(results=, out=)`` (report) and ``sweeps.run_grid(scenario=, grid=, out=, workers=,
+``order_sweep.run_order_sweep(scenario=, orders=, out=, progress=)`` (sweep-order),
+``report.write_report(results=, out=)`` (report) and ``grid.run_grid(scenario=, grid=, out=, workers=,
 progress=)`` (sweep; ``grid`` maps a dotted config key to the list of its values, parsed as YAML; ``seeds=``,
 ``executor=``, ``scheduler=`` and ``plots=`` only when the options are given).
 """
@@ -283,7 +283,7 @@ def sweep_order(
         n_workers = _workers(workers)
         chosen = parse_int_list(orders, option="--orders", what="orders") if orders is not None else None
         scenario = load_scenario(_resolve_config(config))
-        run_order_sweep = _lazy("motorbench.sweep", "run_order_sweep", "sweep-order")
+        run_order_sweep = _lazy("motorbench.order_sweep", "run_order_sweep", "sweep-order")
         with make_executor(executor, workers=n_workers, scheduler=scheduler) as engine:
             run_order_sweep(
                 scenario=scenario,
@@ -393,7 +393,7 @@ def sweep(
         _check_executor(executor, scheduler)
         seed_spec = parse_seeds(seeds) if seeds is not None else None
         scenario = load_scenario(config)
-        run_grid = _lazy("motorbench.sweeps", "run_grid", "sweep")
+        run_grid = _lazy("motorbench.grid", "run_grid", "sweep")
         extra: dict[str, Any] = {}
         if seed_spec is not None:
             extra["seeds"] = seed_spec

@@ -23,7 +23,7 @@ Backends here:
 * :class:`ProcessExecutor`: ``concurrent.futures.ProcessPoolExecutor`` with the ``forkserver`` start method
   on POSIX (``spawn`` elsewhere). ``fork`` is not used: the parent runs threads (the pool's manager thread,
   rich's refresh thread) and forking a multi-threaded process can deadlock the child. ``forkserver`` preloads
-  ``motorbench.worker`` once in the server, so a fresh worker costs a fork instead of re-importing
+  ``motorbench.closed_loop`` once in the server, so a fresh worker costs a fork instead of re-importing
   numpy/scipy/pandas (measured on 2 cores, 8 short tasks on 2 workers: 0.43 s with a running forkserver,
   1.5 s including the server's start, 0.46 s with ``fork``, 3.9 s with ``spawn``). Workers ignore SIGINT;
   the parent terminates them on Ctrl-C.
@@ -89,7 +89,7 @@ R = TypeVar("R")
 
 #: The modules every worker process imports up front (forkserver preload), in order: one BLAS thread per worker
 #: (set before numpy loads), then the worker.
-PRELOAD = ("motorbench._worker_env", "motorbench.worker")
+PRELOAD = ("motorbench._worker_env", "motorbench.closed_loop")
 
 
 class TaskError(Exception):
@@ -220,7 +220,7 @@ class InlineExecutor(_Base):
 
 
 def default_context() -> MPContext:
-    """``forkserver`` (with ``motorbench.worker`` preloaded) where available, else ``spawn``."""
+    """``forkserver`` (with ``motorbench.closed_loop`` preloaded) where available, else ``spawn``."""
     if "forkserver" in multiprocessing.get_all_start_methods():
         ctx = multiprocessing.get_context("forkserver")
         ctx.set_forkserver_preload(list(PRELOAD))

@@ -56,11 +56,11 @@ from typing import Any
 import pandas as pd
 
 from .errors import ConfigError
+from .grid import swept_columns
 from .metrics import ESTIMATION_METRICS
 from .paper import ALL_METRICS, CASE_TABLES, REFERENCE, SWEEP_TABLE, TABLE_METRICS, paper_table, paper_tables
 from .results import load_results, provenance
 from .statistics import defined_metrics, ordered_labels, paired_comparison, seed_statistics, several_seeds
-from .sweeps import swept_columns
 
 __all__ = [
     "CRITERIA",
@@ -446,7 +446,7 @@ class FolderResults:
     metrics: pd.DataFrame | None = None
     sweep: pd.DataFrame | None = None
     sweep_closed_loop: pd.DataFrame | None = None
-    grid: pd.DataFrame | None = None  # sweep.csv of a ``motorbench sweep`` folder (sweeps.py)
+    grid: pd.DataFrame | None = None  # sweep.csv of a ``motorbench sweep`` folder (grid.py)
 
     @property
     def paper_table(self) -> str | None:

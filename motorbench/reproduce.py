@@ -2,7 +2,7 @@
 
 One command regenerates docs/reproduction-report.md (the rendered part of docs/reproduction.md):
 the case configs (``case*.yaml``: the calibrated, paper-literal and forensic variants of Cases I-III) through the
-runner, the order-sweep configs (``sweep-order*.yaml``) through ``sweep.run_order_sweep``, and
+runner, the order-sweep configs (``sweep-order*.yaml``) through ``order_sweep.run_order_sweep``, and
 ``report.write_report`` over all of their result folders.
 """
 
@@ -11,10 +11,10 @@ from __future__ import annotations
 from pathlib import Path
 
 from .executors import make_executor
+from .order_sweep import run_order_sweep
 from .report import write_report
 from .runner import run_configs
 from .scenario import load_scenario
-from .sweep import run_order_sweep
 
 
 def shipped_configs(configs_dir: Path) -> tuple[list[Path], list[Path]]:

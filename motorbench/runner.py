@@ -34,12 +34,13 @@ from rich.markup import escape
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 from rich.table import Table
 
+from .closed_loop import Task, TaskOutput, run_task
 from .controllers import build_controller
 from .errors import ConfigError, ControllerNotFound, ParameterError, TaskFailed
 from .executors import TaskError, make_executor
+from .factory import build_context
 from .results import ScenarioStore, TaskRecord, command_line, now_iso, task_fingerprint
 from .scenario import Scenario, load_scenario
-from .worker import Task, TaskOutput, build_context, run_task
 
 __all__ = [
     "RunSummary",

@@ -270,7 +270,7 @@ def _fake_module(monkeypatch, name: str, attr: str):
 
 
 def test_sweep_order_delegates(tmp_path, monkeypatch):
-    calls = _fake_module(monkeypatch, "motorbench.sweep", "run_order_sweep")
+    calls = _fake_module(monkeypatch, "motorbench.order_sweep", "run_order_sweep")
     config = write_config(tmp_path)
     result = invoke("sweep-order", config, "--orders", "0-3", "--out", tmp_path / "r")
     assert result.exit_code == 0, result.output
@@ -295,7 +295,7 @@ def test_sweep_order_default_config_is_found_from_the_repository_root(tmp_path, 
 
 
 def test_missing_delegates_fail_clearly(tmp_path, monkeypatch):
-    monkeypatch.setitem(sys.modules, "motorbench.sweeps", None)  # import fails
+    monkeypatch.setitem(sys.modules, "motorbench.grid", None)  # import fails
     result = invoke("sweep", write_config(tmp_path), "--set", "seed=1,2", "--out", tmp_path / "r")
     assert result.exit_code == 1
     one_line_error(result, "motorbench sweep is not available")
@@ -308,7 +308,7 @@ def test_missing_delegates_fail_clearly(tmp_path, monkeypatch):
 
 
 def test_sweep_and_report_delegate(tmp_path, monkeypatch):
-    grid_calls = _fake_module(monkeypatch, "motorbench.sweeps", "run_grid")
+    grid_calls = _fake_module(monkeypatch, "motorbench.grid", "run_grid")
     config = write_config(tmp_path)
     result = invoke(
         "sweep",

@@ -17,9 +17,9 @@ distributed = pytest.importorskip("distributed", reason="dask.distributed is not
 from motorbench import executors  # noqa: E402
 from motorbench.errors import ParameterError  # noqa: E402
 from motorbench.executors import DaskExecutor, make_executor  # noqa: E402
+from motorbench.grid import run_grid  # noqa: E402
 from motorbench.runner import run_configs  # noqa: E402
 from motorbench.scenario import load_scenario  # noqa: E402
-from motorbench.sweeps import run_grid  # noqa: E402
 
 from .test_cli import invoke, one_line_error  # noqa: E402
 from .test_runner import plugin, read_series, write_config  # noqa: E402, F401 - plugin fixture

@@ -7,10 +7,11 @@ import math
 import numpy as np
 import pytest
 
+from motorbench.closed_loop import run_scenario_controller
 from motorbench.errors import ParameterError
+from motorbench.factory import build_plant
 from motorbench.plant import DiscretePlant, MotorParameters, gap_model
 from motorbench.scenario import parse_scenario
-from motorbench.worker import build_plant, run_scenario_controller
 
 P = MotorParameters()
 

@@ -13,13 +13,14 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from motorbench.closed_loop import run_scenario_controller
 from motorbench.controllers import build_controller, flat_mpc
 from motorbench.controllers.flat_mpc import GAIN_FREEZE_TOL, FlatMPCParams, flat_kalman_filter, prediction_model
 from motorbench.errors import ParameterError
 from motorbench.estimation import KalmanFilter
+from motorbench.factory import build_context
 from motorbench.qp import TrackingQP
 from motorbench.scenario import parse_scenario
-from motorbench.worker import build_context, run_scenario_controller
 
 from .conftest import quadprog_box
 

@@ -15,9 +15,9 @@ from pathlib import Path
 
 import pytest
 
+from motorbench.closed_loop import run_scenario_controller
+from motorbench.order_sweep import order_sweep_table
 from motorbench.scenario import load_scenario
-from motorbench.sweep import order_sweep_table
-from motorbench.worker import run_scenario_controller
 
 ROOT = Path(__file__).resolve().parent.parent
 GOLDEN = Path(__file__).resolve().parent / "golden" / "reproduction.json"

@@ -13,8 +13,8 @@ from __future__ import annotations
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
+from motorbench.order_sweep import order_sweep_table
 from motorbench.scenario import load_scenario
-from motorbench.sweep import order_sweep_table
 
 CONFIGS = Path(__file__).resolve().parents[2] / "configs"
 BASE = {"10 ms": CONFIGS / "case2.yaml", "1 ms": CONFIGS / "case3.yaml"}

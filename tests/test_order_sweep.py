@@ -5,8 +5,8 @@ import pandas as pd
 import pytest
 
 from motorbench.errors import TaskFailed
+from motorbench.order_sweep import base_signals, order_sweep_table
 from motorbench.scenario import parse_scenario
-from motorbench.sweep import base_signals, order_sweep_table
 
 
 def sweep_scenario(**load):
@@ -57,7 +57,7 @@ def test_estimation_error_does_not_depend_on_the_input():
 
 def test_run_order_sweep_gives_the_same_tables_on_worker_processes(tmp_path):
     from motorbench.executors import ProcessExecutor
-    from motorbench.sweep import run_order_sweep
+    from motorbench.order_sweep import run_order_sweep
 
     s = sweep_scenario().with_overrides({"duration": 3.0})
     inline = run_order_sweep(scenario=s, orders=[0, 1], out=tmp_path / "inline", progress=False)
@@ -70,7 +70,7 @@ def test_run_order_sweep_gives_the_same_tables_on_worker_processes(tmp_path):
 
 
 def test_a_failed_order_writes_nothing_and_names_the_order(tmp_path, monkeypatch):
-    import motorbench.sweep as sweep
+    import motorbench.order_sweep as sweep
 
     def broken(scenario, order, seed):
         raise RuntimeError("solver exploded")

@@ -28,17 +28,18 @@ import numpy as np
 import pandas as pd
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
+from .closed_loop import run_scenario_controller
 from .controllers.base import parse_params
 from .controllers.flat_mpc import FlatMPCParams, flat_kalman_filter
 from .errors import ParameterError, TaskFailed
 from .executors import Executor, InlineExecutor
+from .factory import build_context, build_plant, build_signals, initial_state
 from .flat import TorqueReconstructor, feedforward
 from .metrics import ESTIMATION_METRICS, estimation_metrics
 from .paper import SWEEP_TABLE, paper_tables
 from .plots import plot_metric_grid, plot_order_sweep
 from .results import MANIFEST_FORMAT, ScenarioStore, atomic_write_text, command_line, jsonable, now_iso, provenance
 from .scenario import Scenario, dump_scenario, parse_scenario
-from .worker import build_context, build_plant, build_signals, initial_state, run_scenario_controller
 
 SWEEP_COLUMNS = ("order", *ESTIMATION_METRICS)
 

@@ -1,10 +1,11 @@
-"""The worker: scenario -> plant, signals, controller -> closed loop -> flat record."""
+"""factory.py and closed_loop.py: scenario -> plant, signals, controller -> closed loop -> flat record."""
 
 import numpy as np
 import pytest
 
+from motorbench.closed_loop import Task, run_task
+from motorbench.factory import build_signals
 from motorbench.scenario import parse_scenario
-from motorbench.worker import Task, build_signals, run_task
 
 
 def scenario_dict(**overrides):

@@ -9,11 +9,11 @@ import pandas as pd
 import pytest
 
 from motorbench.errors import ConfigError, ParameterError, TaskFailed
+from motorbench.grid import expand_grid, run_grid
 from motorbench.report import load_folder, write_report
 from motorbench.results import METRIC_COLUMNS
 from motorbench.runner import run_configs
 from motorbench.scenario import load_scenario
-from motorbench.sweeps import expand_grid, run_grid
 
 from .test_cli import invoke, one_line_error
 from .test_runner import HAS_FLAT_MPC, plugin, write_config  # noqa: F401 - plugin fixture

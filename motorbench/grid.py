@@ -9,7 +9,7 @@
    ``controllers.MPC_p.params.horizon``, ``load_torque.ar1.sigma``, ``seed``, ...); each point is validated
    like ``motorbench run`` validates a config (schema, then every controller built once). Any error raises
    before anything runs or is written, naming the ``--set`` key.
-2. Every (grid point, controller, seed) is one ``worker.Task``, run by the same executors as ``motorbench run``
+2. Every (grid point, controller, seed) is one ``closed_loop.Task``, run by the same executors as ``motorbench run``
    (``--executor process|inline|dask``); the seeds are the scenario's (``seeds:`` or ``seed``), or ``seeds``,
    the same for every grid point and controller (common random numbers: differences between points are not
    noise realisations). Results do not depend on the executor or the number of workers.
@@ -44,7 +44,7 @@ Folder layout::
                         averaged over seeds and the other swept keys (min-max shaded)
 
 Failed tasks have no row in sweep.csv; they are listed in the manifest, and ``run_grid`` raises ``TaskFailed``
-after writing everything else. ``motorbench sweep-order`` (``sweep.py``) stays the paper's special case.
+after writing everything else. ``motorbench sweep-order`` (``order_sweep.py``) stays the paper's special case.
 """
 
 from __future__ import annotations
@@ -66,6 +66,7 @@ from rich.console import Console
 from rich.markup import escape
 from rich.table import Table
 
+from .closed_loop import Task, TaskOutput, run_task
 from .errors import ConfigError, ControllerNotFound, ParameterError, TaskFailed
 from .executors import make_executor
 from .results import (
@@ -84,7 +85,6 @@ from .results import (
 from .runner import SeedSpec, estimated_cost, progress_bar, seed_spec, task_record, validate_scenario
 from .scenario import Scenario, dump_scenario
 from .statistics import seed_statistics
-from .worker import Task, TaskOutput, run_task
 
 __all__ = ["GridPoint", "SweepResult", "expand_grid", "run_grid", "swept_columns", "sweep_folder_name"]
 

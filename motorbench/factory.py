@@ -1,57 +1,31 @@
-"""One task = one (scenario, controller label, seed) closed loop. Top-level functions, plain arguments, flat records.
+"""Scenario -> the objects it describes: design and true plant parameters, reference, load torque, seeded
+signals, the discrete plant, the controllers' context and the initial state.
 
-``run_task`` is what every executor (process pool, Dask) calls; it takes a picklable ``Task`` and returns a
-``TaskOutput`` and never touches the file system.
+Every command that simulates (run, sweep, sweep-order, calibration) builds its objects here, so that a scenario
+means the same plant and the same realisation everywhere (one realisation per (scenario, seed), identical for
+every controller).
 """
 
 from __future__ import annotations
 
-import time
-from dataclasses import dataclass, field
-from typing import Any
-
 import numpy as np
-import pandas as pd
 
-from .controllers import build_controller
 from .controllers.base import ControlContext
 from .errors import ConfigError
-from .flat import TorqueReconstructor
-from .metrics import estimation_metrics, tracking_metrics
 from .plant import DiscretePlant, MotorParameters
-from .scenario import Scenario, parse_scenario
+from .scenario import Scenario
 from .signals import Reference, ScenarioSignals, Transition, composite_load, make_signals, step_load
-from .simulate import simulate
 
-
-@dataclass(frozen=True)
-class Task:
-    """A picklable unit of work: the resolved scenario (``Scenario.to_dict()``), a controller label, a seed."""
-
-    scenario: dict[str, Any]
-    source: str
-    label: str
-    seed: int
-
-    @property
-    def key(self) -> str:
-        return f"{self.label}@seed{self.seed}"
-
-
-@dataclass
-class TaskOutput:
-    """What one task produced: a flat metrics record, the time series and run statistics."""
-
-    label: str
-    type: str
-    seed: int
-    metrics: dict[str, float]
-    series: pd.DataFrame
-    stats: dict[str, float] = field(default_factory=dict)
-
-    def record(self) -> dict[str, Any]:
-        """One row of metrics.csv."""
-        return {"label": self.label, "type": self.type, "seed": self.seed, **self.metrics}
+__all__ = [
+    "build_context",
+    "build_plant",
+    "build_reference",
+    "build_signals",
+    "design_parameters",
+    "deterministic_load",
+    "initial_state",
+    "true_parameters",
+]
 
 
 def design_parameters(scenario: Scenario) -> MotorParameters:
@@ -122,42 +96,3 @@ def initial_state(scenario: Scenario, plant: DiscretePlant, signals: ScenarioSig
         return 0.0, 0.0
     omega, current, _ = plant.equilibrium(float(signals.y_ref[0]), float(signals.tau_load[0]))
     return omega, current
-
-
-def step_time_stats(compute_time: np.ndarray, sampling_time: float) -> dict[str, float]:
-    """Per-step controller time statistics [s] and the real-time factor p99 / Ts (< 1: real-time capable)."""
-    p50, p99 = np.percentile(compute_time, [50, 99])
-    return {"step_time_median": float(p50), "step_time_p99": float(p99), "step_time_max": float(compute_time.max()),
-            "step_time_mean": float(compute_time.mean()), "real_time_factor": float(p99 / sampling_time)}
-
-
-def evaluate(scenario: Scenario, series: pd.DataFrame) -> dict[str, float]:
-    """Tracking metrics on the configured output and the estimation metrics of tau_hat."""
-    output = series["y_meas"] if scenario.metrics.output == "measured" else series["y"]
-    metrics = tracking_metrics(series["y_ref"].to_numpy(), output.to_numpy(), series["u"].to_numpy(),
-                               scenario.sampling_time)
-    metrics.update(estimation_metrics(series["tau_load"].to_numpy(), series["tau_hat"].to_numpy()))
-    return {k: float(v) for k, v in metrics.items()}
-
-
-def run_scenario_controller(scenario: Scenario, label: str, seed: int) -> TaskOutput:
-    """Build everything for one controller of a scenario and run its closed loop."""
-    spec = next(c for c in scenario.controllers if c.label == label)
-    signals = build_signals(scenario, seed)
-    plant = build_plant(scenario)
-    context = build_context(scenario)
-    controller = build_controller(spec.type, context, label=spec.label, params=dict(spec.params))
-    reconstruct = TorqueReconstructor(context.params, scenario.sampling_time, scenario.metrics.tau_hat)
-    t0 = time.perf_counter()
-    series = simulate(controller, plant, signals, initial_state=initial_state(scenario, plant, signals),
-                      tau_hat=reconstruct)
-    wall = time.perf_counter() - t0
-    stats = {"wall_time": wall, **step_time_stats(series["compute_time"].to_numpy(), scenario.sampling_time),
-             **controller.stats()}
-    return TaskOutput(label=spec.label, type=spec.type, seed=seed, metrics=evaluate(scenario, series),
-                      series=series, stats=stats)
-
-
-def run_task(task: Task) -> TaskOutput:
-    """The executor entry point: re-validate the resolved scenario and run one controller for one seed."""
-    return run_scenario_controller(parse_scenario(task.scenario, source=task.source), task.label, task.seed)

@@ -1,0 +1,92 @@
+"""One controller of a scenario in closed loop for one seed: build, simulate, evaluate (a ``Task`` -> ``TaskOutput``).
+
+``run_task`` is what the executors call for ``motorbench run`` and ``motorbench sweep``; it takes a picklable
+``Task`` and returns a ``TaskOutput`` and never touches the file system. The controller is built once per task.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from .controllers import build_controller
+from .factory import build_context, build_plant, build_signals, initial_state
+from .flat import TorqueReconstructor
+from .metrics import estimation_metrics, tracking_metrics
+from .scenario import Scenario, parse_scenario
+from .simulate import simulate
+
+__all__ = ["Task", "TaskOutput", "evaluate", "run_scenario_controller", "run_task", "step_time_stats"]
+
+
+@dataclass(frozen=True)
+class Task:
+    """A picklable unit of work: the resolved scenario (``Scenario.to_dict()``), a controller label, a seed."""
+
+    scenario: dict[str, Any]
+    source: str
+    label: str
+    seed: int
+
+    @property
+    def key(self) -> str:
+        return f"{self.label}@seed{self.seed}"
+
+
+@dataclass
+class TaskOutput:
+    """What one task produced: a flat metrics record, the time series and run statistics."""
+
+    label: str
+    type: str
+    seed: int
+    metrics: dict[str, float]
+    series: pd.DataFrame
+    stats: dict[str, float] = field(default_factory=dict)
+
+    def record(self) -> dict[str, Any]:
+        """One row of metrics.csv."""
+        return {"label": self.label, "type": self.type, "seed": self.seed, **self.metrics}
+
+
+def step_time_stats(compute_time: np.ndarray, sampling_time: float) -> dict[str, float]:
+    """Per-step controller time statistics [s] and the real-time factor p99 / Ts (< 1: real-time capable)."""
+    p50, p99 = np.percentile(compute_time, [50, 99])
+    return {"step_time_median": float(p50), "step_time_p99": float(p99), "step_time_max": float(compute_time.max()),
+            "step_time_mean": float(compute_time.mean()), "real_time_factor": float(p99 / sampling_time)}
+
+
+def evaluate(scenario: Scenario, series: pd.DataFrame) -> dict[str, float]:
+    """Tracking metrics on the configured output and the estimation metrics of tau_hat."""
+    output = series["y_meas"] if scenario.metrics.output == "measured" else series["y"]
+    metrics = tracking_metrics(series["y_ref"].to_numpy(), output.to_numpy(), series["u"].to_numpy(),
+                               scenario.sampling_time)
+    metrics.update(estimation_metrics(series["tau_load"].to_numpy(), series["tau_hat"].to_numpy()))
+    return {k: float(v) for k, v in metrics.items()}
+
+
+def run_scenario_controller(scenario: Scenario, label: str, seed: int) -> TaskOutput:
+    """Build everything for one controller of a scenario and run its closed loop."""
+    spec = next(c for c in scenario.controllers if c.label == label)
+    signals = build_signals(scenario, seed)
+    plant = build_plant(scenario)
+    context = build_context(scenario)
+    controller = build_controller(spec.type, context, label=spec.label, params=dict(spec.params))
+    reconstruct = TorqueReconstructor(context.params, scenario.sampling_time, scenario.metrics.tau_hat)
+    t0 = time.perf_counter()
+    series = simulate(controller, plant, signals, initial_state=initial_state(scenario, plant, signals),
+                      tau_hat=reconstruct)
+    wall = time.perf_counter() - t0
+    stats = {"wall_time": wall, **step_time_stats(series["compute_time"].to_numpy(), scenario.sampling_time),
+             **controller.stats()}
+    return TaskOutput(label=spec.label, type=spec.type, seed=seed, metrics=evaluate(scenario, series),
+                      series=series, stats=stats)
+
+
+def run_task(task: Task) -> TaskOutput:
+    """The executor entry point: re-validate the resolved scenario and run one controller for one seed."""
+    return run_scenario_controller(parse_scenario(task.scenario, source=task.source), task.label, task.seed)
