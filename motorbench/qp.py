@@ -22,7 +22,7 @@ and ``(D U - e1 u_prev)[i] = u(k+i) - u(k+i-1)`` with ``u(k-1) = u_prev``). Subs
     g = 2 qy Psi_y' (Phi_y x0 - r) - 2 qu u* - 2 qdu e1 u_prev,
 
 and gamma collects the terms free of U. This replaces the print's (29)-(30), whose linear term has a sign and
-notation inconsistency (see ``/work/shared/paper/NOTES.md``): the unconstrained minimiser, the analogue of
+notation inconsistency (see docs/model.md): the unconstrained minimiser, the analogue of
 (30)/(32), is ``U = -H^-1 g``, and it is affine in the data:
 
     U_unc = Kx x0 + Kr r + Ku u* + Kp u_prev,

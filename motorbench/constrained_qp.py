@@ -1,0 +1,451 @@
+"""The tracking QP of eqs. (27)-(32) with input-increment, armature-current and speed rows (docs/constraints.md).
+
+Rows over the horizon (j = 0..N-1 for the inputs, the predicted samples k+1..k+N for the outputs):
+
+    box      u_min <= u(k+j) <= u_max                                    hard (the actuator's range)
+    rate     |u(k+j) - u(k+j-1)| <= du_max,  u(k-1) = the input applied at k-1   hard
+    current  |i(k+j)| <= i_max,  i = c_i' x (an affine function of the predicted augmented state)   soft/hard
+    speed    y_min <= y(k+j) <= y_max                                    soft/hard
+
+The current row follows from the corrected (12), ``i = (J_e y' + b_e y + tau_L) / (eta k_m)``, with tau_L from the
+predicted disturbance chain (17) by its static inversion ``tau_L = -(J_e L / R) xi`` (docs/model.md), so
+``c_i = [b_e, J_e, -J_e L / R, 0 .. 0] / (eta k_m)`` on ``x = (y, y', d_0 .. d_p)``
+(:func:`current_row`). Every row family is divided by its limit, so a slack is a violation relative to the limit.
+
+Soft rows (exact penalty). A soft kind gets slacks ``s >= 0``: the rows read ``v <= 1 + s`` and the cost adds
+``rho (s + s^2 / 2)`` per slack (the quadratic part keeps the QP strictly convex and vanishes with its gradient at
+s = 0). ``slack_norm="max"`` (the default: one slack per kind, rho times the largest relative violation) or
+``"sum"`` (one slack per sample, rho times the summed violation). Exactness: if the hard QP is feasible with
+multipliers lambda* on that kind's rows, the soft QP has the same unique optimum with s = 0 whenever
+``rho >= ||lambda*||_1`` ("max") or ``rho >= ||lambda*||_inf`` ("sum", the dual norms); then (U*, s = 0) with the
+slack's bound multiplier ``rho - ||lambda*||`` >= 0 satisfies the soft QP's KKT conditions. ``stats()`` reports
+the largest such norm met on the steps without slack, the margin actually used.
+
+Solution paths, each counted in ``stats()``:
+
+    fast_path       the unconstrained plan satisfies every row: it is the optimum (all multipliers zero)
+    active_set      ``solver="active_set"``: the dual active-set solve below, started from the previous step's
+                    working set shifted by one sample, KKT-certified
+    piqp_polished   PIQP (dense, with the rows), then the active set its multipliers identify solved exactly
+                    (the dual solve below) and KKT-certified: exact to rounding
+    piqp            PIQP's own iterate, KKT-certified with ``KKT_PIQP`` (when polishing did not certify)
+    last_resort     ``solver="active_set"`` did not settle in ``max_iter`` sets: PIQP as above
+
+Dual solve: all rows one-sided, ``G z <= h`` on ``z = [U; s]``, ``H_z = diag(H, rho I)``. For a working set A,
+``lambda_A = (G_A H_z^-1 G_A')^-1 (G_A z_unc - h_A)`` and ``z = z_unc - H_z^-1 G_A' lambda_A`` (z_unc the
+unconstrained minimiser); ``M = G H_z^-1 G'`` is built once. A primal-dual active-set update (Hintermueller, Ito,
+Kunisch 2003) moves violated rows in and negative multipliers out. Whatever the path, a plan the loop may apply is
+either the fast-path optimum or KKT-certified (``kkt.check_kkt``); a hard QP that is infeasible, or a plan that
+cannot be certified, raises ``SolverError`` (never a non-finite or out-of-bound input).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import piqp
+import scipy.linalg
+
+from .errors import ParameterError, SolverError
+from .kkt import KKTReport, KKTTolerances, check_kkt
+from .plant import MotorParameters
+from .qp import TrackingQP, condense
+
+__all__ = ["KKT_EXACT", "KKT_PIQP", "ConstrainedSolution", "ConstrainedTrackingQP", "current_row"]
+
+#: Tolerances an exact (dual active-set) plan must meet; rounding gives ~1e-14.
+KKT_EXACT = KKTTolerances(primal=1e-9, dual=1e-9, stationarity=1e-9, complementarity=1e-9)
+#: Tolerances PIQP's own iterate must meet when polishing did not certify it (its eps_rel = 1e-14 gives ~1e-12).
+KKT_PIQP = KKTTolerances(primal=1e-7, dual=1e-7, stationarity=1e-8, complementarity=1e-7)
+SLACK_NORMS = ("max", "sum")
+SOLVERS = ("piqp", "active_set")
+PATHS = ("fast_path", "active_set", "piqp_polished", "piqp", "last_resort")
+
+
+def current_row(p: MotorParameters, n: int) -> np.ndarray:
+    """c_i with ``i = c_i' x`` on the augmented flat state x = (y, y', d_0 .. d_p) of length n: the corrected (12)
+    with the static inversion tau_L = -(J_e L / R) xi of (17) (load_gain cancels: xi and i see the same torque)."""
+    c = np.zeros(n)
+    c[0] = p.b_e
+    c[1] = p.J_e
+    c[2] = -p.J_e * p.L / p.R
+    return c / (p.eta * p.k_m)
+
+
+@dataclass(frozen=True)
+class ConstrainedSolution:
+    """One solved QP: the plan ``u`` (N,), slacks ``s``, multipliers ``lam`` of ``G z <= h`` (empty on the fast
+    path), the path taken, active sets tried and the KKT report (None on the fast path)."""
+
+    u: np.ndarray
+    s: np.ndarray
+    lam: np.ndarray
+    status: str
+    iterations: int
+    kkt: KKTReport | None
+
+
+@dataclass(frozen=True)
+class _Family:
+    """N rows ``lo <= P U + F x0 + f u_prev <= hi`` (normalised by the limit); ``soft``: the kind's slack index."""
+
+    kind: str
+    P: np.ndarray
+    F: np.ndarray
+    f: np.ndarray
+    lo: float
+    hi: float
+    soft: bool
+
+
+def _limit(name: str, value: object, label: str, *, positive: bool = True) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)) or not math.isfinite(
+            float(value)) or (positive and float(value) <= 0):
+        what = "a finite number > 0" if positive else "a finite number"
+        raise ParameterError(f"{label + ': ' if label else ''}{name} must be {what}, got {value!r}")
+    return float(value)
+
+
+class ConstrainedTrackingQP:
+    """The tracking QP with the rows of the module docstring (box always; rate, current, speed when given).
+
+    ``A, B, C``, ``horizon``, ``qy``, ``qu``, ``qdu``, ``u_min``, ``u_max`` as ``qp.TrackingQP`` (which supplies H
+    and the unconstrained gains). ``rate_max`` [V per sample], ``current`` = (c_i (n,), i_max [A]),
+    ``speed`` = (y_min, y_max) [rad/s] (None for an open side); ``current_soft``, ``speed_soft``; ``slack_weight``
+    rho (cost units per unit relative violation), ``slack_norm``; ``solver`` "piqp" (default) or "active_set";
+    ``max_iter`` of the active-set iteration.
+    """
+
+    def __init__(self, A, B, C, *, horizon: int, qy: float, qu: float, qdu: float = 0.0, u_min: float,
+                 u_max: float, rate_max: float | None = None,
+                 current: tuple[np.ndarray, float] | None = None,
+                 speed: tuple[float | None, float | None] | None = None, current_soft: bool = True,
+                 speed_soft: bool = True, slack_weight: float = 1e8, slack_norm: str = "max", solver: str = "piqp",
+                 max_iter: int = 30, label: str = "") -> None:
+        self.label = label
+        pre = self._pre = f"{label}: " if label else ""
+        self.base = TrackingQP(A, B, C, horizon=horizon, qy=qy, qu=qu, qdu=qdu, u_min=u_min, u_max=u_max,
+                               label=label)
+        if solver not in SOLVERS:
+            raise ParameterError(f"{pre}qp_solver must be one of {', '.join(SOLVERS)}, got {solver!r}")
+        if slack_norm not in SLACK_NORMS:
+            raise ParameterError(f"{pre}slack_norm must be one of {', '.join(SLACK_NORMS)}, got {slack_norm!r}")
+        self.rho = _limit("slack_weight", slack_weight, label)
+        self.solver, self.slack_norm = solver, slack_norm
+        self.max_iter = int(max_iter)
+        N = self.horizon = self.base.horizon
+        n = self.n = self.base.n
+        self.u_min, self.u_max = self.base.u_min, self.base.u_max
+        A_, B_, C_ = (np.asarray(M, dtype=float) for M in (A, B, C))
+        B_, C_ = B_.reshape(n), C_.reshape(n)
+
+        fams: list[_Family] = []
+        if rate_max is not None:
+            du = _limit("rate_max", rate_max, label)
+            D = np.eye(N) - np.eye(N, k=-1)
+            f = np.zeros(N)
+            f[0] = -1.0
+            fams.append(_Family("rate", D / du, np.zeros((N, n)), f / du, -1.0, 1.0, False))
+        if current is not None:
+            c_i, i_max = current
+            i_max = _limit("current_max", i_max, label)
+            c_i = np.asarray(c_i, dtype=float).reshape(n)
+            phi, psi = condense(A_, B_, c_i, N)
+            fams.append(_Family("current", psi / i_max, phi / i_max, np.zeros(N), -1.0, 1.0, bool(current_soft)))
+        if speed is not None:
+            y_lo, y_hi = speed
+            lo = -math.inf if y_lo is None else _limit("speed_min", y_lo, label, positive=False)
+            hi = math.inf if y_hi is None else _limit("speed_max", y_hi, label, positive=False)
+            if not lo < hi:
+                raise ParameterError(f"{pre}speed_min must be < speed_max, got {y_lo!r} and {y_hi!r}")
+            scale = max(abs(v) for v in (lo, hi) if math.isfinite(v)) or 1.0
+            phi, psi = self.base.phi_y, self.base.psi_y
+            fams.append(_Family("speed", psi / scale, phi / scale, np.zeros(N), lo / scale, hi / scale,
+                                bool(speed_soft)))
+        self.families = fams
+        self.kinds = tuple(f.kind for f in fams)
+
+        # slack columns: one per soft kind ("max") or one per sample and soft kind ("sum")
+        soft_kinds = [f.kind for f in fams if f.soft]
+        per = 1 if slack_norm == "max" else N
+        self.ns = per * len(soft_kinds)
+        nz = self.nz = N + self.ns
+        rows_G: list[np.ndarray] = []
+        rows_h0: list[np.ndarray] = []
+        rows_F: list[np.ndarray] = []
+        rows_f: list[np.ndarray] = []
+        self._shift: list[slice] = []  # blocks of N rows indexed by sample (shifted by one on a warm start)
+        self._fam_rows: list[tuple[slice | None, slice | None]] = []
+        r = 0
+
+        def add(Gu, h0, F, f, slack_col):
+            nonlocal r
+            G = np.zeros((N, nz))
+            G[:, :N] = Gu
+            if slack_col is not None:
+                G[np.arange(N), slack_col] = -1.0
+            rows_G.append(G)
+            rows_h0.append(h0)
+            rows_F.append(F)
+            rows_f.append(f)
+            sl = slice(r, r + N)
+            self._shift.append(sl)
+            r += N
+            return sl
+
+        eye = np.eye(N)
+        add(eye, np.full(N, self.u_max), np.zeros((N, n)), np.zeros(N), None)
+        add(-eye, np.full(N, -self.u_min), np.zeros((N, n)), np.zeros(N), None)
+        self._box_rows = 2 * N
+        soft_index = 0
+        for fam in fams:
+            col = None
+            if fam.soft:
+                col = N + soft_index * per + (np.zeros(N, dtype=int) if per == 1 else np.arange(N))
+                soft_index += 1
+            up = add(fam.P, np.full(N, fam.hi), -fam.F, -fam.f, col) if math.isfinite(fam.hi) else None
+            dn = add(-fam.P, np.full(N, -fam.lo), fam.F, fam.f, col) if math.isfinite(fam.lo) else None
+            self._fam_rows.append((up, dn))
+        self._soft_rows = np.zeros(r, dtype=bool)
+        for fam, (up, dn) in zip(fams, self._fam_rows, strict=True):
+            for sl in (up, dn):
+                if fam.soft and sl is not None:
+                    self._soft_rows[sl] = True
+        if self.ns:  # -s <= 0
+            G = np.zeros((self.ns, nz))
+            G[np.arange(self.ns), N + np.arange(self.ns)] = -1.0
+            rows_G.append(G)
+            rows_h0.append(np.zeros(self.ns))
+            rows_F.append(np.zeros((self.ns, n)))
+            rows_f.append(np.zeros(self.ns))
+            if per == N:
+                self._shift.extend(slice(r + j * N, r + (j + 1) * N) for j in range(len(soft_kinds)))
+            r += self.ns
+        self._soft_rows = np.r_[self._soft_rows, np.zeros(self.ns, dtype=bool)]
+        self.m = r
+        self.G = np.ascontiguousarray(np.vstack(rows_G))
+        self._h0 = np.concatenate(rows_h0)
+        self._Fx = np.ascontiguousarray(np.vstack(rows_F))  # h = h0 + Fx x0 + fp u_prev
+        self._fp = np.concatenate(rows_f)
+        for M in (self.G, self._h0, self._Fx, self._fp):
+            M.setflags(write=False)
+
+        H = np.array(self.base.hessian)
+        Hz = np.zeros((nz, nz))
+        Hz[:N, :N] = H
+        Hz[N:, N:] = self.rho * np.eye(self.ns)
+        self.Hz = Hz
+        Hinv = np.zeros((nz, nz))
+        Hinv[:N, :N] = scipy.linalg.cho_solve(scipy.linalg.cho_factor(H, lower=True), np.eye(N))
+        Hinv[N:, N:] = np.eye(self.ns) / self.rho
+        self._W = np.ascontiguousarray(Hinv @ self.G.T)  # H_z^-1 G'
+        M = self.G @ self._W
+        self._M = np.ascontiguousarray(0.5 * (M + M.T))
+        self._lam_min = float(min(np.linalg.eigvalsh(H)[0], self.rho))
+
+        self._active = np.zeros(self.m, dtype=bool)
+        self._warm = False
+        self.counts = dict.fromkeys(PATHS, 0)
+        self.soft_steps = 0  # steps whose plan uses a slack > 0
+        self.soft_multiplier_max = 0.0  # largest dual norm of the soft rows' multipliers on steps without slack
+
+        # PIQP: the non-box rows as G, the box on U and s >= 0 as bounds.
+        self._solver = piqp.DenseSolver()
+        st = self._solver.settings
+        st.verbose = False
+        st.eps_abs, st.eps_rel = 1e-10, 1e-14
+        st.eps_duality_gap_abs, st.eps_duality_gap_rel = 1e-10, 1e-14
+        st.max_iter = 250
+        nb = slice(self._box_rows, self.m - self.ns)
+        self._nb = nb
+        Gnb = np.asfortranarray(self.G[nb])
+        x_l = np.r_[np.full(N, self.u_min), np.zeros(self.ns)]
+        x_u = np.r_[np.full(N, self.u_max), np.full(self.ns, np.inf)]
+        self._solver.setup(P=np.asfortranarray(Hz), c=np.zeros(nz), G=Gnb if Gnb.shape[0] else None,
+                           h_u=np.zeros(Gnb.shape[0]) if Gnb.shape[0] else None, x_l=x_l, x_u=x_u)
+        self._has_g_rows = Gnb.shape[0] > 0
+
+    # ------------------------------------------------------------------------------------------------------
+    @property
+    def gains(self) -> dict[str, np.ndarray]:
+        return self.base.gains
+
+    def reset(self) -> None:
+        self._active[:] = False
+        self._warm = False
+        self.counts = dict.fromkeys(PATHS, 0)
+        self.soft_steps = 0
+        self.soft_multiplier_max = 0.0
+
+    def stats(self) -> dict[str, float]:
+        out: dict[str, float] = {f"qp_{k}": v for k, v in self.counts.items()}
+        out["qp_soft_steps"] = self.soft_steps
+        out["qp_soft_multiplier_max"] = self.soft_multiplier_max
+        return out
+
+    def multipliers(self, lam: np.ndarray, kind: str) -> np.ndarray:
+        """The multipliers of one row kind ("box", "rate", "current", "speed"), upper rows then lower rows."""
+        if kind == "box":
+            return lam[: self._box_rows]
+        parts = [lam[sl] for fam, rows in zip(self.families, self._fam_rows, strict=True) if fam.kind == kind
+                 for sl in rows if sl is not None]
+        return np.concatenate(parts) if parts else np.zeros(0)
+
+    def rhs(self, x0: np.ndarray, u_prev: float) -> np.ndarray:
+        """h of ``G z <= h`` for the state x0 and the input applied at k-1."""
+        return self._h0 + self._Fx @ x0 + self._fp * u_prev
+
+    def rows_satisfied(self, U: np.ndarray, x0: np.ndarray, u_prev: float) -> bool:
+        """True when the plan U (with zero slacks) satisfies every row, box included."""
+        if not (U.min() >= self.u_min and U.max() <= self.u_max):
+            return False
+        for fam in self.families:
+            v = fam.P @ U + fam.F @ x0 + fam.f * u_prev
+            if not (v.min() >= fam.lo and v.max() <= fam.hi):
+                return False
+        return True
+
+    def solve(self, x0, r, ustar, u_prev: float = 0.0) -> ConstrainedSolution:
+        """The QP for state x0, references r (N,), input target u* and the input applied at k-1."""
+        U = self.base.unconstrained(x0, r, ustar, u_prev)
+        return self.solve_from_unconstrained(U, np.asarray(x0, dtype=float), float(u_prev))
+
+    def solve_from_unconstrained(self, u_unc: np.ndarray, x0: np.ndarray, u_prev: float) -> ConstrainedSolution:
+        """As :meth:`solve`, from the unconstrained plan ``u_unc = -H^-1 g`` (the lean loop's gains)."""
+        u_unc = np.asarray(u_unc, dtype=float)
+        x0 = np.asarray(x0, dtype=float).reshape(self.n)
+        if not (np.all(np.isfinite(u_unc)) and np.all(np.isfinite(x0)) and math.isfinite(u_prev)):
+            raise SolverError(f"{self._pre}the QP data are non-finite (state estimate or plan)")
+        if self.rows_satisfied(u_unc, x0, u_prev):
+            self.counts["fast_path"] += 1
+            self._warm = False
+            return ConstrainedSolution(u=u_unc.copy(), s=np.zeros(self.ns), lam=np.zeros(0), status="fast_path",
+                                       iterations=0, kkt=None)
+        h = self.rhs(x0, u_prev)
+        z_unc = np.r_[u_unc, -np.ones(self.ns)]
+        g = -(self.base.hessian @ u_unc)
+        q = np.r_[g, np.full(self.ns, self.rho)]
+        sol = None
+        if self.solver == "active_set":
+            a = self._start(z_unc, h)
+            sol = self._pdas(z_unc, h, q, a, "active_set")
+        if sol is None:
+            sol = self._piqp(q, h, z_unc, last_resort=self.solver == "active_set")
+        self._record(sol)
+        return sol
+
+    # ------------------------------------------------------------------------------------------------------
+    def _start(self, z_unc: np.ndarray, h: np.ndarray) -> np.ndarray:
+        a = self._active
+        if self._warm:  # receding horizon: row j now is row j + 1 of the previous step
+            for sl in self._shift:
+                seg = a[sl]
+                seg[:-1] = seg[1:].copy()
+        else:
+            z0 = z_unc.copy()
+            z0[self.horizon:] = 0.0
+            np.greater(self.G @ z0, h, out=a)
+            a[self.m - self.ns:] = True
+        return a.copy()
+
+    def _dual_solve(self, z_unc, h, a) -> tuple[np.ndarray, np.ndarray] | None:
+        A = np.flatnonzero(a)
+        lam = np.zeros(self.m)
+        if A.size == 0:
+            return z_unc.copy(), lam
+        rhs = self.G[A] @ z_unc - h[A]
+        try:
+            c = scipy.linalg.cho_factor(self._M[np.ix_(A, A)], lower=True, check_finite=False)
+        except np.linalg.LinAlgError:
+            return None
+        lamA = scipy.linalg.cho_solve(c, rhs, check_finite=False)
+        lam[A] = lamA
+        z = z_unc - self._W[:, A] @ lamA
+        return z, lam
+
+    def _pdas(self, z_unc, h, q, a, status: str, tries: int = 0) -> ConstrainedSolution | None:
+        tol_row = 1e-10 * (1.0 + np.abs(h))
+        for it in range(1, self.max_iter + 1):
+            out = self._dual_solve(z_unc, h, a)
+            if out is None:
+                return None
+            z, lam = out
+            viol = (self.G @ z - h > tol_row) & ~a
+            neg = a & (lam < -1e-10 * max(1.0, float(np.max(np.abs(lam)))))
+            if not viol.any() and not neg.any():
+                sol = self._certify(z, lam, q, h, status, tries + it, KKT_EXACT)
+                if sol is not None:
+                    self._active[:] = a
+                    self._warm = True
+                return sol
+            a = (a & ~neg) | viol
+        return None
+
+    def _certify(self, z, lam, q, h, status, iterations, tol) -> ConstrainedSolution | None:
+        rep = check_kkt(self.Hz, q, self.G, h, z, lam, tol)
+        if not rep.ok:
+            return None
+        N = self.horizon
+        u = np.clip(z[:N], self.u_min, self.u_max)  # within 1e-9 (1 + |u_max|) of the box by the check
+        return ConstrainedSolution(u=u, s=np.maximum(z[N:], 0.0), lam=lam, status=status, iterations=iterations,
+                                   kkt=rep)
+
+    def _piqp(self, q, h, z_unc, *, last_resort: bool) -> ConstrainedSolution:
+        N, nb = self.horizon, self._nb
+        if self._has_g_rows:
+            self._solver.update(c=q, h_u=np.ascontiguousarray(h[nb]))
+        else:
+            self._solver.update(c=q)
+        status = self._solver.solve()
+        res = self._solver.result
+        if status == piqp.PIQP_PRIMAL_INFEASIBLE:
+            hard = [f.kind for f in self.families if not f.soft]
+            raise SolverError(f"{self._pre}the constrained QP is infeasible: no plan keeps the hard "
+                              f"{', '.join(['input box', *hard])} rows; make the state constraints soft "
+                              f"(constraints.*_soft: true) or relax the limits")
+        if status != piqp.PIQP_SOLVED:
+            raise SolverError(f"{self._pre}PIQP did not solve the constrained QP ({status.name})")
+        z = np.array(res.x, dtype=float)
+        lam = np.zeros(self.m)
+        zbu, zbl = np.array(res.z_bu), np.array(res.z_bl)
+        lam[:N] = zbu[:N]
+        lam[N:2 * N] = zbl[:N]
+        if self._has_g_rows:
+            lam[nb] = np.array(res.z_u)
+        if self.ns:
+            lam[self.m - self.ns:] = zbl[N:]
+        resid = h - self.G @ z
+        scale = max(1.0, float(np.max(np.abs(lam))))
+        guess = lam / scale > resid / (1.0 + np.abs(h))
+        sol = self._pdas(z_unc, h, q, guess, "last_resort" if last_resort else "piqp_polished",
+                         int(res.info.iter))
+        if sol is not None:
+            return sol
+        sol = self._certify(z, np.maximum(lam, 0.0), q, h, "last_resort" if last_resort else "piqp",
+                            int(res.info.iter), KKT_PIQP)
+        if sol is None:
+            rep = check_kkt(self.Hz, q, self.G, h, z, lam, KKT_PIQP)
+            raise SolverError(f"{self._pre}the constrained QP's solution failed its KKT check ({rep.describe()})")
+        self._warm = False
+        return sol
+
+    def _record(self, sol: ConstrainedSolution) -> None:
+        self.counts[sol.status] += 1
+        if self.ns == 0:
+            return
+        if float(np.max(sol.s)) > 1e-9:
+            self.soft_steps += 1
+            return
+        lam = sol.lam[self._soft_rows]
+        if lam.size:
+            norm = float(np.max(lam)) if self.slack_norm == "sum" else self._max_kind_sum(sol.lam)
+            self.soft_multiplier_max = max(self.soft_multiplier_max, norm)
+
+    def _max_kind_sum(self, lam: np.ndarray) -> float:
+        best = 0.0
+        for fam, rows in zip(self.families, self._fam_rows, strict=True):
+            if fam.soft:
+                best = max(best, sum(float(np.sum(lam[sl])) for sl in rows if sl is not None))
+        return best

@@ -1,0 +1,71 @@
+"""KKT certificate of a convex QP ``min 1/2 z'Hz + q'z  s.t.  G z <= h`` (H positive definite).
+
+A pair (z, lambda) is optimal iff (Karush-Kuhn-Tucker, necessary and sufficient for a convex QP):
+    primal feasibility  G z - h <= 0
+    dual feasibility    lambda >= 0
+    stationarity        H z + q + G' lambda = 0
+    complementarity     lambda_i (h_i - G_i z) = 0.
+:func:`check_kkt` measures each residual on a stated scale and accepts the pair when every one is within its
+tolerance. Scales: rows are compared with ``1 + |h_i|`` (each row's own unit), stationarity with
+``max(|Hz|, |q|, |G' lambda|)`` (the size of the terms that cancel) and complementarity with the product of the
+multiplier and the row scale. With ``lambda_min(H)``, a stationarity residual ``r`` moves z by at most
+``r / lambda_min(H)`` (the bound the constrained QP quotes for its accepted plans).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+__all__ = ["KKTReport", "KKTTolerances", "check_kkt"]
+
+
+@dataclass(frozen=True)
+class KKTTolerances:
+    """Relative tolerances of :func:`check_kkt` (dimensionless; see the module docstring for the scales)."""
+
+    primal: float = 1e-9
+    dual: float = 1e-9
+    stationarity: float = 1e-9
+    complementarity: float = 1e-9
+
+
+@dataclass(frozen=True)
+class KKTReport:
+    """Scaled residuals of one (z, lambda) pair and the verdict."""
+
+    primal: float  # max_i (G_i z - h_i)_+ / (1 + |h_i|)
+    dual: float  # max_i (-lambda_i)_+ / lambda_scale
+    stationarity: float  # |H z + q + G' lambda|_inf / max(|Hz|, |q|, |G' lambda|, 1)
+    complementarity: float  # max_i |lambda_i| |h_i - G_i z| / (lambda_scale (1 + |h_i|))
+    ok: bool
+
+    def describe(self) -> str:
+        return (f"primal {self.primal:.1e}, dual {self.dual:.1e}, stationarity {self.stationarity:.1e}, "
+                f"complementarity {self.complementarity:.1e}")
+
+
+def check_kkt(H: np.ndarray, q: np.ndarray, G: np.ndarray, h: np.ndarray, z: np.ndarray, lam: np.ndarray,
+              tol: KKTTolerances | None = None) -> KKTReport:
+    """Certify (z, lambda) for ``min 1/2 z'Hz + q'z s.t. G z <= h``; non-finite input is never ``ok``."""
+    tol = tol or KKTTolerances()
+    z = np.asarray(z, dtype=float)
+    lam = np.asarray(lam, dtype=float)
+    if not (np.all(np.isfinite(z)) and np.all(np.isfinite(lam))):
+        inf = float("inf")
+        return KKTReport(inf, inf, inf, inf, False)
+    row_scale = 1.0 + np.abs(h)
+    resid = h - G @ z  # >= 0 when feasible
+    primal = float(np.max(np.maximum(-resid, 0.0) / row_scale)) if h.size else 0.0
+    lam_scale = max(float(np.max(np.abs(lam))) if lam.size else 0.0, 1.0)
+    dual = float(np.max(np.maximum(-lam, 0.0))) / lam_scale if lam.size else 0.0
+    Hz = H @ z
+    Gl = G.T @ lam
+    scale = max(float(np.max(np.abs(Hz))), float(np.max(np.abs(q))), float(np.max(np.abs(Gl))) if lam.size else 0.0,
+                1.0)
+    stationarity = float(np.max(np.abs(Hz + q + Gl))) / scale
+    comp = float(np.max(np.abs(lam) * np.abs(resid) / row_scale)) / lam_scale if lam.size else 0.0
+    ok = (primal <= tol.primal and dual <= tol.dual and stationarity <= tol.stationarity
+          and comp <= tol.complementarity)
+    return KKTReport(primal, dual, stationarity, comp, ok)

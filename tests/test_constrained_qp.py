@@ -1,0 +1,209 @@
+"""Tests of motorbench.constrained_qp and motorbench.kkt: random box and polyhedral QPs against quadprog (built
+independently from simulated predictions), KKT certificates, a KKT check that rejects a wrong solution, the soft
+constraints' exact penalty, infeasible hard QPs."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from motorbench.constrained_qp import ConstrainedTrackingQP, current_row
+from motorbench.errors import SolverError
+from motorbench.kkt import check_kkt
+from motorbench.plant import MotorParameters
+
+from .test_qp import motor_model
+
+quadprog = pytest.importorskip("quadprog")
+TOL = 1e-8  # V: plans against quadprog
+
+
+def random_model(rng, n):
+    A = rng.normal(size=(n, n))
+    A *= 0.95 / max(abs(np.linalg.eigvals(A)))
+    return A, rng.normal(size=n), rng.normal(size=n)
+
+
+def prediction(A, B, c, x0, N):
+    """Rows of c' x(k+1..k+N) as (offset, matrix on U) by simulating unit inputs (independent of condense)."""
+    off = np.empty(N)
+    x = np.array(x0, float)
+    for i in range(N):
+        x = A @ x
+        off[i] = c @ x
+    P = np.zeros((N, N))
+    for j in range(N):
+        x = np.zeros(A.shape[0])
+        for i in range(N):
+            x = A @ x + (B if i == j else 0.0)
+            P[i, j] = c @ x
+    return off, P
+
+
+def reference(qp: ConstrainedTrackingQP, model, x0, u_unc, u_prev, *, du=None, cur=None, spd=None):
+    """quadprog on the hard QP in U only, rows built here: returns (U, multipliers by kind)."""
+    A, B, C = model
+    N = qp.horizon
+    H = np.array(qp.base.hessian)
+    g = -H @ u_unc
+    rows, b = [np.eye(N), -np.eye(N)], [np.full(N, qp.u_min), np.full(N, -qp.u_max)]
+    if du is not None:
+        D = np.eye(N) - np.eye(N, k=-1)
+        e = np.zeros(N)
+        e[0] = u_prev
+        rows += [-D, D]
+        b += [-du - e, -du + e]
+    for spec in (cur, spd):
+        if spec is None:
+            continue
+        vec, lo, hi = spec
+        off, P = prediction(A, B, vec, x0, N)
+        if hi is not None:
+            rows.append(-P)
+            b.append(off - hi)
+        if lo is not None:
+            rows.append(P)
+            b.append(lo - off)
+    Cm = np.vstack(rows)
+    sol = quadprog.solve_qp(H, -g, Cm.T, np.concatenate(b), 0)
+    return sol[0], sol[4]
+
+
+def build(rng, n=4, N=25, *, soft=False, solver="piqp", norm="max", rho=1e8):
+    A, B, C = random_model(rng, n)
+    c_i = rng.normal(size=n)
+    qp = ConstrainedTrackingQP(A, B, C, horizon=N, qy=10.0, qu=0.1, qdu=0.05, u_min=-1.0, u_max=1.0,
+                               rate_max=0.3, current=(c_i, 2.0), speed=(-1.5, 1.5), current_soft=soft,
+                               speed_soft=soft, slack_weight=rho, slack_norm=norm, solver=solver)
+    return qp, c_i, (A, B, C)
+
+
+def test_box_only_matches_quadprog():
+    rng = np.random.default_rng(1)
+    for _ in range(20):
+        A, B, C = random_model(rng, 3)
+        qp = ConstrainedTrackingQP(A, B, C, horizon=30, qy=5.0, qu=0.2, u_min=-0.5, u_max=0.7)
+        x0 = rng.normal(size=3) * 3
+        U = qp.base.unconstrained(x0, rng.normal(size=30), 0.0)
+        sol = qp.solve_from_unconstrained(U, x0, 0.0)
+        ref, _ = reference(qp, (A, B, C), x0, U, 0.0)
+        assert np.max(np.abs(sol.u - ref)) < TOL
+
+
+@pytest.mark.parametrize("solver", ["piqp", "active_set"])
+def test_polyhedral_hard_matches_quadprog_with_kkt_certificate(solver):
+    rng = np.random.default_rng(2)
+    checked = 0
+    for _ in range(40):
+        qp, c_i, model = build(rng, solver=solver)
+        x0 = rng.normal(size=4) * 0.5
+        u_prev = rng.uniform(-0.5, 0.5)
+        U = qp.base.unconstrained(x0, rng.normal(size=25) * 2, 0.0, u_prev)
+        try:
+            ref, _ = reference(qp, model, x0, U, u_prev, du=0.3, cur=(c_i, -2.0, 2.0), spd=(model[2], -1.5, 1.5))
+        except ValueError:  # quadprog: infeasible; the layer must say so
+            with pytest.raises(SolverError, match="infeasible"):
+                qp.solve_from_unconstrained(U, x0, u_prev)
+            continue
+        sol = qp.solve_from_unconstrained(U, x0, u_prev)
+        assert np.max(np.abs(sol.u - ref)) < TOL
+        if sol.status != "fast_path":
+            assert sol.kkt is not None and sol.kkt.ok
+            checked += 1
+    assert checked >= 10
+
+
+def test_active_set_warm_start_along_a_closed_loop():
+    """The warm-started exact active set on a receding-horizon sequence of the motor model (current + rate rows)
+    agrees with quadprog on every step and mostly settles without PIQP."""
+    A, B, C = motor_model(Ts=0.001, p=4)
+    c_i = current_row(MotorParameters(), A.shape[0])
+    qp = ConstrainedTrackingQP(A, B, C, horizon=60, qy=1e5, qu=1.0, u_min=-20.0, u_max=20.0, rate_max=0.5,
+                               current=(c_i, 3.0), current_soft=False, solver="active_set")
+    x, u_prev = np.zeros(A.shape[0]), 0.0
+    for _ in range(40):
+        U = qp.base.unconstrained(x, np.full(60, 2.0), 0.0, u_prev)
+        sol = qp.solve_from_unconstrained(U, x, u_prev)
+        ref, _ = reference(qp, (A, B, C), x, U, u_prev, du=0.5, cur=(c_i, -3.0, 3.0))
+        assert np.max(np.abs(sol.u - ref)) < TOL
+        u_prev = float(sol.u[0])
+        x = A @ x + B * u_prev
+    assert qp.counts["active_set"] >= 30 and qp.counts["last_resort"] <= 2
+
+
+def test_kkt_check_rejects_a_wrong_solution():
+    rng = np.random.default_rng(3)
+    qp, c_i, _ = build(rng, N=15, soft=True)
+    x0 = np.array([2.0, -1.0, 0.5, 0.3])
+    U = qp.base.unconstrained(x0, np.full(15, 3.0), 0.0, 0.0)
+    sol = qp.solve_from_unconstrained(U, x0, 0.0)
+    assert sol.status != "fast_path"
+    h = qp.rhs(x0, 0.0)
+    q = np.r_[-(qp.base.hessian @ U), np.full(qp.ns, qp.rho)]
+    z = np.r_[sol.u, sol.s]
+    assert check_kkt(qp.Hz, q, qp.G, h, z, sol.lam).ok
+    for bad_z, bad_lam in ((z + 1e-3, sol.lam), (z, sol.lam * 1.01), (z, -np.abs(sol.lam) - 1e-3),
+                           (np.full_like(z, np.nan), sol.lam)):
+        assert not check_kkt(qp.Hz, q, qp.G, h, bad_z, bad_lam).ok
+    # the unconstrained plan (infeasible) with zero multipliers: primal infeasible
+    rep = check_kkt(qp.Hz, q, qp.G, h, np.r_[U, np.zeros(qp.ns)], np.zeros(qp.m))
+    assert not rep.ok and rep.primal > 0
+
+
+@pytest.mark.parametrize("norm", ["max", "sum"])
+def test_soft_penalty_is_exact_above_the_dual_norm_bound(norm):
+    """Where the hard QP is feasible, the soft QP with rho above the bound (||lambda*||_1 for 'max', _inf for
+    'sum') has the hard optimum and zero slack; with rho well below it, it violates the rows."""
+    rng = np.random.default_rng(4)
+    done = 0
+    for _ in range(60):
+        qp_h, c_i, model = build(rng, N=20)
+        x0 = rng.normal(size=4) * 0.5
+        u_prev = rng.uniform(-0.3, 0.3)
+        U = qp_h.base.unconstrained(x0, rng.normal(size=20) * 2, 0.0, u_prev)
+        try:
+            hard = qp_h.solve_from_unconstrained(U, x0, u_prev)
+        except SolverError:
+            continue
+        if hard.status == "fast_path":
+            continue
+        lam_c, lam_s = qp_h.multipliers(hard.lam, "current"), qp_h.multipliers(hard.lam, "speed")
+        bounds = [np.sum(v) if norm == "max" else np.max(v, initial=0.0) for v in (lam_c, lam_s)]
+        bound = max(bounds)
+        if bound < 1e-6:
+            continue
+        A, B, Cm = model
+        for factor, exact in ((1.5, True), (0.2, False)):
+            qp_s = ConstrainedTrackingQP(A, B, Cm, horizon=20, qy=10.0, qu=0.1, qdu=0.05, u_min=-1.0, u_max=1.0,
+                                         rate_max=0.3, current=(c_i, 2.0), speed=(-1.5, 1.5), slack_norm=norm,
+                                         slack_weight=factor * bound)
+            sol = qp_s.solve_from_unconstrained(U, x0, u_prev)
+            if exact:
+                assert np.max(sol.s) < 1e-9
+                assert np.max(np.abs(sol.u - hard.u)) < TOL
+            else:
+                assert np.max(sol.s) > 1e-6
+        done += 1
+    assert done >= 5
+
+
+def test_infeasible_hard_qp_is_a_clear_error():
+    A, B, C = motor_model(Ts=0.001, p=0)
+    c_i = current_row(MotorParameters(), A.shape[0])
+    # at 5 rad/s the back-EMF is ~33 V: any input in [40, 48] V drives ~10 A or more, beyond 0.5 A
+    qp = ConstrainedTrackingQP(A, B, C, horizon=30, qy=1e5, qu=1.0, u_min=40.0, u_max=48.0, current=(c_i, 0.5),
+                               current_soft=False)
+    x0 = np.array([5.0, 0.0, 0.0])
+    U = qp.base.unconstrained(x0, np.full(30, 5.0), 0.0)
+    with pytest.raises(SolverError, match="infeasible"):
+        qp.solve_from_unconstrained(U, x0, 0.0)
+    soft = ConstrainedTrackingQP(A, B, C, horizon=30, qy=1e5, qu=1.0, u_min=40.0, u_max=48.0, current=(c_i, 0.5))
+    sol = soft.solve_from_unconstrained(U, x0, 0.0)  # soft: always feasible, the violation is the slack
+    assert np.all(np.isfinite(sol.u)) and sol.s.max() > 0 and soft.soft_steps == 1
+
+
+def test_non_finite_data_raise():
+    A, B, C = motor_model(Ts=0.001, p=0)
+    qp = ConstrainedTrackingQP(A, B, C, horizon=10, qy=1.0, qu=1.0, u_min=-1.0, u_max=1.0, rate_max=0.1)
+    with pytest.raises(SolverError, match="non-finite"):
+        qp.solve_from_unconstrained(np.full(10, np.nan), np.zeros(3), 0.0)
