@@ -91,6 +91,7 @@ from .errors import ConfigError
 from .paper import REFERENCE
 from .scenario import Scenario, dump_scenario
 from .statistics import paired_comparison, seed_statistics
+from .step_response import STEP_METRICS
 
 __all__ = [
     "MANIFEST_FORMAT",
@@ -124,6 +125,7 @@ METRIC_COLUMNS: tuple[str, ...] = (
     "mae_tau",
     "emax_tau",
     "std_tau",
+    *STEP_METRICS,
 )
 
 
