@@ -8,6 +8,7 @@ in which order, or in how many processes; every controller of a scenario sees th
 from __future__ import annotations
 
 import math
+import os
 import zlib
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -50,10 +51,13 @@ class Transition:
 
 @dataclass(frozen=True)
 class Reference:
-    """A speed reference made of consecutive Bezier transitions (76), with analytic derivatives."""
+    """A speed reference made of consecutive Bezier transitions (76), plus optional further ``components`` (ramps,
+    sines, chirps, steps, tabulated data; end of this module), with analytic derivatives."""
 
     initial: float
     transitions: tuple[Transition, ...] = ()
+    #: Further kinds (``Ramp``, ``Sine``, ``Chirp``, ``Steps``, ``Tabulated``) added onto the transitions.
+    components: tuple[SignalComponent, ...] = ()
 
     def __post_init__(self) -> None:
         previous_end = -np.inf
@@ -79,6 +83,9 @@ class Reference:
             dy += step * first / span
             ddy += step * second / span**2
             level = tr.to
+        if self.components:
+            a, b, c = evaluate_components(self.components, t)
+            y, dy, ddy = y + a, dy + b, ddy + c
         return y, dy, ddy
 
     def sample(self, n: int, sampling_time: float) -> np.ndarray:
@@ -87,6 +94,7 @@ class Reference:
 
     @property
     def final(self) -> float:
+        """The level after the last transition (components not included)."""
         return self.transitions[-1].to if self.transitions else float(self.initial)
 
 
@@ -196,3 +204,202 @@ def make_signals(
 def transitions_from(items: Sequence[tuple[float, float, float]]) -> tuple[Transition, ...]:
     """Convenience: ((start, end, to), ...) -> Transition tuple."""
     return tuple(Transition(float(a), float(b), float(c)) for a, b, c in items)
+
+
+# --- Further signal kinds (beyond the paper): ramps, sines, chirps, steps, measured data from CSV ---------------
+#
+# Each kind is a frozen dataclass with ``evaluate(t) -> (value, first derivative, second derivative)``, so that a
+# reference made of them keeps the analytic derivatives the flat feed-forward (48) needs; a kind's derivatives are
+# those of its formula where it is smooth and zero across a jump (the controllers see the jump in the value only).
+# They add up: ``Reference.components`` are summed onto the Bezier transitions, and a load profile's components
+# onto the configured load kind (``evaluate_components``).
+
+
+@dataclass(frozen=True)
+class Ramp:
+    """``slope (t - start)`` on [start, end], held at its end value after ``end`` and zero before ``start``."""
+
+    slope: float
+    start: float = 0.0
+    end: float = math.inf
+
+    def evaluate(self, t: np.ndarray | float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        t = np.asarray(t, dtype=float)
+        tau = np.clip(t - self.start, 0.0, self.end - self.start)
+        active = (t >= self.start) & (t < self.end)
+        return self.slope * tau, np.where(active, self.slope, 0.0), np.zeros(t.shape)
+
+
+@dataclass(frozen=True)
+class Sine:
+    """``amplitude sin(2 pi frequency (t - start) + phase)`` on [start, end), zero outside (``frequency`` in Hz)."""
+
+    amplitude: float
+    frequency: float
+    phase: float = 0.0
+    start: float = 0.0
+    end: float = math.inf
+
+    def evaluate(self, t: np.ndarray | float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        t = np.asarray(t, dtype=float)
+        w = 2.0 * math.pi * self.frequency
+        arg = w * (t - self.start) + self.phase
+        on = (t >= self.start) & (t < self.end)
+        a = self.amplitude
+        return (np.where(on, a * np.sin(arg), 0.0), np.where(on, a * w * np.cos(arg), 0.0),
+                np.where(on, -a * w * w * np.sin(arg), 0.0))
+
+
+@dataclass(frozen=True)
+class Chirp:
+    """Linear chirp ``amplitude sin(phi)`` on [start, end), phi = 2 pi (f0 s + (f1 - f0) s^2 / (2 (end - start))),
+    s = t - start: the instantaneous frequency goes from f0 to f1 [Hz]; zero outside."""
+
+    amplitude: float
+    f0: float
+    f1: float
+    start: float
+    end: float
+
+    def __post_init__(self) -> None:
+        if not (math.isfinite(self.start) and math.isfinite(self.end) and self.end > self.start):
+            raise ParameterError(f"chirp: need finite start < end, got start={self.start!r}, end={self.end!r}")
+
+    def evaluate(self, t: np.ndarray | float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        t = np.asarray(t, dtype=float)
+        span = self.end - self.start
+        s = t - self.start
+        k = (self.f1 - self.f0) / span
+        phi = 2.0 * math.pi * (self.f0 * s + 0.5 * k * s * s)
+        dphi = 2.0 * math.pi * (self.f0 + k * s)
+        ddphi = 2.0 * math.pi * k
+        on = (t >= self.start) & (t < self.end)
+        a = self.amplitude
+        return (np.where(on, a * np.sin(phi), 0.0), np.where(on, a * np.cos(phi) * dphi, 0.0),
+                np.where(on, a * (np.cos(phi) * ddphi - np.sin(phi) * dphi * dphi), 0.0))
+
+
+@dataclass(frozen=True)
+class Steps:
+    """Piecewise constant: ``values[j]`` from ``times[j]`` on (zero before the first time); derivatives zero."""
+
+    times: tuple[float, ...]
+    values: tuple[float, ...]
+
+    def __post_init__(self) -> None:
+        if len(self.times) != len(self.values) or not self.times:
+            raise ParameterError("steps: times and values must be non-empty lists of equal length")
+        if any(b <= a for a, b in zip(self.times, self.times[1:], strict=False)):
+            raise ParameterError(f"steps: times must be strictly increasing, got {list(self.times)!r}")
+
+    def evaluate(self, t: np.ndarray | float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        t = np.asarray(t, dtype=float)
+        index = np.searchsorted(np.asarray(self.times), t, side="right") - 1
+        levels = np.r_[0.0, np.asarray(self.values, dtype=float)]
+        return levels[index + 1], np.zeros(t.shape), np.zeros(t.shape)
+
+
+INTERPOLATIONS = ("linear", "previous")
+
+
+@dataclass(frozen=True)
+class Tabulated:
+    """A signal given at sample times (measured data, ``read_signal_csv``).
+
+    ``interpolation``: ``linear`` between the given points (first derivative the slope of each segment, second
+    zero), or ``previous`` (zero-order hold: the last given value, derivatives zero). Before the first time the
+    first value holds, after the last time the last value. At a given time both return the given value exactly,
+    so a file sampled on the simulation's grid is replayed exactly.
+    """
+
+    times: tuple[float, ...]
+    values: tuple[float, ...]
+    interpolation: str = "linear"
+
+    def __post_init__(self) -> None:
+        if self.interpolation not in INTERPOLATIONS:
+            raise ParameterError(f"interpolation must be one of {', '.join(INTERPOLATIONS)}, "
+                                 f"got {self.interpolation!r}")
+
+    def evaluate(self, t: np.ndarray | float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        t = np.asarray(t, dtype=float)
+        tk = np.asarray(self.times, dtype=float)
+        vk = np.asarray(self.values, dtype=float)
+        zeros = np.zeros(t.shape)
+        if self.interpolation == "previous" or tk.size == 1:
+            index = np.clip(np.searchsorted(tk, t, side="right") - 1, 0, tk.size - 1)
+            return vk[index], zeros, zeros
+        value = np.interp(t, tk, vk)
+        seg = np.clip(np.searchsorted(tk, t, side="right") - 1, 0, tk.size - 2)
+        slope = np.diff(vk) / np.diff(tk)
+        inside = (t >= tk[0]) & (t < tk[-1])
+        return value, np.where(inside, slope[seg], 0.0), zeros
+
+
+SignalComponent = Ramp | Sine | Chirp | Steps | Tabulated
+
+
+def evaluate_components(components: Sequence[SignalComponent], t: np.ndarray | float
+                        ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The sum of the components and of their first two derivatives at ``t``."""
+    t = np.asarray(t, dtype=float)
+    y, dy, ddy = np.zeros(t.shape), np.zeros(t.shape), np.zeros(t.shape)
+    for c in components:
+        a, b, d = c.evaluate(t)
+        y, dy, ddy = y + a, dy + b, ddy + d
+    return y, dy, ddy
+
+
+def read_signal_csv(path: str | os.PathLike[str], *, time_column: str = "t", value_column: str = "value",
+                    interpolation: str = "linear", key: str = "file") -> Tabulated:
+    """A ``Tabulated`` signal from a CSV file with a header row naming ``time_column`` [s] and ``value_column``.
+
+    Times must be finite and strictly increasing, values finite; at least one row. Every problem raises one
+    ``ConfigError`` naming the file and ``key`` (the config key that names the file).
+    """
+    import csv
+
+    from .errors import ConfigError
+
+    name = str(path)
+
+    def fail(message: str) -> ConfigError:
+        return ConfigError(message, file=name, key=key)
+
+    if interpolation not in INTERPOLATIONS:
+        raise fail(f"interpolation must be one of {', '.join(INTERPOLATIONS)}, got {interpolation!r}")
+    try:
+        with open(path, newline="", encoding="utf-8") as fh:
+            reader = csv.reader(fh)
+            header = next(reader, None)
+            rows = list(reader)
+    except FileNotFoundError:
+        raise fail("signal file not found") from None
+    except (OSError, UnicodeDecodeError, csv.Error) as exc:
+        raise fail(f"cannot read the signal file ({exc.__class__.__name__}: {exc})") from None
+    if header is None:
+        raise fail("the signal file is empty; expected a header row with "
+                   f"{time_column!r} and {value_column!r}")
+    header = [h.strip() for h in header]
+    for column in (time_column, value_column):
+        if column not in header:
+            raise fail(f"the signal file has no column {column!r}; its columns: {', '.join(header) or '(none)'}")
+    it, iv = header.index(time_column), header.index(value_column)
+    times: list[float] = []
+    values: list[float] = []
+    for line, row in enumerate(rows, start=2):
+        if not row or all(not cell.strip() for cell in row):
+            continue
+        try:
+            tt, vv = float(row[it]), float(row[iv])
+        except (IndexError, ValueError):
+            raise fail(f"line {line}: {time_column} and {value_column} must be numbers, got {row!r}") from None
+        if not (math.isfinite(tt) and math.isfinite(vv)):
+            raise fail(f"line {line}: {time_column} and {value_column} must be finite, got {row!r}")
+        if times and tt <= times[-1]:
+            raise fail(f"line {line}: {time_column} must be strictly increasing, got {tt!r} after {times[-1]!r}")
+        times.append(tt)
+        values.append(vv)
+    if not times:
+        raise fail("the signal file has no data rows")
+    return Tabulated(tuple(times), tuple(values), interpolation)

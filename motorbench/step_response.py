@@ -13,7 +13,8 @@ python-control's ``step_info`` on that response with ``yfinal = A``:
 * ``step_ss_error`` [rad/s]: mean of ``to - y`` over the last 10 % of the window.
 
 Times are measured from the transition's start, so the rise and settling times include the transition's own
-duration (``end - start``). All four are NaN when the reference has no transition.
+duration (``end - start``). All four are NaN when the reference has no transition or has further components
+(ramps, sines, files: not a step test).
 """
 
 from __future__ import annotations
@@ -75,7 +76,7 @@ def step_figures(t: np.ndarray, y: np.ndarray, *, start: float, end: float, leve
 def step_response_metrics(t: np.ndarray, y: np.ndarray, reference: Reference) -> dict[str, float]:
     """The figures of the largest transition of ``reference`` (NaN without one)."""
     chosen = largest_transition(reference)
-    if chosen is None:
+    if chosen is None or reference.components:
         return dict.fromkeys(STEP_METRICS, math.nan)
     start, end, level, target = chosen
     return step_figures(t, y, start=start, end=end, level=level, target=target)
