@@ -11,7 +11,8 @@ the loop. ``controller_model`` writes it as a state space ``u = K(z) [y_m; i_m]`
   time-varying filter, whatever ``kalman`` is configured): the plan is ``U = Kxd x(k|k) + w(k) + Kp u(k-1)``
   (``qp.TrackingQP.gains``; with ``ustar: feedforward`` ``Kxd = Kx - Ku Xi S_d`` as in ``controllers/flat_mpc.py``),
   ``x(k|k) = (I - K C) x(k|k-1) + K y_m(k)``, ``x(k+1|k) = A x(k|k) + B u(k)``; the controller's state is
-  ``(x(k|k-1), u(k-1))`` and u = U[0].
+  ``(x(k|k-1), u(k-1))`` and u = U[0]. With ``delay: d`` (delay-aware MPC) the state is
+  ``(x(k|k-1), u(k-d) .. u(k-1))`` and the plan starts from the state predicted d samples ahead.
 
 The plant is the ZOH physical model (33)-(34) of the *true* parameters (design parameters with the scenario's
 ``plant.mismatch``), u -> (omega_1, i); Coulomb friction and backlash are not part of the linear analysis. A
@@ -182,6 +183,8 @@ def _mpc_model(controller: FlatMPC, context: ControlContext) -> control.StateSpa
     kp = float(gains["Kp"][0]) if p.qdu > 0.0 else 0.0
     n = A.shape[0]
     IKc = np.eye(n) - np.outer(K, c)
+    if p.delay:
+        return _delay_aware_mpc(A, b, K, IKc, kx, kp, p.delay, Ts)
     cu = kx @ IKc  # u = cu x_pred + kp u_prev + du y
     du = float(kx @ K)
     Ac = np.zeros((n + 1, n + 1))
@@ -195,6 +198,29 @@ def _mpc_model(controller: FlatMPC, context: ControlContext) -> control.StateSpa
     Cc = np.r_[cu, kp][None, :]
     Dc = np.array([[du, 0.0]])
     return control.ss(Ac, Bc, Cc, Dc, Ts)
+
+
+def _delay_aware_mpc(A: np.ndarray, b: np.ndarray, K: np.ndarray, IKc: np.ndarray, kx: np.ndarray, kp: float,
+                     d: int, Ts: float) -> control.StateSpace:
+    """The flat MPC with ``delay: d``: state (x(k|k-1), u(k-d) .. u(k-1)); the plan starts from
+    x(k+d|k) = A^d x(k|k) + sum_j A^(d-j) B u(k-d+j-1), the filter predicts with u(k-d)."""
+    n = A.shape[0]
+    Ad = np.linalg.matrix_power(A, d)
+    pending = np.array([kx @ np.linalg.matrix_power(A, d - j) @ b for j in range(1, d + 1)])
+    pending[-1] += kp  # u_prev = u(k-1), the newest input sent
+    cu = np.r_[kx @ Ad @ IKc, pending]  # u = cu s + du y
+    du = float(kx @ Ad @ K)
+    m = n + d
+    Ac = np.zeros((m, m))
+    Ac[:n, :n] = A @ IKc
+    Ac[:n, n] = b  # the filter predicts with the input the plant receives, u(k-d)
+    for j in range(d - 1):
+        Ac[n + j, n + j + 1] = 1.0
+    Ac[m - 1] = cu
+    Bc = np.zeros((m, 2))
+    Bc[:n, 0] = A @ K
+    Bc[m - 1, 0] = du
+    return control.ss(Ac, Bc, cu[None, :], np.array([[du, 0.0]]), Ts)
 
 
 def closed_loop_matrix(plant: control.StateSpace, controller: control.StateSpace) -> np.ndarray:

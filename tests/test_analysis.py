@@ -213,3 +213,24 @@ def test_write_analysis_files(tmp_path):
     assert table.loc[1, "pm_out_deg"] == pytest.approx(pairs[1][1].values["pm_out_deg"], rel=1e-12)
     poles = pd.read_csv(tmp_path / "a" / "poles.csv")
     assert len(poles) == sum(len(r.poles) for _, r in pairs)
+
+
+def test_delay_aware_mpc_model_matches_the_controller_and_keeps_the_undelayed_loop():
+    s = quiet("case2")
+    context = build_context(s)
+    spec = next(c for c in s.controllers if c.label == "MPC_p")
+    params = {**spec.params, "kalman": "steady_state", "delay": 2}
+    controller = build_controller("flat_mpc", context, label="MPC_p", params=params)
+    y = np.random.default_rng(4).standard_normal(300) * 0.1
+    controller.reset()
+    u = np.array([controller.step(k, float(y[k]), 0.0) for k in range(y.size)])
+    model = controller_model(controller, context)
+    ref = control.forced_response(model, U=np.vstack([y, np.zeros_like(y)])).outputs
+    np.testing.assert_allclose(u, np.asarray(ref).reshape(-1), rtol=1e-7, atol=1e-7 * np.max(np.abs(u)))
+    # with a perfect model the compensated loop keeps the undelayed loop's poles (plus poles at the origin)
+    aware = s.with_overrides({"controllers": [{"label": "MPC_p", "type": "flat_mpc", "params": params}]})
+    plain = s.with_overrides({"controllers": [{"label": "MPC_p", "type": "flat_mpc",
+                                               "params": {**params, "delay": 0}}]})
+    pa = analyse_loop(loop_model(aware, "MPC_p", delay=2)).poles
+    pp = analyse_loop(loop_model(plain, "MPC_p")).poles
+    assert np.max(np.abs(pa)) == pytest.approx(np.max(np.abs(pp)), rel=1e-6)

@@ -96,3 +96,26 @@ def test_bad_drive_options():
         with pytest.raises(ParameterError, match=text):
             simulate(Replay(ctx, np.zeros(ctx.n_steps)), DiscretePlant(MotorParameters(), 0.01), quiet_signals(ctx),
                      **kwargs)
+
+
+def test_delay_aware_mpc_anticipates_a_known_reference_exactly():
+    # Perfect model, no noise, no load: the Kalman estimate stays exact, so an MPC that knows the delay and plans
+    # from x(k+d|k) with the reference shifted by d sends at k exactly what the undelayed MPC applies at k + d.
+    s = load_scenario(CONFIGS / "case2.yaml").with_overrides({
+        "measurement_noise.speed_std": 0.0, "load_torque.kind": "none", "load_torque.ar1": None, "duration": 8.0})
+    spec = next(c for c in s.controllers if c.label == "MPC_p")
+    ctx = build_context(s)
+    d = 3
+
+    def run(delay_param, plant_delay):
+        ctrl = build_controller("flat_mpc", ctx, label="MPC_p",
+                                params={**spec.params, "lean": False, "delay": delay_param})
+        return simulate(ctrl, build_plant(s), build_signals(s, 1), delay=plant_delay)
+
+    plain, aware, unaware = run(0, 0), run(d, d), run(0, d)
+    np.testing.assert_allclose(aware["y"].to_numpy(), plain["y"].to_numpy(), atol=1e-7)
+    np.testing.assert_allclose(aware["u"].to_numpy(), plain["u"].to_numpy(), atol=1e-6)
+    e_unaware = np.max(np.abs(unaware["y"].to_numpy() - plain["y"].to_numpy()))
+    assert e_unaware > 1e3 * max(np.max(np.abs(aware["y"].to_numpy() - plain["y"].to_numpy())), 1e-12)
+    with pytest.raises(ParameterError, match="delay"):
+        build_controller("flat_mpc", ctx, label="MPC_p", params={"delay": -1})

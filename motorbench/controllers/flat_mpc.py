@@ -78,6 +78,10 @@ class FlatMPCParams:
     chain would be. d_j is a j-th difference per sample, Ts^j times the j-th derivative, so P(0) of d_j is
     multiplied by (Ts / Ts_ref)^(2j); Qw's flat-state entries by Ts / Ts_ref and its d_j entry by
     (Ts / Ts_ref)^(2j + 1). The same tuning then means the same filter in real time at 10 ms and at 1 ms.
+    ``delay`` = d > 0 makes the controller aware of a computation delay of d samples (the plant's
+    ``delay``): the Kalman prediction uses the input the plant receives, u(k - d), and the plan starts from the state
+    predicted d samples ahead through the inputs already sent, with the reference and feed-forward shifted by d
+    (a Smith-predictor-like compensation); it runs the straightforward loop (``lean`` is ignored).
     ``lean`` selects the lean per-sample computation (module docstring; same inputs to within 1e-6 V, the default)
     or, False, the straightforward loop (Kalman update/predict, u*, ``TrackingQP.solve`` every sample).
     """
@@ -104,6 +108,7 @@ class FlatMPCParams:
     fast_path: bool = True
     lean: bool = True
     qp_solver: str = "piqp"
+    delay: int = 0
 
 
 class FlatMPC(Controller):
@@ -142,9 +147,13 @@ class FlatMPC(Controller):
             if not isinstance(getattr(p, name), bool):
                 raise ParameterError(f"{self.label}: {name} must be true or false, got {getattr(p, name)!r}")
 
+        if isinstance(p.delay, bool) or not isinstance(p.delay, int) or p.delay < 0:
+            raise ParameterError(f"{self.label}: delay must be an integer >= 0 (samples), got {p.delay!r}")
         Ts, N, order = context.sampling_time, p.horizon, p.order
         A, B, C = prediction_model(context, order)
-        self._lean = p.lean and p.fast_path
+        self._delay = p.delay
+        self._A, self._B = A, B[:, 0]
+        self._lean = p.lean and p.fast_path and p.delay == 0
         self.kalman = flat_kalman_filter(context, p, label=self.label,
                                          freeze_tol=GAIN_FREEZE_TOL if self._lean else None)
         self.qp = TrackingQP(A, B, C, horizon=N, qy=p.qy, qu=p.qu, qdu=p.qdu, u_min=context.u_min,
@@ -152,7 +161,7 @@ class FlatMPC(Controller):
                              label=self.label)
         # Reference preview y*(k+1..k+N) and the flat feed-forward of the reference (analytic derivatives).
         n = context.n_steps
-        t = np.arange(n + N + 1) * Ts
+        t = np.arange(n + N + 1 + p.delay) * Ts
         y, dy, ddy = context.reference.evaluate(t)
         self._ref = y
         coeffs = FlatCoefficients.from_parameters(context.params)
@@ -386,6 +395,7 @@ class FlatMPC(Controller):
         self._fast = 0
         self._active_set = 0
         self._fused = False
+        self._pending = [0.0] * self._delay  # inputs sent but not yet applied: u(k-d) .. u(k-1)
 
     @property
     def state_estimate(self) -> np.ndarray:
@@ -398,12 +408,14 @@ class FlatMPC(Controller):
         if self._lean:
             return self._step_lean(k, y_meas)
         x = self.kalman.update(y_meas)
+        self._xi = float(x[self._n_flat])
+        N, dl = self.params.horizon, self._delay
+        for u_sent in self._pending:  # x(k+d|k) through the inputs already sent
+            x = self._A @ x + self._B * u_sent
         d = x[self._n_flat :]
-        self._xi = float(d[0])
-        N = self.params.horizon
-        r = self._ref[k + 1 : k + 1 + N]
+        r = self._ref[k + dl + 1 : k + dl + 1 + N]
         if self._feedforward:
-            ustar = self._u_ff[k : k + N] - self._xi_rows_over_b @ d
+            ustar = self._u_ff[k + dl : k + dl + N] - self._xi_rows_over_b @ d
         else:
             ustar = self._zero
         sol = self.qp.solve(x, r, ustar, self._u_prev)
@@ -413,7 +425,11 @@ class FlatMPC(Controller):
             self._solves += 1
             self._fallbacks += int(sol.fallback)
         u = self.saturate(float(sol.u[0]))
-        self.kalman.predict(u)
+        if dl:
+            self._pending.append(u)
+            self.kalman.predict(self._pending.pop(0))  # the input the plant receives at k
+        else:
+            self.kalman.predict(u)
         self._u_prev = u
         return u
 
