@@ -50,10 +50,11 @@ from .controllers.lqi import LQI
 from .controllers.pid import FlatPID
 from .errors import ParameterError
 from .estimation import polynomial_chain
+from .factory import build_context, true_parameters
 from .flat import FlatCoefficients
+from .grid import expand_grid
 from .plant import MotorParameters, discretise, physical_model
 from .scenario import Scenario
-from .worker import build_context, true_parameters
 
 __all__ = [
     "ANALYSIS_COLUMNS",
@@ -401,8 +402,6 @@ def analyse_grid(scenario: Scenario, grid: Mapping[str, Sequence[Any]], *, label
                  delay: int = 0) -> pd.DataFrame:
     """The same numbers on every point of a grid of scenario overrides (e.g. ``plant.mismatch.J_e``): one row per
     (point, controller), the swept keys as leading columns."""
-    from .sweeps import expand_grid  # the grid machinery of `motorbench sweep`
-
     rows = []
     for point in expand_grid(scenario, grid, validate=False):
         for _model, result in analyse_scenario(point.scenario, labels=labels, delay=delay):

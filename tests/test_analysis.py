@@ -19,10 +19,10 @@ from motorbench.analysis import (
 )
 from motorbench.controllers import build_controller
 from motorbench.controllers.lqi import lqi_augmented_model
+from motorbench.factory import build_context, build_plant, build_signals
 from motorbench.flat import FlatCoefficients
 from motorbench.scenario import load_scenario
 from motorbench.simulate import simulate
-from motorbench.worker import build_context, build_plant, build_signals
 
 CONFIGS = Path(__file__).resolve().parents[1] / "configs"
 

@@ -10,11 +10,11 @@ from motorbench.analysis import loop_model
 from motorbench.controllers import build_controller
 from motorbench.controllers.base import Controller
 from motorbench.errors import ParameterError
+from motorbench.factory import build_context, build_plant, build_signals
 from motorbench.plant import DiscretePlant, MotorParameters
 from motorbench.scenario import load_scenario
 from motorbench.signals import Reference, make_signals
 from motorbench.simulate import simulate
-from motorbench.worker import build_context, build_plant, build_signals
 
 from .conftest import make_context
 

@@ -55,8 +55,8 @@ def test_largest_transition_and_its_window():
 def test_run_metrics_have_the_step_columns_after_the_existing_ones():
     from pathlib import Path
 
-    from motorbench.scenario import load_scenario
     from motorbench.closed_loop import run_scenario_controller
+    from motorbench.scenario import load_scenario
 
     s = load_scenario(Path(__file__).resolve().parents[1] / "configs" / "case2.yaml").with_overrides(
         {"duration": 12.0})
