@@ -415,7 +415,7 @@ def pole_table(results: Sequence[LoopAnalysis], sampling_time: float) -> pd.Data
     rows = []
     for res in results:
         for j, z in enumerate(sorted(res.poles, key=lambda v: (-abs(v), v.imag))):
-            s = np.log(z) / sampling_time if z != 0 else complex(-math.inf, 0.0)
+            s = np.log(complex(z)) / sampling_time if z != 0 else complex(-math.inf, 0.0)
             wn = abs(s)
             rows.append({"label": res.label, "type": res.type, "index": j, "real": float(z.real),
                          "imag": float(z.imag), "abs": float(abs(z)), "natural_frequency": float(wn),

@@ -1,6 +1,6 @@
 """Files of ``motorbench analyze``: margins.csv, poles.csv, Bode and sensitivity plots (analysis.py's numbers).
 
-Layout of ``<out>/``::
+Layout of ``<out>/<scenario>-analysis/`` (``run_analysis``)::
 
     margins.csv      one row per controller (and per grid point, swept keys first): analysis.ANALYSIS_COLUMNS
     poles.csv        one row per closed-loop pole (z-plane, and s = ln z / Ts as natural frequency and damping)
@@ -15,17 +15,23 @@ from __future__ import annotations
 
 import math
 import os
-from collections.abc import Sequence
+import shutil
+import tempfile
+from collections.abc import Mapping, Sequence
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pandas as pd
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
-from .analysis import ANALYSIS_COLUMNS, LoopAnalysis, LoopModel, frequency_grid, loop_response, pole_table
-from .atomic import atomic_write_text
+from .analysis import (ANALYSED_TYPES, ANALYSIS_COLUMNS, LoopAnalysis, LoopModel, analyse_grid, analyse_scenario,
+                       frequency_grid, loop_response, pole_table)
+from .atomic import atomic_write_text, current_umask
+from .errors import ConfigError, ParameterError
 from .plots import controller_colors, display_label
+from .scenario import Scenario
 
 FIGURE_FORMATS = ("png", "pdf", "svg")
 
@@ -50,19 +56,32 @@ def _figure(height: float) -> Figure:
     return fig
 
 
+def _plot_grid(models: Sequence[LoopModel], results: Sequence[LoopAnalysis]) -> np.ndarray:
+    """From 1/30 of the lowest crossover (at least 1e-6 of the Nyquist frequency) up to Nyquist: below that,
+    loops with several poles at z = 1 (the flat MPC's chain) cannot be evaluated in double precision."""
+    full = frequency_grid(models[0].sampling_time, 2000)
+    crossovers = [r.values["wgc_out"] for r in results if math.isfinite(r.values["wgc_out"])]
+    low = max(full[0], min(crossovers) / 30.0) if crossovers else full[0]
+    return np.logspace(math.log10(low), math.log10(full[-1]), 2000)
+
+
 def plot_bode(models: Sequence[LoopModel], results: Sequence[LoopAnalysis], path: Path, *,
               formats: Sequence[str] = ("png",)) -> list[Path]:
     """Bode plot of L_o for every loop: magnitude (dB) and phase (deg) against frequency (rad/s)."""
     fig = _figure(4.8)
     ax_m, ax_p = fig.subplots(2, 1, sharex=True)
     colors = controller_colors(m.label for m in models)
+    omega = _plot_grid(models, results)
     for model, res in zip(models, results, strict=True):
-        omega = frequency_grid(model.sampling_time, 2000)
         L = loop_response(model.loop_output, omega)
         color = colors[model.label]
         ax_m.semilogx(omega, 20.0 * np.log10(np.abs(L)), color=color, label=display_label(model.label))
-        ax_p.semilogx(omega, np.degrees(np.unwrap(np.angle(L))), color=color)
+        phase = np.degrees(np.unwrap(np.angle(L)))
+        # anchor: the phase at the gain crossover (else at the highest frequency) in (-360, 0]
         wgc = res.values["wgc_out"]
+        j = int(np.argmin(np.abs(omega - wgc))) if math.isfinite(wgc) else omega.size - 1
+        phase -= 360.0 * math.ceil(phase[j] / 360.0)
+        ax_p.semilogx(omega, phase, color=color)
         if math.isfinite(wgc):
             ax_m.axvline(wgc, color=color, linestyle=":", linewidth=0.8)
     ax_m.axhline(0.0, color="black", linewidth=0.6)
@@ -83,8 +102,8 @@ def plot_sensitivities(models: Sequence[LoopModel], results: Sequence[LoopAnalys
     fig = _figure(4.8)
     ax_s, ax_t = fig.subplots(2, 1, sharex=True)
     colors = controller_colors(m.label for m in models)
+    omega = _plot_grid(models, results)
     for model, res in zip(models, results, strict=True):
-        omega = frequency_grid(model.sampling_time, 2000)
         L = loop_response(model.loop_output, omega)
         color = colors[model.label]
         S, T = np.abs(1.0 / (1.0 + L)), np.abs(L / (1.0 + L))
@@ -125,3 +144,36 @@ def write_analysis(folder: str | os.PathLike[str], models: Sequence[LoopModel], 
         atomic_write_text(out / "grid.csv", grid.to_csv(index=False, lineterminator="\n"))
         written.append(out / "grid.csv")
     return written
+
+
+def run_analysis(*, scenario: Scenario, out: str | os.PathLike[str], labels: Sequence[str] | None = None,
+                 grid: Mapping[str, Sequence[Any]] | None = None, delay: int = 0,
+                 formats: Sequence[str] = ("png",), force: bool = False) -> Path:
+    """``motorbench analyze``: the analysis of every analysable controller of ``scenario`` (or ``labels``), and
+    with ``grid`` the same numbers on every grid point, into ``<out>/<scenario name>-analysis/``.
+
+    An existing folder is kept unless ``force``; the files are assembled in a staging folder and moved in place
+    only when all of them are written.
+    """
+    for fmt in formats:
+        if fmt not in FIGURE_FORMATS:
+            raise ParameterError(f"--format: must be one of {', '.join(FIGURE_FORMATS)}, got {fmt!r}")
+    folder = Path(out) / f"{scenario.name}-analysis"
+    if folder.exists() and not force:
+        raise ConfigError(f"{folder} exists (an earlier analysis); use --force to replace it")
+    pairs = analyse_scenario(scenario, labels=labels, delay=delay)
+    if not pairs:
+        raise ConfigError(f"no controller of types {', '.join(ANALYSED_TYPES)} to analyse", file=scenario.name)
+    table = analyse_grid(scenario, grid, labels=[m.label for m, _ in pairs], delay=delay) if grid else None
+    folder.parent.mkdir(parents=True, exist_ok=True)
+    staging = Path(tempfile.mkdtemp(prefix=f".{folder.name}.", dir=folder.parent))
+    os.chmod(staging, 0o777 & ~current_umask())  # mkdtemp makes it private
+    try:
+        write_analysis(staging, [m for m, _ in pairs], [r for _, r in pairs], grid=table, formats=formats)
+        if folder.exists():
+            shutil.rmtree(folder)
+        os.replace(staging, folder)
+    finally:
+        if staging.exists():
+            shutil.rmtree(staging)
+    return folder

@@ -426,6 +426,38 @@ def reproduce(
     typer.echo(f"report: {path}")
 
 
+@app.command(epilog="Example: motorbench analyze configs/case2.yaml --set plant.mismatch.J_e=-0.3,0,0.3 "
+                     "--format png --format pdf")
+def analyze(
+    config: Annotated[Path, typer.Argument(help="Scenario YAML.")],
+    out: Annotated[Path, typer.Option("--out", help="Results root: writes <out>/<scenario>-analysis/.")] = RESULTS,
+    only: Annotated[
+        list[str] | None, typer.Option("--only", metavar="LABEL", help="Analyse only this controller (repeatable).")
+    ] = None,
+    assignments: Annotated[
+        list[str] | None,
+        typer.Option("--set", metavar="KEY=V1,V2", help="Also analyse every point of this grid (e.g. a mismatch)."),
+    ] = None,
+    delay: Annotated[int, typer.Option("--delay", min=0, help="Computation delay in samples between controller "
+                                                              "and plant.")] = 0,
+    formats: Annotated[
+        list[str] | None, typer.Option("--format", metavar="png|pdf|svg", help="Figure format (repeatable).")
+    ] = None,
+    force: Annotated[bool, typer.Option("--force", help="Replace an earlier analysis folder.")] = False,
+) -> None:
+    """Linear analysis of the LQI, PID and flat MPC loops: closed-loop poles, gain/phase/delay margins, Ms, Mt,
+    bandwidth (margins.csv, poles.csv, Bode and sensitivity plots; docs/analysis.md)."""
+    from .scenario import load_scenario
+
+    with _errors():
+        grid = parse_grid(assignments) if assignments else None
+        scenario = load_scenario(config)
+        run_analysis = _lazy("motorbench.analysis_report", "run_analysis", "analyze")
+        folder = run_analysis(scenario=scenario, out=out, labels=only or None, grid=grid, delay=delay,
+                              formats=tuple(formats or ("png",)), force=force)
+    typer.echo(f"analysis: {folder}")
+
+
 def cli_main() -> None:  # pragma: no cover - ``python -m motorbench.cli``
     app(prog_name="motorbench")
 

@@ -234,3 +234,24 @@ def test_delay_aware_mpc_model_matches_the_controller_and_keeps_the_undelayed_lo
     pa = analyse_loop(loop_model(aware, "MPC_p", delay=2)).poles
     pp = analyse_loop(loop_model(plain, "MPC_p")).poles
     assert np.max(np.abs(pa)) == pytest.approx(np.max(np.abs(pp)), rel=1e-6)
+
+
+def test_analyze_command_writes_the_folder_and_refuses_to_replace_it(tmp_path):
+    from typer.testing import CliRunner
+
+    from motorbench.cli import app
+
+    runner = CliRunner()
+    args = ["analyze", str(CONFIGS / "case2.yaml"), "--out", str(tmp_path), "--only", "PID",
+            "--set", "plant.mismatch.J_e=0,0.2"]
+    first = runner.invoke(app, args)
+    assert first.exit_code == 0, first.output
+    folder = tmp_path / "case2-analysis"
+    assert (folder / "grid.csv").exists() and (folder / "bode.png").exists()
+    before = (folder / "margins.csv").read_bytes()
+    again = runner.invoke(app, args)
+    assert again.exit_code == 2 and "--force" in again.output
+    assert (folder / "margins.csv").read_bytes() == before
+    bad = runner.invoke(app, ["analyze", str(CONFIGS / "case2.yaml"), "--out", str(tmp_path / "x"), "--only", "nope"])
+    assert bad.exit_code == 2 and "no controller labelled 'nope'" in bad.output
+    assert not (tmp_path / "x").exists()
