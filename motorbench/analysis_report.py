@@ -26,8 +26,17 @@ import pandas as pd
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
-from .analysis import (ANALYSED_TYPES, ANALYSIS_COLUMNS, LoopAnalysis, LoopModel, analyse_grid, analyse_scenario,
-                       frequency_grid, loop_response, pole_table)
+from .analysis import (
+    ANALYSED_TYPES,
+    ANALYSIS_COLUMNS,
+    LoopAnalysis,
+    LoopModel,
+    analyse_grid,
+    analyse_scenario,
+    frequency_grid,
+    loop_response,
+    pole_table,
+)
 from .atomic import atomic_write_text, current_umask
 from .errors import ConfigError, ParameterError
 from .plots import controller_colors, display_label
