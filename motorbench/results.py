@@ -53,7 +53,9 @@ Atomicity and resume:
 ``versions`` (python, numpy, scipy, piqp, pandas, matplotlib; null when not installed), ``git``
 (``revision``, ``dirty``; revision null outside a git checkout), ``machine`` (platform, machine, processor,
 cpu_count), ``date`` (run start, ISO 8601 UTC), ``finished``, ``command`` (argv), ``wall_time`` (s from the
-start of the run to the assembly of this folder), ``executor`` (name, workers), ``seeds``, ``labels``,
+start of the run to the assembly of this folder), ``executor`` (name, workers), ``warnings`` (the design
+warnings of ``defaults.scenario_warnings``, also printed once by ``run``; absent from older manifests), ``seeds``,
+``labels``,
 ``status`` ("ok" if every task succeeded, else "failed"), ``tasks`` (one entry per (label, seed) in config
 order: key, label, type, seed, status "ok"/"failed", resumed (true if reused from an earlier run), error
 (one line) and error_details (traceback) when failed, wall_time, stats), ``controllers`` (per label: type,

@@ -36,6 +36,7 @@ from rich.table import Table
 
 from .closed_loop import Task, TaskOutput, run_task
 from .controllers import build_controller
+from .defaults import scenario_warnings
 from .errors import ConfigError, ControllerNotFound, ParameterError, TaskFailed
 from .executors import TaskError, make_executor
 from .factory import build_context
@@ -384,6 +385,10 @@ def run_configs(
                 found.resumed = True
                 plan.records[task.key] = found
 
+    warnings = {p.scenario.name: scenario_warnings(p.scenario) for p in plans}
+    for name, lines in warnings.items():
+        for line in lines:
+            Console(stderr=True).print(f"[yellow]warning[/yellow]: {escape(name)}: {escape(line)}", highlight=False)
     run_info = {
         "date": date,
         "command": command_line(),
@@ -392,7 +397,8 @@ def run_configs(
     folders: dict[str, Path] = {}
 
     def assemble(plan: _Plan) -> None:
-        info = {**run_info, "wall_time": time.perf_counter() - t_start, "finished": now_iso()}
+        info = {**run_info, "wall_time": time.perf_counter() - t_start, "finished": now_iso(),
+                "warnings": warnings[plan.scenario.name]}
         folders[plan.scenario.name] = plan.store.assemble(
             scenario=plan.scenario, records=plan.ordered(), run=info, plots=plots
         )
