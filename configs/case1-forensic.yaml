@@ -1,3 +1,4 @@
+# yaml-language-server: $schema=scenario.schema.json
 # Case I, FORENSIC variant: the calibrated case1.yaml plus the smallest named deviation from the print that
 # reconciles the published baseline rows: the load torque acts on the output shaft with load_gain times the
 # effect Table 2 implies (DEVIATION, fitted; docs/reproduction.md gives the evidence: the Case I / Case II ||u||2

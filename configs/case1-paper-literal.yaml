@@ -1,3 +1,4 @@
+# yaml-language-server: $schema=scenario.schema.json
 # Case I, PAPER-LITERAL variant: the calibrated case1.yaml with every printed value taken literally where the
 # calibrated variant reads the print differently (docs/reproduction.md): the Kalman tuning (74)-(75) unscaled,
 # u* = 0 in (28) (the regulation form (31)-(32)), metrics on the "real" output (the text after (79)), tau_hat by

@@ -1,3 +1,4 @@
+# yaml-language-server: $schema=scenario.schema.json
 # Case I (paper Sec. 5.1, Table 3): a constant 3.5 N m load applied abruptly at 8 s, noise-free measurements.
 # Variant: CALIBRATED (the default); see configs/case2.yaml for the meaning of INFERRED / CALIBRATED.
 extends: case2.yaml

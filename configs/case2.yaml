@@ -1,3 +1,4 @@
+# yaml-language-server: $schema=scenario.schema.json
 # Case II (paper Sec. 5.2, Table 4): time-varying load (85)-(86) plus AR(1) (87)-(88), measurement noise (89),
 # Ts = 10 ms. Variant: CALIBRATED (the default). Printed values are used as printed; values the paper leaves out
 # are INFERRED (from the published numbers, with the evidence in docs/reproduction.md) or CALIBRATED (fitted to

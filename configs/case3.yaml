@@ -1,3 +1,4 @@
+# yaml-language-server: $schema=scenario.schema.json
 # Case III (paper Sec. 5.3, Table 5): Case II at Ts = 1 ms, same weights and tuning (the paper retunes nothing).
 # Variant: CALIBRATED (the default); see configs/case2.yaml for the meaning of INFERRED / CALIBRATED.
 extends: case2.yaml

@@ -1,3 +1,4 @@
+# yaml-language-server: $schema=scenario.schema.json
 # Robustness to an inertia error (docs/robustness.md): the calibrated Case II (configs/case2.yaml) on 8 noise
 # realisations; the sweep varies the TRUE plant's J_e while every controller keeps the design value of Table 2.
 #   motorbench sweep configs/robustness-Je.yaml --set plant.mismatch.J_e=-0.3,-0.15,0,0.15,0.3

@@ -1,3 +1,4 @@
+# yaml-language-server: $schema=scenario.schema.json
 # Robustness to gear backlash and Coulomb friction (docs/robustness.md, docs/nonlinearities.md): the calibrated
 # Case II (configs/case2.yaml) on 8 noise realisations, with a speed reversal added (+2.335 -> -2.335 rad/s over
 # 20-24.5 s) so that the torque through the gear mesh changes sign: under Case II's one-way load alone the teeth

@@ -1,3 +1,4 @@
+# yaml-language-server: $schema=scenario.schema.json
 # Order sweep, FORENSIC variant: configs/sweep-order.yaml (Case III's signals at Ts = 1 ms, open loop) on the
 # forensic plant (load_gain, DEVIATION from (2); see configs/case3-forensic.yaml and docs/reproduction.md).
 extends: case3-forensic.yaml

@@ -1,3 +1,4 @@
+# yaml-language-server: $schema=scenario.schema.json
 # Order sweep, PAPER-LITERAL variant: configs/sweep-order.yaml with the Kalman tuning (74)-(75) as printed for
 # every order (the rule of estimation.scaled_covariances) and tau_hat by the static map of (17).
 extends: sweep-order.yaml

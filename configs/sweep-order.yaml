@@ -1,3 +1,4 @@
+# yaml-language-server: $schema=scenario.schema.json
 # Order sweep (paper Sec. 4.6, Algorithm 1, Table 1, Figure 3), CALIBRATED variant (the default of
 # `motorbench sweep-order`).
 # Base signals: Case III's load torque and noise realisation at Ts = 1 ms (INFERRED; the paper says only "the same

@@ -247,6 +247,38 @@ def controllers() -> None:
     Console().print(table)
 
 
+@app.command()
+def schema(
+    out: Annotated[Path | None, typer.Option("--out", help="Write the schema here (default: print it).")] = None,
+    controller: Annotated[
+        list[str] | None,
+        typer.Option("--controller", metavar="MODULE:CLASS", help="Also check this plugin type's params (repeatable)."),
+    ] = None,
+    plugins: Annotated[
+        bool, typer.Option("--plugins/--no-plugins", help="Include the installed entry-point controllers' params.")
+    ] = True,
+) -> None:
+    """Write the JSON Schema (draft 2020-12) of a scenario file, for editors that complete and check keys.
+
+    Example: motorbench schema --out my-configs/scenario.schema.json
+    """
+    import json
+
+    from .atomic import atomic_write_text
+    from .scenario import json_schema
+
+    with _errors():
+        text = json.dumps(json_schema(controller_types=controller or (), plugins=plugins), indent=2) + "\n"
+    if out is None:
+        typer.echo(text, nl=False)
+        return
+    try:
+        atomic_write_text(out, text)
+    except OSError as exc:
+        _fail(f"{out}: cannot write the schema: {exc.strerror or exc}", FAILED)
+    typer.echo(f"wrote {out}")
+
+
 def _resolve_config(path: Path) -> Path:
     """A relative path as given if it exists, else relative to the repository root above the package."""
     if path.is_absolute() or path.exists():
@@ -342,7 +374,10 @@ def _split_values(text: str) -> list[str]:
 
 
 def parse_grid(assignments: list[str]) -> dict[str, list[Any]]:
-    """``["a.b=1,2", "c=[1,2],[3,4]"]`` -> ``{"a.b": [1, 2], "c": [[1, 2], [3, 4]]}`` (values as YAML)."""
+    """``["a.b=1,2", "c=[1,2],[3,4]"]`` -> ``{"a.b": [1, 2], "c": [[1, 2], [3, 4]]}`` (values read as in a
+    scenario file, ``scenario.parse_value``: ``1e4`` is a number)."""
+    from .scenario import parse_value
+
     allowed = "KEY=V1,V2,... with a dotted config key, e.g. controllers.MPC_p.params.horizon=5,10,20"
     grid: dict[str, list[Any]] = {}
     for item in assignments:
@@ -357,7 +392,7 @@ def parse_grid(assignments: list[str]) -> dict[str, list[Any]]:
             if not raw.strip():
                 raise ParameterError(f"--set: empty value in {item!r}; must be {allowed}")
             try:
-                parsed.append(yaml.safe_load(raw))
+                parsed.append(parse_value(raw))
             except yaml.YAMLError:
                 raise ParameterError(f"--set: value {raw.strip()!r} of {key} is not valid YAML") from None
         grid[key] = parsed

@@ -43,7 +43,6 @@ evaluated".
 
 from __future__ import annotations
 
-import dataclasses
 import datetime as _dt
 import json
 import math
@@ -512,10 +511,10 @@ def resolved_params(config: Mapping[str, Any], label: str = REFERENCE) -> dict[s
     raw = dict(spec.get("params") or {})
     try:
         from .controllers import get_controller_class
-        from .controllers.base import parse_params
+        from .controllers.base import params_dict, parse_params
 
         params_type = get_controller_class(str(spec.get("type"))).Params
-        resolved = dataclasses.asdict(parse_params(params_type, raw, label=label))
+        resolved = params_dict(parse_params(params_type, raw, label=label))
     except Exception:  # noqa: BLE001 - an unknown type or invalid params: compare what is written
         resolved = raw
     return json.loads(json.dumps({"type": spec.get("type"), **resolved}, default=str))

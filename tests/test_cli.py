@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import os
 import subprocess
 import sys
@@ -383,3 +384,23 @@ def test_console_script_exit_codes(tmp_path):
         f"error: {bad}: sampling_time: must be a number > 0 (seconds), got -1"
     ]
     assert not (tmp_path / "r").exists()
+
+
+def test_set_values_in_exponent_notation_are_numbers():
+    grid = cli.parse_grid(["controllers.MPC_p.params.qy=1e4,1.0e4,-2.5E-3", "seed=1,2"])
+    assert grid == {"controllers.MPC_p.params.qy": [1e4, 1e4, -2.5e-3], "seed": [1, 2]}
+    assert all(type(v) is float for v in grid["controllers.MPC_p.params.qy"])
+
+
+def test_schema_command_writes_a_json_schema(tmp_path):
+    out = tmp_path / "s.json"
+    result = invoke("schema", "--out", out, "--no-plugins")
+    assert result.exit_code == 0, result.output
+    schema = json.loads(out.read_text(encoding="utf-8"))
+    assert schema["$schema"] == "https://json-schema.org/draft/2020-12/schema"
+    assert "FlatMPCParams" in schema["$defs"]
+    printed = invoke("schema", "--no-plugins")
+    assert json.loads(printed.stdout) == schema
+    result = invoke("schema", "--out", tmp_path / "missing" / "s.json")
+    assert result.exit_code == 1
+    one_line_error(result, "cannot write the schema")

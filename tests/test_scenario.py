@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import copy
-import dataclasses
+import json
 import math
 import re
 from pathlib import Path
@@ -11,29 +11,31 @@ from typing import Any
 
 import pytest
 import yaml
+from pydantic import ValidationError
 
-from motorbench.errors import ConfigError
+from motorbench.errors import ConfigError, ParameterError
 from motorbench.scenario import (
-    SCHEMA,
     AR1Config,
     ControllerSpec,
     InputLimits,
-    LoadTorqueConfig,
     MetricsConfig,
     NoiseConfig,
     OrderSweepConfig,
     PlantConfig,
     ReferenceConfig,
     Scenario,
-    Table,
+    StepLoad,
     Transition,
     dump_scenario,
+    json_schema,
     load_scenario,
     parse_scenario,
+    parse_value,
     schema_keys,
 )
 
 DOCS = Path(__file__).resolve().parents[1] / "docs" / "configs.md"
+SCHEMA_FILE = Path(__file__).resolve().parents[1] / "configs" / "scenario.schema.json"
 
 MINIMAL: dict[str, Any] = {
     "name": "case1",
@@ -403,7 +405,7 @@ def test_defaults_filled(tmp_path: Path) -> None:
     assert s.reference == ReferenceConfig(initial=0.0, transitions=())
     assert s.load_torque.kind == "none"
     assert s.load_torque.ar1 is None and s.load_torque.scale == 1.0
-    assert s.load_torque.time is None and s.load_torque.tau0 is None
+    assert not hasattr(s.load_torque, "time") and not hasattr(s.load_torque, "tau0")  # keys of other kinds
     assert s.measurement_noise == NoiseConfig(speed_std=0.0, current_std=0.0)
     assert s.input_limits == InputLimits(min=-48.0, max=48.0)
     assert s.metrics == MetricsConfig(output="true", tau_hat="first_order")
@@ -417,7 +419,7 @@ def test_composite_defaults_are_the_papers() -> None:
     lt = s.load_torque
     assert (lt.tau0, lt.alpha1, lt.alpha2, lt.amplitude, lt.omega) == (2.0, 0.05, 0.001, 2.0, 0.85)
     assert (lt.t_switch, lt.tau_c, lt.c_tau) == (25.75, 5.0, "auto")
-    assert lt.time is None and lt.magnitude is None and lt.initial is None
+    assert not hasattr(lt, "time") and not hasattr(lt, "magnitude") and not hasattr(lt, "initial")
     assert lt.ar1 == AR1Config(alpha=0.94, sigma=0.25)
     assert lt.ar1.beta == pytest.approx(0.25 * (1 - 0.94**2) ** 0.5)
     # c_tau "auto": tau_b(t_switch) = tau_c
@@ -430,10 +432,7 @@ def test_composite_defaults_are_the_papers() -> None:
 
 def test_step_defaults() -> None:
     s = parse_scenario({**MINIMAL, "load_torque": {"kind": "step", "time": 8, "magnitude": 3.5}})
-    assert s.load_torque == LoadTorqueConfig(
-        kind="step", time=8.0, magnitude=3.5, initial=0.0, tau0=None, alpha1=None, alpha2=None,
-        amplitude=None, omega=None, t_switch=None, tau_c=None, c_tau=None, ar1=None, scale=1.0,
-    )  # fmt: skip
+    assert s.load_torque == StepLoad(kind="step", time=8.0, magnitude=3.5, initial=0.0, ar1=None, scale=1.0)
     assert s.load_torque.resolved_c_tau() is None
     assert s.to_dict()["load_torque"] == {
         "kind": "step", "time": 8.0, "magnitude": 3.5, "initial": 0.0, "ar1": None, "scale": 1.0,
@@ -446,7 +445,7 @@ def test_full_file(tmp_path: Path) -> None:
     assert s.seed_list == (1, 2, 5)
     assert dict(s.plant.parameters) == {"R": 0.7, "J_e": 2.5}
     assert dict(s.plant.mismatch) == {"b_e": -0.1}
-    assert s.reference.transitions == (Transition(1.0, 4.0, 6.0), Transition(4.0, 10.0, 3.0))
+    assert s.reference.transitions == (Transition(start=1.0, end=4.0, to=6.0), Transition(start=4.0, end=10.0, to=3.0))
     assert s.reference.final == 3.0
     assert s.load_torque.ar1 == AR1Config(alpha=0.94, sigma=0.1)
     assert s.load_torque.resolved_c_tau() == 0.5
@@ -473,8 +472,10 @@ def test_ratio_tolerance() -> None:
 
 def test_read_only() -> None:
     s = parse_scenario(FULL)
-    with pytest.raises(dataclasses.FrozenInstanceError):
+    with pytest.raises(ValidationError, match="frozen"):
         s.name = "x"  # type: ignore[misc]
+    with pytest.raises(ValidationError, match="frozen"):
+        s.load_torque.scale = 2.0  # type: ignore[misc]
     with pytest.raises(TypeError):
         s.controllers[0].params["q"] = 1  # type: ignore[index]
     with pytest.raises(TypeError):
@@ -498,7 +499,7 @@ def test_round_trip(tmp_path: Path, data: dict[str, Any]) -> None:
     s = parse_scenario(data, source="x.yaml")
     d = s.to_dict()
     assert "source" not in d
-    assert list(d) == [k.name for k in SCHEMA.keys]
+    assert list(d) == list(Scenario.model_fields)
     assert parse_scenario(d) == s
     assert parse_scenario(d).to_dict() == d
     path = tmp_path / "resolved.yaml"
@@ -565,7 +566,8 @@ def test_override_creates_null_section() -> None:
 def test_override_of_kind_drops_old_kind_keys() -> None:
     s = parse_scenario({**MINIMAL, "duration": 40, "load_torque": {"kind": "composite"}})
     o = s.with_overrides({"load_torque.kind": "step", "load_torque.time": 8, "load_torque.magnitude": 3.5})
-    assert o.load_torque.kind == "step" and o.load_torque.tau0 is None and o.load_torque.time == 8.0
+    assert isinstance(o.load_torque, StepLoad) and o.load_torque.time == 8.0
+    assert "tau0" not in o.to_dict()["load_torque"]
     back = o.with_overrides({"load_torque.kind": "composite"})
     assert back.load_torque == s.load_torque
 
@@ -659,28 +661,8 @@ def test_controller_lookup() -> None:
 
 
 # ----------------------------------------------------------------------------------------------------------
-# The schema itself: tables match the dataclasses, every key is documented, the docs' example is valid
+# The schema itself: every key is documented, the docs' example is valid
 # ----------------------------------------------------------------------------------------------------------
-
-
-def _tables(table: Table) -> list[Table]:
-    out = [table]
-    for k in table.keys:
-        check = k.check
-        while hasattr(check, "inner"):
-            check = check.inner
-        if isinstance(check, Table):
-            out.extend(_tables(check))
-    return out
-
-
-def test_tables_match_dataclasses() -> None:
-    for table in _tables(SCHEMA):
-        if not isinstance(table.build, type):
-            continue  # plain read-only mappings (plant.parameters, plant.mismatch)
-        fields = [f.name for f in dataclasses.fields(table.build) if f.metadata.get("config_key", True)]
-        assert fields == [k.name for k in table.keys], table.build.__name__
-    assert Scenario in {t.build for t in _tables(SCHEMA)}
 
 
 def test_every_key_is_documented() -> None:
@@ -731,3 +713,124 @@ def test_exponent_notation_is_a_number(tmp_path, text, value):
     path = _write(tmp_path / "e.yaml", f"name: e\nsampling_time: 0.01\nduration: 1.0\n"
                   f"controllers: [{{label: M, type: flat_mpc, params: {{qy: {text}}}}}]\n")
     assert load_scenario(path).controllers[0].params["qy"] == value
+
+
+@pytest.mark.parametrize("text, value", [("1e4", 1e4), ("1.0e4", 1e4), ("-2.5E-3", -2.5e-3), ("1.0e+5", 1e5),
+                                         ("20", 20), ("[1, 2]", [1, 2]), ("true", True), ("flat", "flat")])
+def test_parse_value_reads_like_a_scenario_file(text, value):
+    parsed = parse_value(text)
+    assert parsed == value and type(parsed) is type(value)
+
+
+# --- the JSON Schema for editors -------------------------------------------------------------------------------
+
+CONFIGS = Path(__file__).resolve().parents[1] / "configs"
+SHIPPED = sorted(CONFIGS.glob("*.yaml"))
+
+
+@pytest.fixture(scope="module")
+def validator():
+    jsonschema = pytest.importorskip("jsonschema")
+    schema = json_schema()
+    jsonschema.Draft202012Validator.check_schema(schema)
+    return jsonschema.Draft202012Validator(schema)
+
+
+def test_shipped_configs_exist():
+    assert len(SHIPPED) >= 14 and (CONFIGS / "case3.yaml") in SHIPPED
+
+
+@pytest.mark.parametrize("path", SHIPPED, ids=[p.name for p in SHIPPED])
+def test_shipped_config_validates_against_the_json_schema(validator, path):
+    """Full files against the scenario schema; ``extends:`` variants against the variant schema (any subset of
+    the top-level keys, each checked as in a full file). The resolved variant is checked as a full file too."""
+    data = parse_value(path.read_text(encoding="utf-8"))
+    errors = [f"{list(e.absolute_path)}: {e.message}" for e in validator.iter_errors(data)]
+    assert not errors
+    resolved = load_scenario(path).to_dict()
+    assert not [e.message for e in validator.iter_errors(resolved)]
+
+
+@pytest.mark.parametrize("path", SHIPPED, ids=[p.name for p in SHIPPED])
+def test_shipped_config_names_the_schema_for_yaml_language_servers(path):
+    first = path.read_text(encoding="utf-8").splitlines()[0]
+    assert first == f"# yaml-language-server: $schema={SCHEMA_FILE.name}"
+
+
+def test_shipped_schema_file_is_current():
+    """configs/scenario.schema.json is what ``motorbench schema`` emits (regenerate it after adding a key)."""
+    shipped = json.loads(SCHEMA_FILE.read_text(encoding="utf-8"))
+    assert shipped == json.loads(json.dumps(json_schema(plugins=False))), (
+        "run: motorbench schema --no-plugins --out configs/scenario.schema.json")
+
+
+JSON_BAD = [
+    (("sampling_tme",), 0.01, "Additional properties"),
+    (("sampling_time",), 0, "less than or equal to the minimum"),
+    (("sampling_time",), "0.01", "is not of type 'number'"),
+    (("seed",), 1.5, "is not of type 'integer'"),
+    (("load_torque",), {"kind": "step", "time": 1}, "is not valid under any of the given schemas"),
+    (("load_torque",), {"kind": "none", "omega": 1}, "is not valid under any of the given schemas"),
+    (("load_torque",), {"kind": "ramp"}, "is not valid under any of the given schemas"),
+    (("metrics", "output"), True, "is not one of"),
+    (("controllers", 0, "label"), "L Q I", "does not match"),
+    (("controllers", 0, "params"), {"q_sped": 1.0}, "Additional properties"),
+    (("controllers", 0, "params"), {"r": 0}, "less than or equal to the minimum"),
+    (("controllers", 1, "params"), {"horizon": 0}, "less than the minimum of 1"),
+    (("controllers", 1, "params"), {"ustar": "nominal"}, "is not one of"),
+    (("order_sweep", "orders"), [1, 1], "has non-unique elements"),
+    (("seeds",), [], "is not valid under any of the given schemas"),
+]
+
+
+@pytest.mark.parametrize(("path", "value", "message"), JSON_BAD, ids=[".".join(map(str, p)) for p, _, _ in JSON_BAD])
+def test_json_schema_says_no(validator, path, value, message):
+    data = copy.deepcopy(FULL)
+    data["controllers"][0]["params"] = {"r": 0.1}
+    data["controllers"][1]["params"] = {"horizon": 10, "rv": 1e-4}
+    assert not list(validator.iter_errors(data))
+    node: Any = data
+    for part in path[:-1]:
+        node = node[part]
+    node[path[-1]] = value
+    messages = [e.message for e in validator.iter_errors(data)]
+    assert any(message in m for m in messages), messages
+    if "params" in path:  # and the loader agrees (controller params are checked when the controller is built)
+        from motorbench.controllers import get_controller_class
+        from motorbench.controllers.base import parse_params
+
+        spec = parse_scenario(data).controllers[path[1]]
+        with pytest.raises(ParameterError):
+            parse_params(get_controller_class(spec.type).Params, spec.params, label=spec.label)
+    else:
+        with pytest.raises(ConfigError):
+            parse_scenario(data)
+
+
+def test_json_schema_says_no_to_a_bad_variant(validator):
+    assert not list(validator.iter_errors({"extends": "case2.yaml", "overrides": {"seed": 3}}))
+    assert list(validator.iter_errors({"extends": "case2.yaml", "sampling_tme": 0.01}))
+    assert list(validator.iter_errors({"extends": "", "name": "x"}))
+    assert list(validator.iter_errors({"extends": "case2.yaml", "plant": {"substeps": 0}}))
+    assert list(validator.iter_errors({"name": "x", "sampling_time": 0.01, "duration": 1}))  # no controllers
+
+
+def test_json_schema_covers_pydantic_plugin_params(tmp_path, monkeypatch):
+    (tmp_path / "myplugin.py").write_text(
+        "from typing import Annotated\n"
+        "from motorbench.checks import Number\n"
+        "from motorbench.controllers.base import Controller, ParamsModel\n"
+        "class HoldParams(ParamsModel):\n"
+        "    volts: Annotated[float, Number(ge=0)] = 1.5\n"
+        "class Hold(Controller):\n"
+        "    '''Holds a voltage.'''\n"
+        "    Params = HoldParams\n"
+        "    def reset(self): pass\n"
+        "    def step(self, k, y, i): return self.params.volts\n", encoding="utf-8")
+    monkeypatch.syspath_prepend(str(tmp_path))
+    jsonschema = pytest.importorskip("jsonschema")
+    v = jsonschema.Draft202012Validator(json_schema(controller_types=["myplugin:Hold"]))
+    data = {**MINIMAL, "controllers": [{"label": "H", "type": "myplugin:Hold", "params": {"volts": -1}}]}
+    assert any("minimum" in e.message for e in v.iter_errors(data))
+    data["controllers"][0]["params"] = {"volts": 2.0}
+    assert not list(v.iter_errors(data))

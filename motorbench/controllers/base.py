@@ -6,7 +6,11 @@ A controller is a small class registered under a type name (``motorbench.control
   design model parameters (what the controller believes the plant is), the sampling time, the input limits,
   the reference known a priori and the run length; ``params`` are its own tuning from the config's ``params``.
   Unknown or invalid params raise ``ParameterError`` naming the label, the parameter and what is allowed.
-  Declare the params as a frozen dataclass in ``Params``; ``parse_params`` does the unknown-key checking.
+  Declare the params in ``Params`` as a frozen pydantic model (subclass ``ParamsModel``; put a
+  ``motorbench.checks`` check in each field's ``Annotated`` metadata for the one-line messages): ``parse_params``
+  rejects unknown keys with a suggestion and validates the values, and ``motorbench schema`` includes the model in
+  the JSON Schema of the config's ``params`` for this type. A frozen dataclass is accepted too (unknown keys are
+  rejected, the values are not checked and the JSON Schema leaves such ``params`` free).
 * ``reset()`` returns it to its initial state, so one instance can run several realisations.
 * ``step(k, y_meas, current_meas)`` is called once per sample k = 0, 1, ... with the measured gearhead speed
   [rad/s] and the measured armature current [A] (controllers that need only the speed ignore the current), and
@@ -30,7 +34,9 @@ from dataclasses import dataclass
 from typing import Any, ClassVar
 
 import numpy as np
+from pydantic import BaseModel, ConfigDict, ValidationError
 
+from ..checks import first_error
 from ..errors import ParameterError
 from ..plant import MotorParameters
 from ..signals import Reference
@@ -52,8 +58,13 @@ class ControlContext:
         return self.reference.sample(self.n_steps + extra, self.sampling_time)
 
 
-@dataclass(frozen=True)
-class NoParams:
+class ParamsModel(BaseModel):
+    """Base of a controller's ``Params``: frozen, unknown keys rejected, defaults validated like given values."""
+
+    model_config = ConfigDict(frozen=True, extra="forbid", validate_default=True)
+
+
+class NoParams(ParamsModel):
     """A controller without tuning parameters."""
 
 
@@ -91,19 +102,47 @@ class Controller(ABC):
         return min(max(u, self.context.u_min), self.context.u_max)
 
 
+def param_names(params_type: type) -> list[str]:
+    """The parameter names of a ``Params`` type (a pydantic model or a dataclass), in declaration order."""
+    if isinstance(params_type, type) and issubclass(params_type, BaseModel):
+        return list(params_type.model_fields)
+    return [f.name for f in dataclasses.fields(params_type)]  # type: ignore[arg-type]
+
+
 def parse_params(params_type: type, values: Mapping[str, Any], *, label: str) -> Any:
-    """Build the frozen params dataclass from a mapping, rejecting unknown keys with a suggestion."""
-    names = [f.name for f in dataclasses.fields(params_type)]
+    """Build the frozen ``Params`` from a mapping: unknown keys rejected with a suggestion, then the values
+    checked (pydantic models) -> ``ParameterError`` ``LABEL: NAME must be ..., got ...``."""
+    names = param_names(params_type)
     for key in values:
         if key not in names:
             close = difflib.get_close_matches(key, names, n=1)
             hint = f"; did you mean {close[0]!r}?" if close else ""
             allowed = ", ".join(names) if names else "(none)"
             raise ParameterError(f"{label}: unknown parameter {key!r}{hint} allowed: {allowed}")
+    if issubclass(params_type, BaseModel):
+        try:
+            return params_type.model_validate(dict(values))
+        except ValidationError as exc:
+            key, detail = first_error(exc)
+            raise ParameterError(f"{label}: {key} {detail}" if key else f"{label}: {detail}") from None
     try:
         return params_type(**values)
     except TypeError as exc:
         raise ParameterError(f"{label}: {exc}") from None
+
+
+def params_dict(params: Any) -> dict[str, Any]:
+    """The resolved parameters of a ``Params`` instance as a plain dict (lists for tuples)."""
+    if isinstance(params, BaseModel):
+        return params.model_dump(mode="json")
+    return dataclasses.asdict(params)
+
+
+def params_json_schema(params_type: type, *, ref_template: str = "#/$defs/{model}") -> dict[str, Any] | None:
+    """The JSON Schema of a ``Params`` type if it is a pydantic model, else None (a dataclass: free params)."""
+    if isinstance(params_type, type) and issubclass(params_type, BaseModel):
+        return params_type.model_json_schema(ref_template=ref_template)
+    return None
 
 
 def check_number(label: str, name: str, value: Any, *, low: float | None = None, high: float | None = None,

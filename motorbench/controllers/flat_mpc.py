@@ -38,15 +38,16 @@ tests/test_performance_equivalence.py):
 from __future__ import annotations
 
 from collections import OrderedDict
-from dataclasses import dataclass
+from typing import Annotated
 
 import numpy as np
 
+from ..checks import Boolean, Choice, Integer, ListOf, Nullable, Number
 from ..errors import MotorbenchError, ParameterError
 from ..estimation import KalmanFilter, augmented_flat_model, polynomial_chain, scaled_covariances
 from ..flat import FlatCoefficients, discrete_flat_model
-from ..qp import TrackingQP
-from .base import ControlContext, Controller, check_number
+from ..qp import CONSTRAINED_SOLVERS, TrackingQP
+from .base import ControlContext, Controller, ParamsModel, check_number
 
 _max, _min = np.maximum.reduce, np.minimum.reduce
 
@@ -62,8 +63,13 @@ _SCHEDULES_KEPT = 4
 _MOVING_MAX = 2_500_000
 
 
-@dataclass(frozen=True)
-class FlatMPCParams:
+_POSITIVE = Annotated[float, Number(gt=0, finite_word=True)]
+_WEIGHT = Annotated[float, Number(ge=0, finite_word=True)]
+_DIAGONAL = Annotated[tuple[float, ...] | None, Nullable(ListOf(Number()))]  # length and signs: _diagonal
+_PAIR = Annotated[tuple[float, float], ListOf(Number(ge=0))]
+
+
+class FlatMPCParams(ParamsModel):
     """Tuning of Sec. 4.5: N = 100, Qy = 1e5, Qu = 1, Rv = sigma_y^2, Qw and P(0) as (74)-(75).
 
     ``qw``/``p0`` give the diagonals explicitly (length p + 3); when None they follow the rule of
@@ -86,29 +92,29 @@ class FlatMPCParams:
     or, False, the straightforward loop (Kalman update/predict, u*, ``TrackingQP.solve`` every sample).
     """
 
-    order: int = 4
-    horizon: int = 100
-    qy: float = 1e5
-    qu: float = 1.0
-    qdu: float = 0.0
-    ustar: str = "feedforward"
-    rv: float = 2.25e-4
-    qw: tuple[float, ...] | None = None
-    p0: tuple[float, ...] | None = None
-    q_lead: float = 1e8
-    p0_lead: float = 1e10
-    cov_step: float = 1e-2
-    qw_steps: tuple[float, ...] | None = None
-    qw_flat: tuple[float, float] = (1e-8, 1e-8)
-    p0_flat: tuple[float, float] = (1e-4, 1e-4)
-    qw_scale: float = 1.0
-    p0_scale: float = 1.0
-    reference_sampling_time: float | None = None
-    kalman: str = "time_varying"
-    fast_path: bool = True
-    lean: bool = True
-    qp_solver: str = "piqp"
-    delay: int = 0
+    order: Annotated[int, Integer(ge=0)] = 4
+    horizon: Annotated[int, Integer(ge=1)] = 100
+    qy: _WEIGHT = 1e5
+    qu: _WEIGHT = 1.0
+    qdu: _WEIGHT = 0.0
+    ustar: Annotated[str, Choice(USTAR_MODES, quote=False)] = "feedforward"
+    rv: _POSITIVE = 2.25e-4
+    qw: _DIAGONAL = None
+    p0: _DIAGONAL = None
+    q_lead: _POSITIVE = 1e8
+    p0_lead: _POSITIVE = 1e10
+    cov_step: _POSITIVE = 1e-2
+    qw_steps: Annotated[tuple[float, ...] | None, Nullable(ListOf(Number(), nonempty=True))] = None
+    qw_flat: _PAIR = (1e-8, 1e-8)
+    p0_flat: _PAIR = (1e-4, 1e-4)
+    qw_scale: _POSITIVE = 1.0
+    p0_scale: _POSITIVE = 1.0
+    reference_sampling_time: Annotated[float | None, Nullable(Number(gt=0, finite_word=True))] = None
+    kalman: Annotated[str, Choice(KALMAN_MODES, quote=False)] = "time_varying"
+    fast_path: Annotated[bool, Boolean()] = True
+    lean: Annotated[bool, Boolean()] = True
+    qp_solver: Annotated[str, Choice(CONSTRAINED_SOLVERS, quote=False)] = "piqp"
+    delay: Annotated[int, Integer(ge=0, unit="samples")] = 0
 
 
 class FlatMPC(Controller):
@@ -132,23 +138,6 @@ class FlatMPC(Controller):
     def __init__(self, context: ControlContext, *, label: str = "", **params: object) -> None:
         super().__init__(context, label=label, **params)
         p = self.params
-        if isinstance(p.order, bool) or not isinstance(p.order, int) or p.order < 0:
-            raise ParameterError(f"{self.label}: order must be an integer >= 0, got {p.order!r}")
-        if isinstance(p.horizon, bool) or not isinstance(p.horizon, int) or p.horizon < 1:
-            raise ParameterError(f"{self.label}: horizon must be an integer >= 1, got {p.horizon!r}")
-        if p.ustar not in USTAR_MODES:
-            raise ParameterError(f"{self.label}: ustar must be one of {', '.join(USTAR_MODES)}, got {p.ustar!r}")
-        if p.kalman not in KALMAN_MODES:
-            raise ParameterError(f"{self.label}: kalman must be one of {', '.join(KALMAN_MODES)}, got {p.kalman!r}")
-        check_number(self.label, "rv", p.rv, low=0.0, low_open=True)
-        for name in ("q_lead", "p0_lead", "cov_step", "qw_scale", "p0_scale"):
-            check_number(self.label, name, getattr(p, name), low=0.0, low_open=True)
-        for name in ("fast_path", "lean"):
-            if not isinstance(getattr(p, name), bool):
-                raise ParameterError(f"{self.label}: {name} must be true or false, got {getattr(p, name)!r}")
-
-        if isinstance(p.delay, bool) or not isinstance(p.delay, int) or p.delay < 0:
-            raise ParameterError(f"{self.label}: delay must be an integer >= 0 (samples), got {p.delay!r}")
         Ts, N, order = context.sampling_time, p.horizon, p.order
         A, B, C = prediction_model(context, order)
         self._delay = p.delay

@@ -2,15 +2,15 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from typing import Annotated
 
 import numpy as np
 from scipy.linalg import solve_discrete_are
 
-from ..errors import ParameterError
+from ..checks import Choice, Number
 from ..flat import feedforward, physical_from_flat
 from ..plant import discretise, physical_model
-from .base import ControlContext, Controller, check_number
+from .base import ControlContext, Controller, ParamsModel
 
 #: ``none``: the law (45) as printed, pure feedback. ``flat``: (45) about the flat reference trajectory,
 #: u(k) = u*(k) - K_xe (x_e(k) - x_e*(k)) - k_I x_I(k), with u* the flat feed-forward (48) and x_e* = (y*, i*)
@@ -18,19 +18,21 @@ from .base import ControlContext, Controller, check_number
 FEEDFORWARD_MODES = ("none", "flat")
 
 
-@dataclass(frozen=True)
-class LQIParams:
+_WEIGHT = Annotated[float, Number(ge=0, finite_word=True)]
+
+
+class LQIParams(ParamsModel):
     """Q = diag(q_speed, q_current, q_integral) of (42) on (omega_1, i, x_I) and the input weight R_u.
 
     The paper prints neither; the defaults are motorbench's (see configs for what each case uses).
     ``feedforward``: ``none`` is (45) as printed; ``flat`` adds the reference feed-forward (FEEDFORWARD_MODES).
     """
 
-    q_speed: float = 1.0
-    q_current: float = 0.0
-    q_integral: float = 100.0
-    r: float = 0.01
-    feedforward: str = "none"
+    q_speed: _WEIGHT = 1.0
+    q_current: _WEIGHT = 0.0
+    q_integral: _WEIGHT = 100.0
+    r: Annotated[float, Number(gt=0, finite_word=True)] = 0.01
+    feedforward: Annotated[str, Choice(FEEDFORWARD_MODES, quote=False)] = "none"
 
 
 def lqi_augmented_model(context: ControlContext) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
@@ -67,12 +69,6 @@ class LQI(Controller):
     def __init__(self, context: ControlContext, *, label: str = "", **params: object) -> None:
         super().__init__(context, label=label, **params)
         p = self.params
-        for name in ("q_speed", "q_current", "q_integral"):
-            check_number(self.label, name, getattr(p, name), low=0.0)
-        check_number(self.label, "r", p.r, low=0.0, low_open=True)
-        if p.feedforward not in FEEDFORWARD_MODES:
-            raise ParameterError(f"{self.label}: feedforward must be one of {', '.join(FEEDFORWARD_MODES)}, "
-                                 f"got {p.feedforward!r}")
         A, B, _, _ = lqi_augmented_model(context)
         self.gain = lqi_gain(A, B, np.diag([p.q_speed, p.q_current, p.q_integral]), p.r)
         self._k_speed, self._k_current, self._k_integral = (float(v) for v in self.gain[0])

@@ -2,28 +2,30 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from typing import Annotated
 
 import numpy as np
 
-from ..errors import ParameterError
+from ..checks import Choice, Number
 from ..flat import FlatCoefficients, feedforward
-from .base import ControlContext, Controller, check_number
+from .base import ControlContext, Controller, ParamsModel
 
 FEEDFORWARD_MODES = ("forward_difference", "analytic", "none")
 
 
-@dataclass(frozen=True)
-class PIDParams:
+_GAIN = Annotated[float, Number(ge=0, finite_word=True)]
+
+
+class PIDParams(ParamsModel):
     """Gains of (52) and the feed-forward of (48): forward differences (49)-(50), analytic derivatives, or none.
 
     The paper prints no gains; the defaults are motorbench's.
     """
 
-    kp: float = 5.0
-    ki: float = 50.0
-    kd: float = 0.0
-    feedforward: str = "forward_difference"
+    kp: _GAIN = 5.0
+    ki: _GAIN = 50.0
+    kd: _GAIN = 0.0
+    feedforward: Annotated[str, Choice(FEEDFORWARD_MODES, quote=False)] = "forward_difference"
 
 
 class FlatPID(Controller):
@@ -40,11 +42,6 @@ class FlatPID(Controller):
     def __init__(self, context: ControlContext, *, label: str = "", **params: object) -> None:
         super().__init__(context, label=label, **params)
         p = self.params
-        for name in ("kp", "ki", "kd"):
-            check_number(self.label, name, getattr(p, name), low=0.0)
-        if p.feedforward not in FEEDFORWARD_MODES:
-            raise ParameterError(f"{self.label}: feedforward must be one of {', '.join(FEEDFORWARD_MODES)}, "
-                                 f"got {p.feedforward!r}")
         Ts = context.sampling_time
         self._ref = context.reference_samples(extra=2)
         self._u_ff = self._feedforward(context, p.feedforward).tolist()
