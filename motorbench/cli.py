@@ -158,7 +158,9 @@ def _check_executor(executor: str, scheduler: str | None) -> None:
 
 
 ConfigsArg = Annotated[
-    list[Path], typer.Argument(metavar="CONFIG", help="Scenario YAML files.", show_default=False)
+    list[Path],
+    typer.Argument(metavar="CONFIG", help="Scenario YAML files, or names of shipped configs (case3).",
+                   show_default=False),
 ]
 
 
@@ -192,7 +194,7 @@ def run(
     with _errors():
         _check_executor(executor, scheduler)
         run_configs(
-            configs=configs,
+            configs=[_resolve_config(c) for c in configs],
             out=out,
             workers=_workers(workers),
             seeds=parse_seeds(seeds) if seeds is not None else None,
@@ -213,7 +215,7 @@ def validate(configs: ConfigsArg) -> None:
     bad = False
     for path in configs:
         try:
-            (scenario,) = load_configs([path])
+            (scenario,) = load_configs([_resolve_config(path)])
         except (ConfigError, ParameterError) as exc:
             typer.echo(f"error: {' '.join(str(exc).split())}", err=True)
             bad = True
@@ -280,11 +282,32 @@ def schema(
 
 
 def _resolve_config(path: Path) -> Path:
-    """A relative path as given if it exists, else relative to the repository root above the package."""
-    if path.is_absolute() or path.exists():
-        return path
-    candidate = Path(__file__).resolve().parent.parent / path
-    return candidate if candidate.exists() else path
+    """A config path as given if it exists, else the shipped config of that name (``examples.resolve_config``)."""
+    from .examples import resolve_config
+
+    return resolve_config(path)
+
+
+@app.command()
+def examples(
+    folder: Annotated[Path, typer.Argument(metavar="DIR", help="Where to copy the shipped configs (created).")],
+    force: Annotated[bool, typer.Option("--force", help="Replace files in DIR that differ from the shipped ones.")] = (
+        False
+    ),
+) -> None:
+    """Copy the shipped configs (and the JSON Schema their first line names) into DIR, to edit and run.
+
+    Example: motorbench examples my-configs && motorbench run my-configs/case3.yaml
+    """
+    from .examples import copy_examples
+
+    with _errors():
+        try:
+            done = copy_examples(folder, force=force)
+        except OSError as exc:
+            _fail(f"{folder}: cannot copy the shipped configs: {exc.strerror or exc}", FAILED)
+    written = sum(state == "written" for _, state in done)
+    typer.echo(f"{folder}: {written} files written, {len(done) - written} unchanged")
 
 
 @app.command("sweep-order")
@@ -427,7 +450,7 @@ def sweep(
         n_workers = _workers(workers)
         _check_executor(executor, scheduler)
         seed_spec = parse_seeds(seeds) if seeds is not None else None
-        scenario = load_scenario(config)
+        scenario = load_scenario(_resolve_config(config))
         run_grid = _lazy("motorbench.grid", "run_grid", "sweep")
         extra: dict[str, Any] = {}
         if seed_spec is not None:

@@ -87,7 +87,7 @@ from typing import Any, ClassVar, NamedTuple
 
 import pandas as pd
 
-from . import __version__
+from . import __version__, build_info
 from .atomic import atomic_write_text, current_umask
 from .errors import ConfigError
 from .paper import REFERENCE
@@ -540,12 +540,21 @@ def git_revision(path: str | os.PathLike[str] | None = None) -> dict[str, Any]:
     return {"revision": revision, "dirty": None if status is None else bool(status)}
 
 
+def recorded_git_revision() -> dict[str, Any]:
+    """``git_revision()`` of the checkout, or for an installed copy (``pip install .``) the revision recorded
+    when it was built (``build_info.GIT``, written by setup.py)."""
+    found = git_revision()
+    if found["revision"] is None and build_info.GIT is not None:
+        return {"revision": build_info.GIT.get("revision"), "dirty": build_info.GIT.get("dirty")}
+    return found
+
+
 def provenance() -> dict[str, Any]:
     """Versions, git revision and machine: the manifest entries that do not depend on the run."""
     return {
         "motorbench": __version__,
         "versions": {"python": platform.python_version(), **{n: _package_version(n) for n in _DEPENDENCIES}},
-        "git": git_revision(),
+        "git": recorded_git_revision(),
         "machine": {
             "platform": platform.platform(),
             "machine": platform.machine(),

@@ -283,16 +283,13 @@ def test_sweep_order_delegates(tmp_path, monkeypatch):
     assert calls[-1]["out"] == Path("results")
 
 
-def test_sweep_order_default_config_is_found_from_the_repository_root(tmp_path, monkeypatch):
+def test_sweep_order_default_config_is_found_from_any_folder(tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
-    assert (
-        cli._resolve_config(Path("pyproject.toml"))
-        == Path(cli.__file__).resolve().parent.parent / "pyproject.toml"
-    )
-    (tmp_path / "pyproject.toml").write_text("")
-    assert cli._resolve_config(Path("pyproject.toml")) == Path(
-        "pyproject.toml"
-    )  # the current directory first
+    shipped = Path(cli.__file__).resolve().parent.parent / "configs" / "sweep-order.yaml"
+    assert cli._resolve_config(cli.DEFAULT_SWEEP_CONFIG) == shipped  # the shipped config (tests/test_examples.py)
+    (tmp_path / "configs").mkdir()
+    (tmp_path / "configs" / "sweep-order.yaml").write_text("")
+    assert cli._resolve_config(cli.DEFAULT_SWEEP_CONFIG) == cli.DEFAULT_SWEEP_CONFIG  # the current directory first
 
 
 def test_missing_delegates_fail_clearly(tmp_path, monkeypatch):

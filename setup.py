@@ -1,0 +1,77 @@
+"""Build steps only; every piece of metadata is in pyproject.toml.
+
+The wheel (and so ``pip install .``) gets
+* the repository's top-level ``configs/`` as ``motorbench/configs/`` (``motorbench run case3``,
+  ``motorbench examples DIR``; motorbench/examples.py), and
+* ``motorbench/build_info.py`` with the git revision it was built from, so that manifests of an installed copy
+  record it (``results.provenance``); an sdist carries the revision of the checkout it was made from.
+Editable installs keep the checkout's files: there the configs and git are read at run time.
+"""
+
+from __future__ import annotations
+
+import shutil
+import subprocess
+from pathlib import Path
+
+from setuptools import setup
+from setuptools.command.build_py import build_py
+from setuptools.command.sdist import sdist
+
+ROOT = Path(__file__).resolve().parent
+SHIPPED = ("*.yaml", "scenario.schema.json")
+
+
+def git_state() -> dict[str, object] | None:
+    """{"revision", "dirty"} of the checkout this file is the top level of, or None (no git, not a checkout)."""
+
+    def git(*args: str) -> str | None:
+        try:
+            done = subprocess.run(["git", "-C", str(ROOT), *args], capture_output=True, text=True, timeout=30,
+                                  check=False)
+        except (OSError, subprocess.SubprocessError):
+            return None
+        return done.stdout.strip() if done.returncode == 0 else None
+
+    top = git("rev-parse", "--show-toplevel")
+    if top is None or Path(top).resolve() != ROOT:
+        return None
+    revision = git("rev-parse", "HEAD")
+    if revision is None:
+        return None
+    status = git("status", "--porcelain")
+    return {"revision": revision, "dirty": None if status is None else bool(status)}
+
+
+def write_build_info(package_dir: Path) -> None:
+    state = git_state()
+    if state is None:
+        return  # e.g. a build from an sdist: keep the build_info.py it carries
+    target = package_dir / "build_info.py"
+    text = target.read_text(encoding="utf-8").replace("GIT: dict[str, Any] | None = None",
+                                                      f"GIT: dict[str, Any] | None = {state!r}")
+    target.unlink()  # it may be a hard link to the source file (sdist release trees)
+    target.write_text(text, encoding="utf-8")
+
+
+class BuildPy(build_py):
+    def run(self) -> None:
+        super().run()
+        if getattr(self, "editable_mode", False):
+            return
+        package = Path(self.build_lib) / "motorbench"
+        configs = package / "configs"
+        configs.mkdir(parents=True, exist_ok=True)
+        for pattern in SHIPPED:
+            for path in sorted((ROOT / "configs").glob(pattern)):
+                shutil.copyfile(path, configs / path.name)
+        write_build_info(package)
+
+
+class SDist(sdist):
+    def make_release_tree(self, base_dir: str, files: list[str]) -> None:
+        super().make_release_tree(base_dir, files)
+        write_build_info(Path(base_dir) / "motorbench")
+
+
+setup(cmdclass={"build_py": BuildPy, "sdist": SDist})
