@@ -22,7 +22,7 @@ from dataclasses import dataclass
 from types import MappingProxyType
 from typing import Any
 
-from pydantic import GetCoreSchemaHandler, GetJsonSchemaHandler, ValidationError
+from pydantic import BaseModel, GetCoreSchemaHandler, GetJsonSchemaHandler, ValidationError
 from pydantic_core import PydanticCustomError, core_schema
 
 CHECK_ERROR = "motorbench_check"
@@ -383,7 +383,7 @@ class Section(Check):
         return self.what
 
     def __call__(self, value: Any) -> Any:
-        if not isinstance(value, Mapping):
+        if not isinstance(value, (Mapping, BaseModel)):
             raise self.expected(value)
         return value
 
