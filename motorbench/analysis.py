@@ -36,7 +36,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from typing import Any
 
 import control
@@ -165,7 +165,7 @@ def controller_model(controller: object, context: ControlContext) -> control.Sta
 def _mpc_model(controller: FlatMPC, context: ControlContext) -> control.StateSpace:
     p = controller.params
     Ts = context.sampling_time
-    kf = flat_kalman_filter(context, replace(p, kalman="steady_state"), label=controller.label)
+    kf = flat_kalman_filter(context, p.model_copy(update={"kalman": "steady_state"}), label=controller.label)
     A, b, c = (np.array(m, dtype=float) for m in kf.model)
     K = kf.gain
     gains = controller.qp.gains

@@ -168,7 +168,8 @@ def scenario_warnings(scenario: Scenario) -> list[str]:
     for spec in scenario.controllers:
         if spec.type == "flat_mpc":
             params = dict(spec.params)
-            horizons[spec.label] = int(params.get("horizon", FlatMPCParams.horizon))
-            rvs[spec.label] = float(params.get("rv", FlatMPCParams.rv))
+            defaults = FlatMPCParams.model_fields
+            horizons[spec.label] = int(params.get("horizon", defaults["horizon"].default))
+            rvs[spec.label] = float(params.get("rv", defaults["rv"].default))
     return design_warnings(design_parameters(scenario), scenario.sampling_time, scenario.n_steps,
                            speed_std=scenario.measurement_noise.speed_std, horizons=horizons, rvs=rvs)
