@@ -754,7 +754,9 @@ def test_shipped_config_validates_against_the_json_schema(validator, path):
 @pytest.mark.parametrize("path", SHIPPED, ids=[p.name for p in SHIPPED])
 def test_shipped_config_names_the_schema_for_yaml_language_servers(path):
     first = path.read_text(encoding="utf-8").splitlines()[0]
-    assert first == f"# yaml-language-server: $schema={SCHEMA_FILE.name}"
+    assert first == f"# yaml-language-server: $schema={SCHEMA_FILE.name}", (
+        f"{path.name} must start with the line '# yaml-language-server: $schema={SCHEMA_FILE.name}' "
+        "(docs/configs.md, editor support)")
 
 
 def test_shipped_schema_file_is_current():
