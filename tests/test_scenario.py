@@ -836,3 +836,36 @@ def test_json_schema_covers_pydantic_plugin_params(tmp_path, monkeypatch):
     assert any("minimum" in e.message for e in v.iter_errors(data))
     data["controllers"][0]["params"] = {"volts": 2.0}
     assert not list(v.iter_errors(data))
+
+
+def test_json_schema_covers_entry_point_plugins(tmp_path, monkeypatch):
+    (tmp_path / "epplugin.py").write_text(
+        "from typing import Annotated\n"
+        "from motorbench.checks import Integer\n"
+        "from motorbench.controllers.base import Controller, ParamsModel\n"
+        "class CountParams(ParamsModel):\n"
+        "    n: Annotated[int, Integer(ge=1)] = 2\n"
+        "class Count(Controller):\n"
+        "    '''Counts.'''\n"
+        "    Params = CountParams\n"
+        "    def reset(self): pass\n"
+        "    def step(self, k, y, i): return 0.0\n", encoding="utf-8")
+    monkeypatch.syspath_prepend(str(tmp_path))
+    import importlib
+
+    import motorbench.controllers as registry
+
+    class EntryPoint:
+        name, value = "count", "epplugin:Count"
+
+        def load(self):
+            return importlib.import_module("epplugin").Count
+
+    monkeypatch.setattr(registry, "entry_points", lambda group: [EntryPoint()])
+    jsonschema = pytest.importorskip("jsonschema")
+    schema = json_schema()
+    assert "CountParams" in schema["$defs"]
+    assert "CountParams" not in json_schema(plugins=False)["$defs"]
+    v = jsonschema.Draft202012Validator(schema)
+    data = {**MINIMAL, "controllers": [{"label": "C", "type": "count", "params": {"n": 0}}]}
+    assert any("minimum" in e.message for e in v.iter_errors(data))
