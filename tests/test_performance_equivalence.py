@@ -10,6 +10,8 @@ the speed is measured by ``python benchmarks/run.py`` into docs/performance.md.
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -20,15 +22,29 @@ from motorbench.errors import ParameterError
 from motorbench.estimation import KalmanFilter
 from motorbench.factory import build_context
 from motorbench.qp import TrackingQP
-from motorbench.scenario import parse_scenario
+from motorbench.scenario import load_scenario, parse_scenario
 
 from .conftest import quadprog_box
 
-#: The calibrated Kalman scaling of configs/case2.yaml and configs/case3.yaml.
-CALIBRATED = {"qw_scale": 1e-8, "p0_scale": 1e-4}
+
+
+def _shipped_tuning() -> dict:
+    """MPC_p's Kalman tuning as configs/case2.yaml ships it (read from the file, so it cannot go stale)."""
+    spec = next(c for c in load_scenario(CONFIGS / "case2.yaml").to_dict()["controllers"] if c["label"] == "MPC_p")
+    keys = ("qw_scale", "qw_steps", "p0_scale", "reference_sampling_time")
+    return {k: tuple(v) if isinstance(v, list) else v for k, v in spec["params"].items() if k in keys}
+
+
+CONFIGS = Path(__file__).resolve().parents[1] / "configs"
+#: The calibrated Kalman tuning of configs/case{1,2,3}.yaml (qw_scale, qw_steps, p0_scale, reference_sampling_time).
+CALIBRATED = _shipped_tuning()
 TOL_U = 1e-6  # lean vs straightforward loop, V (the brief's bound; PIQP's plan accuracy is ~1e-5 V, u[0] ~1e-8 V)
 TOL_METRIC = 1e-6  # relative
 TOL_FREEZE = 1e-9  # frozen vs time-varying Kalman gain, effect on the inputs, V
+#: Frozen vs time-varying Kalman gain, relative, per component. GAIN_FREEZE_TOL (1e-13) bounds the change between two
+#: samples, not the distance to the converged gain: with the shipped tuning the frozen gain stays 1.16e-9 (10 ms,
+#: frozen at sample 1807) and 1.34e-9 (1 ms, sample 17560) relative from the time-varying one.
+TOL_FROZEN_GAIN = 2e-9
 
 
 def scenario(params, *, limit=20.0, duration=2.0, Ts=0.001, transition=(0.2, 0.6), noise=0.015, seed=5):
@@ -152,11 +168,14 @@ def test_solve_from_unconstrained_agrees_with_solve_and_handles_bad_data():
 # ----------------------------------------------------------------------------------------------------------
 # the Kalman filter with a frozen gain
 # ----------------------------------------------------------------------------------------------------------
-@pytest.mark.parametrize("Ts, params", [(0.01, {}), (0.001, {}), (0.001, CALIBRATED), (0.01, {"order": 0})])
-def test_frozen_gain_filter_tracks_the_time_varying_filter(Ts, params):
+@pytest.mark.parametrize("Ts, params, samples", [(0.01, {}, 4000), (0.001, {}, 4000), (0.01, CALIBRATED, 4000),
+                                                 (0.001, CALIBRATED, 20000), (0.01, {"order": 0}, 4000)])
+def test_frozen_gain_filter_tracks_the_time_varying_filter(Ts, params, samples):
     """Measurements from the filter's own model (flat model + constant disturbance chain, noise sigma_y): the
+    frozen gain is within TOL_FROZEN_GAIN (2e-9) relative of the time-varying gain in every component, and the
     frozen-gain filter's estimates stay within 1e-9 relative (plus 1e-6 absolute on the disturbance states, whose
-    scale is ~1e3..1e4 rad/s^3) of the time-varying filter's."""
+    scale is ~1e3..1e4 rad/s^3) of the time-varying filter's. The shipped tuning freezes late at 1 ms (sample
+    17560), hence the longer run there."""
     ctx = build_context(scenario({}, Ts=Ts, duration=1.0))
     p = FlatMPCParams(**params)
     tv = flat_kalman_filter(ctx, p)
@@ -167,7 +186,7 @@ def test_frozen_gain_filter_tracks_the_time_varying_filter(Ts, params):
     x[2] = -4000.0  # xi of a ~2 N m load
     rng = np.random.default_rng(1)
     worst = 0.0
-    for _ in range(4000):
+    for _ in range(samples):
         y = float(C @ x) + rng.normal(0.0, 0.015)
         a, b = tv.update(y), fr.update(y)
         worst = max(worst, float(np.max(np.abs(a - b) / (1e-6 + 1e-9 * np.abs(a)))))
@@ -175,9 +194,9 @@ def test_frozen_gain_filter_tracks_the_time_varying_filter(Ts, params):
         tv.predict(u)
         fr.predict(u)
         x = A @ x + B * u
-    assert fr.frozen and not tv.frozen and fr.frozen_at is not None and fr.frozen_at < 4000
+    assert fr.frozen and not tv.frozen and fr.frozen_at is not None and fr.frozen_at < samples
     assert fr.constant_gain and not tv.constant_gain
-    np.testing.assert_allclose(fr.gain, tv.gain, rtol=1e-10)
+    np.testing.assert_allclose(fr.gain, tv.gain, rtol=TOL_FROZEN_GAIN, atol=0)
     assert worst <= 1.0
     fr.reset()
     assert not fr.frozen and not fr.constant_gain
@@ -218,8 +237,10 @@ def test_freeze_tol_validation_and_zero_tolerance():
 # the whole lean loop against the straightforward loop
 # ----------------------------------------------------------------------------------------------------------
 def test_lean_loop_equals_straightforward_loop_calibrated_case3_with_active_bounds():
-    """MPC_p (p = 4, N = 100, calibrated Kalman scaling) at 1 ms with +-20 V and a fast transition: the plan's far
-    end saturates on many samples and the applied input on some; the gain freezes mid-run."""
+    """MPC_p (p = 4, N = 100, the shipped Kalman tuning) at 1 ms with +-20 V and a fast transition: the plan's far
+    end saturates on many samples and the applied input on some. The gain does not freeze in these 2 s (it does at
+    sample 17560): the whole run is the scheduled time-varying phase (the frozen, fused phase is checked at 10 ms
+    below)."""
     sc = scenario({"order": 4, "horizon": 100, **CALIBRATED}, transition=(0.2, 0.35))
     lean, ref = run_pair(sc)
     assert lean.stats["qp_solves"] > 100 and lean.stats["qp_active_set"] > 0 and lean.stats["qp_fallbacks"] == 0
@@ -240,18 +261,18 @@ def test_lean_loop_equals_straightforward_loop_print_tuning_saturated():
     assert_metrics_equal(lean, ref)
 
 
-@pytest.mark.parametrize("params", [
-    {"order": 4, "horizon": 100, **CALIBRATED},
-    {"order": 0, "horizon": 100},
-    {"order": 2, "horizon": 30, "kalman": "steady_state"},
-    {"order": 1, "horizon": 40, "ustar": "zero", "qu": 50.0},
-    {"order": 4, "horizon": 50, "qdu": 3.0, **CALIBRATED},
+@pytest.mark.parametrize("params, Ts, duration", [
+    ({"order": 4, "horizon": 100, **CALIBRATED}, 0.01, 20.0),  # the shipped tuning freezes at sample 1807 (10 ms)
+    ({"order": 0, "horizon": 100}, 0.001, 2.5),
+    ({"order": 2, "horizon": 30, "kalman": "steady_state"}, 0.001, 2.5),
+    ({"order": 1, "horizon": 40, "ustar": "zero", "qu": 50.0}, 0.001, 2.5),
+    ({"order": 4, "horizon": 50, "qdu": 3.0, **CALIBRATED}, 0.01, 20.0),
 ])
-def test_frozen_gain_and_fused_step_change_the_inputs_by_round_off_only(params, monkeypatch):
+def test_frozen_gain_and_fused_step_change_the_inputs_by_round_off_only(params, Ts, duration, monkeypatch):
     """The lean loop with the gain frozen at GAIN_FREEZE_TOL (and the fused constant-gain step) against the same
     loop with the time-varying gain throughout (freezing disabled): inputs within 1e-9 V. Both use the exact
     active-set QP, so nothing else differs. And against the straightforward loop within 1e-6 V."""
-    sc = scenario(params, limit=48.0, duration=2.5, transition=(0.2, 1.2))
+    sc = scenario(params, limit=48.0, duration=duration, Ts=Ts, transition=(0.2, 1.2))
     lean, ref = run_pair(sc)
     with monkeypatch.context() as m:
         m.setattr(flat_mpc, "GAIN_FREEZE_TOL", None)
