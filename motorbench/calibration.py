@@ -24,6 +24,9 @@ from scipy.optimize import minimize
 
 from .closed_loop import run_scenario_controller
 from .errors import ConfigError
+from .factory import build_reference, design_parameters, deterministic_load
+from .flat import input_from_flat
+from .metrics import tracking_metrics
 from .order_sweep import order_sweep_table
 from .paper import paper_tables
 from .scenario import Scenario, load_scenario
@@ -37,6 +40,35 @@ def paper_value(table: str, row: str, metric: str) -> float:
     if hit.empty:
         raise KeyError(f"no published value for {table}, row {row}, {metric}")
     return float(hit.value.iloc[0])
+
+
+def ideal_input_norms(scenario: Scenario) -> tuple[float, float]:
+    """||u||2 (82) and ||du||2 (83) of the ideal input: the flat input (14) that keeps the design model exactly on the
+    reference under the deterministic load (85)-(86) or step (no AR(1) part, no noise; dtau/dt neglected, as the
+    held constant load of each sample has none). The reference-driven part of every controller's input; the level
+    and the transition of the reference are inferred from it (docs/reproduction.md)."""
+    p = design_parameters(scenario)
+    Ts, n = scenario.sampling_time, scenario.n_steps
+    y, dy, ddy = build_reference(scenario).evaluate(np.arange(n) * Ts)
+    tau = deterministic_load(scenario) * scenario.load_torque.scale
+    u = input_from_flat(p, y, dy, ddy, tau, 0.0)
+    m = tracking_metrics(y, y, u, Ts)
+    return float(m["u_l2"]), float(m["du_l2"])
+
+
+def noise_floor(scenario: Scenario) -> dict[str, float]:
+    """The metrics of a perfect tracker measured through the noise (89): e(k) = -n_y(k), k = 0..N.
+
+    Expected values (E|n| = sigma sqrt(2/pi), the conventions of (79)-(81)): IAE = E|n| (N+1) Ts,
+    ITAE = E|n| Ts^2 N (N+1) / 2, NRMSE = sigma sqrt((N+1)/N) / (y*_max - y*_min)."""
+    sigma = float(scenario.measurement_noise.speed_std)
+    Ts, samples = scenario.sampling_time, scenario.n_steps
+    mean_abs = sigma * math.sqrt(2.0 / math.pi)
+    y = build_reference(scenario).sample(samples, Ts)
+    span = float(np.max(y) - np.min(y))
+    n = samples - 1
+    return {"iae": mean_abs * samples * Ts, "itae": mean_abs * Ts**2 * n * samples / 2.0,
+            "nrmse": sigma * math.sqrt(samples / n) / span if span > 0 else math.nan}
 
 
 @dataclass(frozen=True)

@@ -18,7 +18,7 @@ import pandas as pd
 
 from .errors import ConfigError
 
-__all__ = ["FITTED", "PREDICTED", "FittedValue", "cell_roles", "fitted_values", "values_of"]
+__all__ = ["FITTED", "PREDICTED", "FittedValue", "cell_roles", "fitted_values", "markdown_table", "values_of"]
 
 FITTED, PREDICTED = "fitted", "predicted"
 KINDS = ("INFERRED", "CALIBRATED", "DEVIATION", "CHOICE")
@@ -36,6 +36,18 @@ class FittedValue:
     kind: str
     cells: tuple[tuple[str, tuple[str, ...] | str, tuple[str, ...] | str], ...]
     how: str
+
+    def describe_cells(self) -> str:
+        """The cell patterns in words: "Table 4 MPC_p iae, itae; Table 5 every row u_l2"."""
+        if not self.cells:
+            return "none (not taken from a published number)"
+        parts = []
+        for table, rows, metrics in self.cells:
+            row_text = "every row" if rows == "*" else ("p = " + ", ".join(rows) if table == "Table 1"
+                                                        else ", ".join(rows))
+            metric_text = "every metric" if metrics == "*" else ", ".join(metrics)
+            parts.append(f"{table} {row_text}: {metric_text}")
+        return "; ".join(parts)
 
     def expand(self, paper: pd.DataFrame) -> list[tuple[str, str, str]]:
         """The published cells (table, row, metric) this value was taken from, wildcards resolved on ``paper``."""
@@ -105,3 +117,16 @@ def cell_roles(variant: str, paper: pd.DataFrame, *, values: Sequence[FittedValu
         rows.append({"table": str(t), "row": str(r), "metric": str(m), "role": FITTED if names else PREDICTED,
                      "fitted_by": "; ".join(names)})
     return pd.DataFrame(rows, columns=["table", "row", "metric", "role", "fitted_by"])
+
+
+def markdown_table() -> str:
+    """data/fitted_values.yaml as the Markdown table of docs/reproduction.md (``python -m motorbench.fitted``)."""
+    lines = ["| value | variants | shipped | kind | fitted to (published cells) | how |", "|---|---|---|---|---|---|"]
+    for v in _load():
+        cells = [v.name, ", ".join(v.variants), v.shipped, v.kind, v.describe_cells(), v.how]
+        lines.append("| " + " | ".join(c.replace("|", "\\|") for c in cells) + " |")
+    return "\n".join(lines)
+
+
+if __name__ == "__main__":
+    print(markdown_table())

@@ -88,7 +88,7 @@ TorqueMode = Literal["static", "first_order"]
 
 
 class TorqueReconstructor:
-    """tau_hat from an estimate of xi (the paper plots tau_hat but does not say how it is obtained, NOTES.md).
+    """tau_hat from an estimate of xi (the paper plots tau_hat but does not say how it is obtained; docs/model.md).
 
     ``static``: neglect dtau/dt in (17): tau_hat = -(J_e L / R) xi_hat.
 

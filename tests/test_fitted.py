@@ -8,7 +8,8 @@ from pathlib import Path
 import pytest
 
 from motorbench.fitted import FITTED, PREDICTED, cell_roles, fitted_values, values_of
-from motorbench.report import paper_tables, resolved_params
+from motorbench.paper import paper_tables
+from motorbench.report import resolved_params
 from motorbench.scenario import load_scenario
 
 CONFIGS = Path(__file__).resolve().parents[1] / "configs"

@@ -26,13 +26,13 @@ def test_bezier_boundary_values_and_flat_ends():
     x = np.linspace(0, 1, 2001)
     v = bezier(x)[0]
     assert np.all(np.diff(v) >= -1e-15)  # monotone rise from 0 to 1
-    power_form = x**5 * (252 - 1050 * x + 1800 * x**2 - 1575 * x**3 + 700 * x**4 - 126 * x**5)  # NOTES.md
+    power_form = x**5 * (252 - 1050 * x + 1800 * x**2 - 1575 * x**3 + 700 * x**4 - 126 * x**5)  # docs/model.md, errata
     np.testing.assert_allclose(v, power_form, atol=1e-11)
 
 
 def test_printed_bezier_coefficients_are_a_misprint():
     mu = [252, 1050, 1800, 1575, 700, 126]
-    assert sum(mu) == 5503  # the print's B_z(1); the corrected form gives 1 (NOTES.md)
+    assert sum(mu) == 5503  # the print's B_z(1); the corrected form gives 1 (docs/model.md)
 
 
 def test_bezier_derivatives_match_finite_differences():

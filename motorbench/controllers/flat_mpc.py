@@ -4,7 +4,7 @@ One class for every order: p = 0 is the offset-free MPC of Sec. 4.3 (MPC_o, inte
 p = 4 the paper's proposed controller (MPC_p). Prediction model (58)/(66), condensed QP (27)-(30) solved by
 PIQP with the exact unconstrained fast path (``qp.TrackingQP``), Kalman filter (69)-(72).
 
-The input target u* of (28) is ambiguous in the print (NOTES.md). Modes:
+The input target u* of (28) is ambiguous in the print (docs/model.md, errata). Modes:
   ``zero``         u* = 0, (28) taken literally: with Qy = 1e5, Qu = 1 it leaves a small static offset
                    (y/y* = Qy g^2 / (Qy g^2 + Qu) with the DC gain g = b / a0).
   ``feedforward``  u*(k+i) = (y*'' + a1 y*' + a0 y* - xi_hat(k+i|k)) / b: the flat feed-forward (48) of the
