@@ -228,7 +228,8 @@ class _Refit:
         r0, r1 = self.fit_cell("Table 1", "0", "rmse_tau"), self.fit_cell("Table 1", "1", "rmse_tau")
         later = [self.fit_cell("Table 1", str(p), "rmse_tau") for p in range(2, 6)]
         if r0 is None:
-            self.note("Kalman qw_scale", _fmt(ship_scale), "1 (the print)", [], "not identifiable without Table 1 p = 0")
+            self.note("Kalman qw_scale", _fmt(ship_scale), "1 (the print)", [],
+                      "not identifiable without Table 1 p = 0")
             scale = 1.0
         else:
             scale = self._fit_log(0, r0, (-12.0, -7.0), lambda v: {"qw_scale": v, "p0_scale": p0})
@@ -247,8 +248,8 @@ class _Refit:
             self.note("Kalman p0_scale", _fmt(ship_p0), _fmt(p0), [], "not identifiable without Table 1 p = 1")
         else:
             for decade in P0_DECADES:
-                rmse = self._rmse([1], qw_scale=scale, p0_scale=decade, qw_steps=[step0, PRINT_COV_STEP])[1]
-                if abs(rmse / r1 - 1.0) > P0_TOLERANCE:
+                rmse1 = self._rmse([1], qw_scale=scale, p0_scale=decade, qw_steps=[step0, PRINT_COV_STEP])[1]
+                if abs(rmse1 / r1 - 1.0) > P0_TOLERANCE:
                     break
                 p0 = decade
             self.note("Kalman p0_scale", _fmt(ship_p0), _fmt(p0),
@@ -260,10 +261,10 @@ class _Refit:
                       "compared with")
         else:
             costs = {}
+            targets = [float(t) for t in later if t is not None]
             for decade in STEP_DECADES:
                 rmse = self._rmse(range(2, 6), qw_scale=scale, p0_scale=p0, qw_steps=[step0, decade])
-                costs[decade] = sum(math.log(rmse[p] / float(t)) ** 2 for p, t in zip(range(2, 6), later,
-                                                                                       strict=True))
+                costs[decade] = sum(math.log(rmse[p] / t) ** 2 for p, t in zip(range(2, 6), targets, strict=True))
             step1 = min(costs, key=lambda d: costs[d])
             self.note("Kalman qw_steps[1]", _fmt(shipped[1]), _fmt(step1), ["Table 1 p = 2..5 RMSE"], "refit")
         self.overrides.update(self._kalman(qw_scale=scale, p0_scale=p0, qw_steps=[step0, step1]))
@@ -365,7 +366,8 @@ def run_heldout(*, configs: Path, out: Path, splits: Sequence[str] = tuple(SPLIT
                                             describe=lambda item: f"held-out split {item[0]}"):
             if not outcome.ok:
                 raise ConfigError(f"held-out split {outcome.item[0]} failed: {outcome.error}")
-            results[outcome.item[0]] = outcome.result
+            if outcome.result is not None:
+                results[outcome.item[0]] = outcome.result
     ordered = [results[s] for s in splits]
     values = pd.concat([r.values.assign(split=r.split.name) for r in ordered], ignore_index=True)
     cells = pd.concat([r.cells for r in ordered], ignore_index=True)
@@ -386,7 +388,8 @@ def run_heldout(*, configs: Path, out: Path, splits: Sequence[str] = tuple(SPLIT
 def main(argv: Sequence[str] | None = None) -> None:
     ap = argparse.ArgumentParser(prog="python -m motorbench.heldout", description=__doc__.splitlines()[0],
                                  epilog="example: python -m motorbench.heldout --split A --out results/heldout")
-    ap.add_argument("--configs", default="configs", help="the folder of the shipped configs (case*.yaml, sweep-order.yaml)")
+    ap.add_argument("--configs", default="configs",
+                    help="the folder of the shipped configs (case*.yaml, sweep-order.yaml)")
     ap.add_argument("--out", default="results/heldout")
     ap.add_argument("--split", action="append", choices=list(SPLITS), help="repeatable; default: every split")
     ap.add_argument("--workers", type=int, default=2)

@@ -25,7 +25,7 @@ _BINOMIAL_10 = [math.comb(10, j) for j in range(11)]
 
 
 def bezier(x: np.ndarray | float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Bezier transition (77) in its standard form (docs/model.md, errata) and its first two derivatives with respect to x.
+    """Bezier transition (77), standard form (docs/model.md, errata), and its first two derivatives with respect to x.
 
     B(x) = x^5 (252 - 1050 x + 1800 x^2 - 1575 x^3 + 700 x^4 - 126 x^5),   B'(x) = 1260 x^4 (1 - x)^5,
     B''(x) = 1260 x^3 (1 - x)^4 (4 - 9 x); x is clipped to [0, 1], so B = 0 before and 1 after the transition.

@@ -27,7 +27,6 @@ from motorbench.scenario import load_scenario, parse_scenario
 from .conftest import quadprog_box
 
 
-
 def _shipped_tuning() -> dict:
     """MPC_p's Kalman tuning as configs/case2.yaml ships it (read from the file, so it cannot go stale)."""
     spec = next(c for c in load_scenario(CONFIGS / "case2.yaml").to_dict()["controllers"] if c["label"] == "MPC_p")
