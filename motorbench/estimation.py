@@ -543,6 +543,16 @@ class KalmanFilter:
         return self._A, self._b, self._c
 
     @property
+    def process_noise(self) -> np.ndarray:
+        """Qw of (69) (a copy)."""
+        return self._Q.copy()
+
+    @property
+    def initial_covariance(self) -> np.ndarray:
+        """P(0|-1) = P0 (a copy)."""
+        return self._P0.copy()
+
+    @property
     def x_filtered(self) -> np.ndarray:
         """x(k|k) of the latest update (x0 before the first update)."""
         return self._x_filt.copy()

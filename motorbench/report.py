@@ -21,24 +21,12 @@ Everything the report shows is built by small pure functions on DataFrames (``me
 ``timing_table``, ``sweep_table``, ``side_by_side``, ``seed_statistics``, ``paired_comparison``, the
 ``check_*`` claim functions, ``build_report``); ``write_report`` only reads folders and writes files.
 
-How the claims are judged (``CRITERIA``; the same checks run on the paper's own tables for the "paper"
-column):
-
-(a) lowest error: in every case the reference controller (MPC_p) has a strictly lower NRMSE, IAE and ITAE than
-    every other controller of that case.
-(b) reductions "up to 60 % in NRMSE and 50 % in ITAE": the maximum over cases and baselines of
-    1 - MPC_p/baseline reaches at least 60 % for NRMSE and at least 50 % for ITAE. The reduction against the
-    strongest baseline of each case is shown beside it (not part of the verdict).
-(c) p >= 1 far better than p = 0: RMSE_tau(p=1) < 0.5 RMSE_tau(p=0) in every order sweep.
-(d) saturation for p >= 2: |RMSE_tau(p_next) / RMSE_tau(p) - 1| < 5 % for every pair of consecutive swept
-    orders with p >= 2, in every order sweep.
-(e) comparable control effort: in every case max ||u||_2 / min ||u||_2 - 1 <= 2 % over the controllers.
-(f) no retuning: the MPC_p params (defaults filled in by the controller's params class) are identical in every
-    case's config.yaml; needs at least two cases.
-
-A "case" is every comparison folder given that has an MPC_p row and at least one other controller; cases
-with several seeds enter with their per-controller means. A claim whose inputs are missing is "not
-evaluated".
+The claims are judged by ``claims.py`` (its docstring states each quantity, comparison and threshold), per
+reproduction variant (config key ``variant``). Per variant the report also marks each published cell *fitted*
+(a value of the variant was taken from it, ``fitted.py``) or *predicted*, with the agreement on each group, and
+shows a held-out folder (``heldout.py``: ``heldout_values.csv``, ``heldout_cells.csv``) as its own section.
+A "case" is every comparison folder given that has an MPC_p row and at least one other controller; cases with
+several seeds enter with their per-controller means.
 """
 
 from __future__ import annotations
@@ -47,14 +35,24 @@ import datetime as _dt
 import json
 import math
 import os
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import pandas as pd
 
+from .claims import (
+    CLAIM_CELLS,
+    Claim,
+    comparable_cases,
+    effective_filter,
+    evaluate_claims,
+)
 from .errors import ConfigError
+from .fitted import FITTED, PREDICTED, cell_roles, values_of
+from .formatting import DASH, fmt_number, to_float
 from .grid import swept_columns
 from .metrics import ESTIMATION_METRICS
 from .paper import ALL_METRICS, CASE_TABLES, REFERENCE, SWEEP_TABLE, TABLE_METRICS, paper_table, paper_tables
@@ -62,18 +60,11 @@ from .results import load_results, provenance
 from .statistics import defined_metrics, ordered_labels, paired_comparison, seed_statistics, several_seeds
 
 __all__ = [
-    "CRITERIA",
-    "Claim",
     "FolderResults",
     "Table",
     "build_report",
-    "check_effort",
-    "check_lowest_error",
-    "check_no_retuning",
-    "check_order_jump",
-    "check_reductions",
-    "check_saturation",
-    "evaluate_claims",
+    "heldout_blocks",
+    "independence_blocks",
     "load_folder",
     "long_results",
     "metrics_table",
@@ -93,32 +84,6 @@ LATEX_HEADERS = {
     "‖u‖₂": r"$\|u\|_2$", "‖Δu‖₂": r"$\|\Delta u\|_2$", "RMSE_τ": r"RMSE$_\tau$", "MAE_τ": r"MAE$_\tau$",
     "e_max,τ": r"$e_{\max,\tau}$", "STD_τ": r"STD$_\tau$", "MPC_p": r"MPC$_p$", "MPC_o": r"MPC$_o$",
 }
-
-REPRODUCED, NOT_REPRODUCED, NOT_EVALUATED = "reproduced", "not reproduced", "not evaluated"
-
-# abstract: "reductions of up to 60% in NRMSE and 50% in ITAE compared to the baseline controllers"
-CLAIMED_REDUCTION = {"nrmse": 0.60, "itae": 0.50}
-ORDER_JUMP_RATIO = 0.5
-SATURATION_TOL = 0.05
-EFFORT_TOL = 0.02
-
-CRITERIA = {
-    "a": "in every case MPC_p < every other controller in NRMSE, IAE and ITAE (strict)",
-    "b": "max over cases and baselines of 1 − MPC_p/baseline ≥ 60 % (NRMSE) and ≥ 50 % (ITAE)",
-    "c": "RMSE_τ(p=1) < 0.5·RMSE_τ(p=0) in every order sweep",
-    "d": "|RMSE_τ(next)/RMSE_τ(p) − 1| < 5 % for consecutive swept orders p ≥ 2, in every order sweep",
-    "e": "in every case max ‖u‖₂ / min ‖u‖₂ − 1 ≤ 2 % over the controllers",
-    "f": "MPC_p params (defaults filled in) identical in every case's config.yaml (≥ 2 cases)",
-}
-CLAIMS = {
-    "a": "MPC_p achieves the lowest NRMSE, IAE and ITAE in every case (Sec. 5.4, Tables 3–5)",
-    "b": "reductions of up to 60 % in NRMSE and 50 % in ITAE compared with the baselines (abstract)",
-    "c": "p ≥ 1 estimates the disturbance far better than p = 0 (Sec. 4.6, Table 1)",
-    "d": "the estimate saturates for p ≥ 2 (Sec. 4.6, Table 1)",
-    "e": "comparable control effort ‖u‖₂ across controllers (abstract, Sec. 5.4)",
-    "f": "no retuning between cases: same MPC weights and constraints (Sec. 5.3, conclusions)",
-}
-
 
 # ----------------------------------------------------------------------------------------------------------
 # Tables of one folder (pure)
@@ -178,8 +143,8 @@ def timing_table(manifest: Mapping[str, Any], labels: Sequence[str] = ()) -> pd.
             "seeds_ok": len(entry.get("seeds_ok") or ()),
             "seeds_failed": len(entry.get("seeds_failed") or ()),
             "median_us": micro("median"), "p99_us": micro("p99"), "max_us": micro("max"),
-            "real_time_factor": _num(step.get("real_time_factor")),
-            **{k: _num(counters.get(k)) for k in ("qp_solves", "qp_fast_path", "qp_fallbacks")},
+            "real_time_factor": to_float(step.get("real_time_factor")),
+            **{k: to_float(counters.get(k)) for k in ("qp_solves", "qp_fast_path", "qp_fallbacks")},
         })
     return pd.DataFrame(rows, columns=["controller", *_TIMING_COLUMNS]).set_index("controller")
 
@@ -209,227 +174,6 @@ def _rel_diff(ours: float, paper: float) -> float:
     return ours / paper - 1.0
 
 
-def _num(value: Any) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float)):
-        return math.nan
-    return float(value)
-
-
-# ----------------------------------------------------------------------------------------------------------
-# Claims (pure)
-# ----------------------------------------------------------------------------------------------------------
-
-
-@dataclass(frozen=True)
-class Check:
-    """The outcome of one claim check on one set of tables: a verdict and the numbers behind it."""
-
-    verdict: str
-    text: str
-
-
-@dataclass(frozen=True)
-class Claim:
-    key: str
-    claim: str
-    criterion: str
-    verdict: str  # REPRODUCED | NOT_REPRODUCED | NOT_EVALUATED
-    ours: str
-    paper: str
-
-
-def _value(table: pd.DataFrame, row: Any, metric: str) -> float:
-    if row not in table.index or metric not in table.columns:
-        return math.nan
-    return float(table.at[row, metric])
-
-
-def _comparable(cases: Mapping[str, pd.DataFrame], reference: str) -> dict[str, pd.DataFrame]:
-    return {name: t for name, t in cases.items() if reference in t.index and len(t.index) > 1}
-
-
-def _f(x: float, decimals: int = 3) -> str:
-    return _fmt(x, decimals)
-
-
-def _pct(x: float) -> str:
-    return "–" if not math.isfinite(x) else f"{100 * x:.1f} %"
-
-
-def check_lowest_error(cases: Mapping[str, pd.DataFrame], reference: str = REFERENCE,
-                       metrics: Sequence[str] = ("nrmse", "iae", "itae")) -> Check:
-    """(a) In every case the reference has a strictly lower value of each metric than every other one."""
-    cases = _comparable(cases, reference)
-    if not cases:
-        return Check(NOT_EVALUATED, f"no case with {reference} and another controller")
-    offending, good = [], []
-    for name, table in cases.items():
-        others = [lab for lab in table.index if lab != reference]
-        parts, bad = [], []
-        for m in metrics:
-            mine = _value(table, reference, m)
-            values = {lab: _value(table, lab, m) for lab in others if math.isfinite(_value(table, lab, m))}
-            if not values or not math.isfinite(mine):
-                bad.append(f"{HEADERS[m]} missing")
-                continue
-            best, best_value = min(values.items(), key=lambda kv: kv[1])
-            parts.append(f"{HEADERS[m]} {_f(mine)} vs {_f(best_value)} ({best})")
-            beaten = [f"{lab} {_f(v)}" for lab, v in values.items() if v <= mine]
-            if beaten:
-                bad.append(f"{HEADERS[m]} {reference} {_f(mine)} not below {', '.join(beaten)}")
-        if bad:
-            offending.append(f"{name}: " + "; ".join(bad))
-        else:
-            good.append(f"{name}: " + ", ".join(parts))
-    if offending:
-        elsewhere = f" (lowest elsewhere: {'; '.join(good)})" if good else ""
-        return Check(NOT_REPRODUCED, "; ".join(offending) + elsewhere)
-    return Check(REPRODUCED, "; ".join(good))
-
-
-def check_reductions(cases: Mapping[str, pd.DataFrame], reference: str = REFERENCE,
-                     claimed: Mapping[str, float] = CLAIMED_REDUCTION) -> Check:
-    """(b) max over cases and baselines of 1 - reference/baseline reaches the claimed reduction per metric."""
-    cases = _comparable(cases, reference)
-    if not cases:
-        return Check(NOT_EVALUATED, f"no case with {reference} and a baseline")
-    parts, reached = [], []
-    for m, target in claimed.items():
-        best: tuple[float, str] = (-math.inf, "")
-        vs_strongest = []
-        for name, table in cases.items():
-            mine = _value(table, reference, m)
-            baselines = {lab: _value(table, lab, m) for lab in table.index if lab != reference}
-            reductions = {lab: 1 - mine / v for lab, v in baselines.items()
-                          if math.isfinite(v) and v > 0 and math.isfinite(mine)}
-            if not reductions:
-                continue
-            lab, red = max(reductions.items(), key=lambda kv: kv[1])
-            if red > best[0]:
-                best = (red, f"{name} vs {lab}")
-            vs_strongest.append(min(reductions.values()))
-        if not vs_strongest:
-            parts.append(f"{HEADERS[m]}: no values")
-            continue
-        reached.append(best[0] >= target)
-        lo, hi = min(vs_strongest), max(vs_strongest)
-        span = _pct(lo) if _pct(lo) == _pct(hi) else f"{_pct(lo)}–{_pct(hi)}"
-        parts.append(f"{HEADERS[m]} max {_pct(best[0])} ({best[1]}; claim {_pct(target)}), vs the strongest "
-                     f"baseline {span}")
-    if len(reached) < len(claimed):
-        return Check(NOT_EVALUATED, "; ".join(parts))
-    return Check(REPRODUCED if all(reached) else NOT_REPRODUCED, "; ".join(parts))
-
-
-def _rmse_by_order(sweep: pd.DataFrame) -> dict[int, float]:
-    if "rmse_tau" not in sweep.columns:
-        return {}
-    return {int(p): float(v) for p, v in sweep["rmse_tau"].items() if math.isfinite(float(v))}
-
-
-def _judged(ok: Sequence[bool], parts: Sequence[str], *, missing: str) -> Check:
-    """Reproduced if every evaluated item holds; not evaluated (saying what is ``missing``) if there was none."""
-    if not ok:
-        return Check(NOT_EVALUATED, missing)
-    return Check(REPRODUCED if all(ok) else NOT_REPRODUCED, "; ".join(parts))
-
-
-def check_order_jump(sweeps: Mapping[str, pd.DataFrame], ratio: float = ORDER_JUMP_RATIO) -> Check:
-    """(c) RMSE_tau(p=1) < ratio * RMSE_tau(p=0) in every sweep that has both orders."""
-    parts, ok = [], []
-    for name, sweep in sweeps.items():
-        rmse = _rmse_by_order(sweep)
-        if 0 in rmse and 1 in rmse and rmse[0] > 0:
-            r = rmse[1] / rmse[0]
-            ok.append(r < ratio)
-            parts.append(f"{name}: RMSE_τ(1)/RMSE_τ(0) = {_fmt(rmse[1], 4)}/{_fmt(rmse[0], 4)} = {r:.3f}")
-    return _judged(ok, parts, missing="no order sweep with p = 0 and p = 1")
-
-
-def check_saturation(sweeps: Mapping[str, pd.DataFrame], tol: float = SATURATION_TOL) -> Check:
-    """(d) relative change of RMSE_tau between consecutive swept orders, both >= 2, below ``tol``."""
-    parts, ok = [], []
-    for name, sweep in sweeps.items():
-        rmse = _rmse_by_order(sweep)
-        orders = sorted(p for p in rmse if p >= 2)
-        changes = {(a, b): abs(rmse[b] / rmse[a] - 1) for a, b in zip(orders, orders[1:], strict=False)
-                   if rmse[a] > 0}
-        if not changes:
-            continue
-        (a, b), worst = max(changes.items(), key=lambda kv: kv[1])
-        ok.append(worst < tol)
-        parts.append(f"{name}: max change {100 * worst:.2f} % (p={a}→{b})")
-    return _judged(ok, parts, missing="no order sweep with two consecutive orders ≥ 2")
-
-
-def check_effort(cases: Mapping[str, pd.DataFrame], tol: float = EFFORT_TOL) -> Check:
-    """(e) in every case max ||u||2 / min ||u||2 - 1 <= tol over the controllers."""
-    parts, ok = [], []
-    for name, table in cases.items():
-        if "u_l2" not in table.columns:
-            continue
-        values = {lab: float(v) for lab, v in table["u_l2"].items() if math.isfinite(float(v))}
-        if len(values) < 2 or min(values.values()) <= 0:
-            continue
-        lo, hi = min(values.items(), key=lambda kv: kv[1]), max(values.items(), key=lambda kv: kv[1])
-        spread = hi[1] / lo[1] - 1
-        ok.append(spread <= tol)
-        parts.append(f"{name}: spread {100 * spread:.2f} % ({hi[0]} {_f(hi[1])} / {lo[0]} {_f(lo[1])})")
-    return _judged(ok, parts, missing="no case with two controllers' ‖u‖₂")
-
-
-def check_no_retuning(params: Mapping[str, Mapping[str, Any] | None]) -> Check:
-    """(f) the reference controller's params are identical in every case (``None``: the case has none)."""
-    present = {name: p for name, p in params.items() if p is not None}
-    if len(present) < 2:
-        return Check(NOT_EVALUATED, f"{len(present)} case(s) with {REFERENCE}; need at least two")
-    keys = list(dict.fromkeys(k for p in present.values() for k in p))
-    differing = []
-    for key in keys:
-        values = {name: p.get(key, "<absent>") for name, p in present.items()}
-        if len({json.dumps(v, sort_keys=True, default=str) for v in values.values()}) > 1:
-            differing.append(f"{key}: " + ", ".join(f"{n}={_short(v)}" for n, v in values.items()))
-    if differing:
-        return Check(NOT_REPRODUCED, "differ in " + "; ".join(differing))
-    return Check(REPRODUCED, f"identical in {', '.join(present)} ({len(keys)} params)")
-
-
-def _short(value: Any) -> str:
-    text = json.dumps(value, default=str)
-    return text if len(text) <= 40 else text[:37] + "..."
-
-
-def evaluate_claims(cases: Mapping[str, pd.DataFrame], sweeps: Mapping[str, pd.DataFrame],
-                    params: Mapping[str, Mapping[str, Any] | None],
-                    paper: pd.DataFrame | None = None) -> list[Claim]:
-    """The six claims on our tables (``cases``: case name -> metrics table; ``sweeps``: name -> Table-1 table;
-    ``params``: case name -> resolved MPC_p params) beside the same checks on the paper's Tables 1, 3-5."""
-    paper_cases = {t: paper_table(t, paper) for t in CASE_TABLES}
-    paper_sweep = paper_table(SWEEP_TABLE, paper)
-    paper_sweep.index = paper_sweep.index.astype(int)
-    paper_sweeps = {SWEEP_TABLE: paper_sweep}
-    checks: dict[str, tuple[Callable[..., Check], Any, Any]] = {
-        "a": (check_lowest_error, cases, paper_cases),
-        "b": (check_reductions, cases, paper_cases),
-        "c": (check_order_jump, sweeps, paper_sweeps),
-        "d": (check_saturation, sweeps, paper_sweeps),
-        "e": (check_effort, cases, paper_cases),
-        "f": (check_no_retuning, params, None),
-    }
-    claims = []
-    for key, (check, ours_input, paper_input) in checks.items():
-        mine = check(ours_input)
-        if paper_input is None:
-            theirs = "stated in the text (Sec. 5.3, conclusions); the paper prints no configs"
-        else:
-            p = check(paper_input)
-            holds = {REPRODUCED: "holds", NOT_REPRODUCED: "does not hold",
-                     NOT_EVALUATED: "not evaluable"}[p.verdict]
-            theirs = f"{holds} in the paper's tables: {p.text}"
-        claims.append(Claim(key, CLAIMS[key], CRITERIA[key], mine.verdict, mine.text, theirs))
-    return claims
-
-
 # ----------------------------------------------------------------------------------------------------------
 # Results folders
 # ----------------------------------------------------------------------------------------------------------
@@ -446,6 +190,8 @@ class FolderResults:
     sweep: pd.DataFrame | None = None
     sweep_closed_loop: pd.DataFrame | None = None
     grid: pd.DataFrame | None = None  # sweep.csv of a ``motorbench sweep`` folder (grid.py)
+    heldout_values: pd.DataFrame | None = None  # heldout_values.csv of a held-out folder (heldout.py)
+    heldout_cells: pd.DataFrame | None = None  # heldout_cells.csv
 
     @property
     def paper_table(self) -> str | None:
@@ -458,6 +204,8 @@ class FolderResults:
 
     @property
     def kind(self) -> str:
+        if self.heldout_cells is not None:
+            return "held-out validation"
         if self.grid is not None:
             return "grid sweep"
         return "comparison" if self.metrics is not None else "order sweep"
@@ -472,6 +220,15 @@ def load_folder(path: str | os.PathLike[str]) -> FolderResults:
     import yaml
 
     path = Path(path)
+    if (path / "heldout_cells.csv").is_file():
+        try:
+            manifest = json.loads((path / "manifest.json").read_text(encoding="utf-8"))
+            values = pd.read_csv(path / "heldout_values.csv", dtype=str, keep_default_na=False)
+            cells = pd.read_csv(path / "heldout_cells.csv", dtype={"row": str})
+        except (OSError, ValueError) as exc:
+            detail = " ".join(str(exc).split())
+            raise ConfigError(f"unreadable held-out folder: {detail}", file=str(path)) from None
+        return FolderResults(path.name, {}, manifest, heldout_values=values, heldout_cells=cells)
     if (path / "metrics.csv").is_file():
         loaded = load_results(path, series=False)
         return FolderResults(path.name, loaded.config or {}, loaded.manifest, metrics=loaded.metrics)
@@ -524,29 +281,9 @@ def resolved_params(config: Mapping[str, Any], label: str = REFERENCE) -> dict[s
 # Formatting
 # ----------------------------------------------------------------------------------------------------------
 
-DASH = "–"
-
-
 def decimals_of(metric: str) -> int:
     """Printed decimals: 4 for the estimation metrics (Table 1), 3 for the tracking metrics (Tables 3-5)."""
     return 4 if metric in ESTIMATION_METRICS else 3
-
-
-def _fmt(x: Any, decimals: int = 3, sig: int = 3) -> str:
-    """``decimals`` like the paper, but numbers below 10**(sig-decimals) get the extra decimals that ``sig``
-    significant digits need (0.0231 -> "0.0231", 0.0014 -> "0.0014", not "0.023" or "0.001"), without trailing
-    zeros beyond ``decimals`` (0.0010 -> "0.001"): a value equal to the paper's prints like the paper's."""
-    x = _num(x)
-    if not math.isfinite(x):
-        return DASH
-    text = f"{x:.{decimals}f}"
-    if x != 0:
-        extended = max(decimals, sig - 1 - math.floor(math.log10(abs(x))))
-        if extended > decimals:
-            text = f"{x:.{extended}f}"
-            keep = len(text) - (extended - decimals)
-            text = text[:keep] + text[keep:].rstrip("0")
-    return text
 
 
 def _fmt_paper(x: float, decimals: int) -> str:
@@ -561,12 +298,12 @@ def _fmt_rel(r: float) -> str:
 
 
 def _fmt_int(x: Any) -> str:
-    x = _num(x)
+    x = to_float(x)
     return DASH if not math.isfinite(x) else f"{x:.0f}"
 
 
 def _fmt_sig(x: Any, digits: int = 3) -> str:
-    x = _num(x)
+    x = to_float(x)
     return DASH if not math.isfinite(x) else f"{x:.{digits}g}"
 
 
@@ -608,7 +345,7 @@ def _table_block(title: str, table: pd.DataFrame, index_name: str, *, note: str 
     """Format a numeric table (index = rows, columns = metrics) with the paper's decimals."""
     frame = pd.DataFrame({index_name: [str(i) for i in table.index]})
     for metric in table.columns:
-        frame[HEADERS.get(metric, metric)] = [_fmt(v, decimals_of(metric)) for v in table[metric]]
+        frame[HEADERS.get(metric, metric)] = [fmt_number(v, decimals_of(metric)) for v in table[metric]]
     return Table(title, frame, note=note)
 
 
@@ -633,9 +370,9 @@ def timing_block(folder: FolderResults) -> Table | None:
         "Controller": list(table.index),
         "seeds ok/failed": [f"{int(a)}/{int(b)}" for a, b in zip(table["seeds_ok"], table["seeds_failed"],
                                                                 strict=True)],
-        "median [µs]": [_fmt(v, 1) for v in table["median_us"]],
-        "p99 [µs]": [_fmt(v, 1) for v in table["p99_us"]],
-        "max [µs]": [_fmt(v, 1) for v in table["max_us"]],
+        "median [µs]": [fmt_number(v, 1) for v in table["median_us"]],
+        "p99 [µs]": [fmt_number(v, 1) for v in table["p99_us"]],
+        "max [µs]": [fmt_number(v, 1) for v in table["max_us"]],
         "real-time factor": [_fmt_sig(v) for v in table["real_time_factor"]],
         "QP solves": [_fmt_int(v) for v in table["qp_solves"]],
         "fast path": [_fmt_int(v) for v in table["qp_fast_path"]],
@@ -645,24 +382,40 @@ def timing_block(folder: FolderResults) -> Table | None:
                  "real-time factor = p99 / Ts; counters summed over seeds)", frame)
 
 
-def side_by_side_block(name: str, table_name: str, comparison: pd.DataFrame) -> Table:
+def side_by_side_block(name: str, table_name: str, comparison: pd.DataFrame,
+                       roles: pd.DataFrame | None = None) -> Table:
+    """Ours beside the paper per published cell; with ``roles`` (``fitted.cell_roles``) each cell says whether a
+    value of the variant was fitted to it ("fitted: <values>") or it is a prediction."""
     decimals = [decimals_of(m) for m in comparison["metric"]]
     frame = pd.DataFrame({
         "Row": [f"p = {r}" if table_name == SWEEP_TABLE else r for r in comparison["row"]],
         "Metric": [HEADERS.get(m, m) for m in comparison["metric"]],
-        "ours": [_fmt(v, d) for v, d in zip(comparison["ours"], decimals, strict=True)],
+        "ours": [fmt_number(v, d) for v, d in zip(comparison["ours"], decimals, strict=True)],
         "paper": [_fmt_paper(v, d) for v, d in zip(comparison["paper"], decimals, strict=True)],
         "ours/paper − 1": [_fmt_rel(v) for v in comparison["rel_diff"]],
         "rounds to paper": [_rounds_to(o, p, d) for o, p, d in zip(comparison["ours"], comparison["paper"],
                                                                     decimals, strict=True)],
     })
-    return Table(f"{name} beside the paper's {table_name}", frame, align="l l r r r l",
-                 note=f"The paper prints {decimals[0] if decimals else 3} decimals; \"rounds to paper\" says "
-                      "whether ours, rounded like the paper, equals the printed value.")
+    note = (f"The paper prints {decimals[0] if decimals else 3} decimals; \"rounds to paper\" says whether ours, "
+            "rounded like the paper, equals the printed value.")
+    align = "l l r r r l"
+    if roles is not None:
+        by_cell = {(r.row, r.metric): (r.role, r.fitted_by) for r in roles[roles.table == table_name].itertuples()}
+        frame["cell"] = [_role_text(*by_cell.get((str(r), m), (PREDICTED, "")))
+                         for r, m in zip(comparison["row"], comparison["metric"], strict=True)]
+        align += " p{4cm}"
+        note += (" \"cell\": fitted = a value of this variant was inferred from or fitted to this published cell "
+                 "(data/fitted_values.yaml), so its agreement is not independent evidence; predicted = no value "
+                 "was taken from it.")
+    return Table(f"{name} beside the paper's {table_name}", frame, align=align, note=note)
+
+
+def _role_text(role: str, fitted_by: str) -> str:
+    return f"fitted ({fitted_by})" if role == FITTED else PREDICTED
 
 
 def _ci_cells(frame: pd.DataFrame, decimals: Sequence[int]) -> list[str]:
-    return [f"[{_fmt(lo, k)}, {_fmt(hi, k)}]"
+    return [f"[{fmt_number(lo, k)}, {fmt_number(hi, k)}]"
             for lo, hi, k in zip(frame["ci_low"], frame["ci_high"], decimals, strict=True)]
 
 
@@ -679,8 +432,8 @@ def seed_statistics_block(name: str, metrics: pd.DataFrame) -> Table:
         "Controller": stats["label"],
         "Metric": [HEADERS.get(m, m) for m in stats["metric"]],
         "n": [str(int(n)) for n in stats["n"]],
-        "mean": [_fmt(v, k) for v, k in zip(stats["mean"], d, strict=True)],
-        "std": [_fmt(v, k) for v, k in zip(stats["std"], d, strict=True)],
+        "mean": [fmt_number(v, k) for v, k in zip(stats["mean"], d, strict=True)],
+        "std": [fmt_number(v, k) for v, k in zip(stats["std"], d, strict=True)],
         "95 % CI": _ci_cells(stats, d),
     })
     return Table(f"Monte Carlo statistics of {name} (over seeds; 95 % CI of the mean, t-distribution)", frame)
@@ -695,7 +448,7 @@ def paired_block(name: str, metrics: pd.DataFrame, reference: str = REFERENCE) -
         "Other": paired["other"],
         "Metric": [HEADERS.get(m, m) for m in paired["metric"]],
         "n": [str(int(n)) for n in paired["n"]],
-        f"{reference} − other": [_fmt(v, k) for v, k in zip(paired["mean_diff"], d, strict=True)],
+        f"{reference} − other": [fmt_number(v, k) for v, k in zip(paired["mean_diff"], d, strict=True)],
         "95 % CI": _ci_cells(paired, d),
         f"{reference} lower": [f"{round(f * n)}/{int(n)} ({100 * f:.0f} %)"
                                for f, n in zip(paired["frac_better"], paired["n"], strict=True)],
@@ -727,7 +480,7 @@ def grid_block(folder: FolderResults) -> Table:
     frame["Controller"] = list(table["label"])
     frame["n"] = [str(int(n)) for n in table["n"]]
     for metric in (c for c in table.columns if c not in ("point", "label", "n", *columns)):
-        frame[HEADERS.get(metric, metric)] = [_fmt(v, decimals_of(metric)) for v in table[metric]]
+        frame[HEADERS.get(metric, metric)] = [fmt_number(v, decimals_of(metric)) for v in table[metric]]
     return Table(f"Sweep of {folder.name}: mean over seeds per grid point and controller (sweep.csv; "
                  "statistics in summary.csv)", frame, align=" ".join(["l"] * (len(columns) + 1)
                                                                    + ["r"] * (len(frame.columns) - len(columns) - 1)))
@@ -748,7 +501,15 @@ def _failed_tasks(manifest: Mapping[str, Any]) -> list[str]:
             if isinstance(t, Mapping) and t.get("status") == "failed"]
 
 
+def _roles(folder: FolderResults, paper: pd.DataFrame) -> pd.DataFrame | None:
+    """``fitted.cell_roles`` of the folder's variant, None for a variant without entries in fitted_values.yaml."""
+    variant = str(folder.config.get("variant") or "")
+    return cell_roles(variant, paper) if values_of(variant) else None
+
+
 def folder_blocks(folder: FolderResults, paper: pd.DataFrame) -> list[Block]:
+    if folder.heldout_cells is not None:
+        return []  # heldout_blocks
     blocks: list[Block] = [Heading(_folder_title(folder))]
     failed = _failed_tasks(folder.manifest)
     if failed:
@@ -760,7 +521,7 @@ def folder_blocks(folder: FolderResults, paper: pd.DataFrame) -> list[Block]:
         if folder.paper_table in CASE_TABLES and folder.paper_table in published:
             ours = metrics_table(metrics, folder.labels)
             comparison = side_by_side(ours, paper_table(folder.paper_table, paper))
-            blocks.append(side_by_side_block(folder.name, folder.paper_table, comparison))
+            blocks.append(side_by_side_block(folder.name, folder.paper_table, comparison, _roles(folder, paper)))
         elif folder.paper_table:
             blocks.append(Text(f"paper_table is {folder.paper_table!r}, which is not a controller-comparison "
                                f"table ({', '.join(CASE_TABLES)}); no side-by-side."))
@@ -775,7 +536,7 @@ def folder_blocks(folder: FolderResults, paper: pd.DataFrame) -> list[Block]:
                                    "(Table 1 layout)", table, "p"))
         if folder.paper_table == SWEEP_TABLE:
             comparison = side_by_side(table, paper_table(SWEEP_TABLE, paper))
-            blocks.append(side_by_side_block(folder.name, SWEEP_TABLE, comparison))
+            blocks.append(side_by_side_block(folder.name, SWEEP_TABLE, comparison, _roles(folder, paper)))
         elif folder.paper_table and folder.metrics is None:
             blocks.append(Text(f"paper_table is {folder.paper_table!r}, not {SWEEP_TABLE!r}; "
                                "no side-by-side."))
@@ -839,38 +600,181 @@ def claims_blocks(folders: Sequence[FolderResults], paper: pd.DataFrame) -> list
 
 def _claims_of(folders: Sequence[FolderResults], paper: pd.DataFrame, variant: str) -> list[Block]:
     cases = {f.case_name: metrics_table(f.metrics, f.labels) for f in folders if f.metrics is not None}
-    cases = _comparable(cases, REFERENCE)
+    cases = comparable_cases(cases, REFERENCE)
     sweeps = {f.case_name: sweep_table(f.sweep) for f in folders if f.sweep is not None}
-    params = {f.case_name: resolved_params(f.config) for f in folders
-              if f.metrics is not None and f.case_name in cases}
-    claims = evaluate_claims(cases, sweeps, params, paper)
+    chosen = [f for f in folders if f.metrics is not None and f.case_name in cases]
+    params = {f.case_name: _settings(f.config) for f in chosen}
+    filters = {f.case_name: effective_filter(f.config) for f in chosen}
+    claims = evaluate_claims(cases, sweeps, params, paper, filters)
+    roles = cell_roles(variant, paper) if values_of(variant) else None
     frame = pd.DataFrame({
         "Claim": [f"({c.key}) {c.claim}" for c in claims],
-        "Criterion": [c.criterion for c in claims],
+        "Criterion (quantity, comparison, threshold)": [c.criterion for c in claims],
         "Verdict": [c.verdict for c in claims],
         "Ours": [c.ours for c in claims],
         "Paper": [c.paper for c in claims],
+        "Inputs fitted in this variant": [_fitted_inputs(c, roles) for c in claims],
     })
     which = f"variant {variant}" if variant else "folders without a variant"
     intro = (f"{which.capitalize()}. Cases: {', '.join(cases) or 'none'} (comparison folders with {REFERENCE} "
              f"and another controller; means over seeds). Order sweeps: {', '.join(sweeps) or 'none'}. The Paper "
-             "column applies the same criterion to the paper's Tables 1, 3–5 (data/paper_tables.csv).")
-    note = ("On (b): \"up to\" is read as the largest reduction over cases and baselines, and the "
-            "claim counts as reproduced when ours reaches at least the claimed magnitude. The paper's own "
-            "tables give larger maxima than the abstract states; the reductions against the strongest "
-            "baseline of each case (shown, not judged) come closer to the abstract's 60 % and 50 %.")
-    return [Heading(f"Claims: {which}", level=3), Text(intro), Table(f"Claims of the paper, judged on {which}", frame,
-                               align="p{4cm} p{4cm} l p{5cm} p{5cm}", note=note)]
+             "column applies the same criterion to the paper's Tables 1, 3–5 (data/paper_tables.csv). The last "
+             "column names the values of this variant that were fitted to the published cells the claim reads: "
+             "there the claim's agreement is (partly) the fit's target, not a prediction.")
+    return [Heading(f"Claims: {which}", level=3), Text(intro),
+            Table(f"Claims of the paper, judged on {which}", frame,
+                  align="p{3.5cm} p{3.5cm} l p{5cm} p{5cm} p{3cm}")]
+
+
+def _settings(config: Mapping[str, Any]) -> dict[str, Any] | None:
+    """MPC_p's params (defaults filled in) plus the case's input limits: what claim (f) compares as written."""
+    params = resolved_params(config)
+    if params is None:
+        return None
+    return {**params, "input_limits": config.get("input_limits")}
+
+
+def _fitted_inputs(claim: Claim, roles: pd.DataFrame | None) -> str:
+    if roles is None:
+        return DASH
+    names: list[str] = []
+    for table, rows, metrics in CLAIM_CELLS[claim.key]:
+        hit = roles[(roles.table == table) & roles.metric.isin(metrics) & (roles.role == FITTED)]
+        if rows is not None:
+            hit = hit[hit.row.isin(rows)]
+        for text in hit.fitted_by:
+            names.extend(n for n in text.split("; ") if n)
+    return "; ".join(dict.fromkeys(names)) or "none"
+
+
+# ----------------------------------------------------------------------------------------------------------
+# Fitted vs predicted cells, held-out validation
+# ----------------------------------------------------------------------------------------------------------
+
+
+def _agreement_row(label: str, ratios: pd.Series) -> dict[str, str]:
+    r = pd.to_numeric(ratios, errors="coerce").dropna()
+    r = r[r > 0]
+    if r.empty:
+        return {"cells": label, "n": "0", "median |ours/paper − 1|": DASH, "within 10 %": DASH,
+                "within 25 %": DASH, "worst": DASH}
+    dev = (r - 1).abs()
+    worst = float(r.iloc[int(np.argmax(np.abs(np.log(r.to_numpy()))))])
+    return {"cells": label, "n": str(len(r)), "median |ours/paper − 1|": f"{100 * float(dev.median()):.1f} %",
+            "within 10 %": f"{int((dev <= 0.10).sum())}/{len(r)}",
+            "within 25 %": f"{int((dev <= 0.25).sum())}/{len(r)}",
+            "worst": f"{worst:.3g}×"}
+
+
+def independence_blocks(folders: Sequence[FolderResults], paper: pd.DataFrame) -> list[Block]:
+    """Per variant: every inferred or calibrated value with the cells it was taken from, the agreement on the
+    fitted and on the predicted cells, and the predicted cells one by one."""
+    groups: dict[str, list[FolderResults]] = {}
+    for f in folders:
+        variant = str(f.config.get("variant") or "")
+        if values_of(variant) and f.paper_table and f.heldout_cells is None:
+            groups.setdefault(variant, []).append(f)
+    if not groups:
+        return []
+    blocks: list[Block] = [Heading("Fitted and predicted cells"), Text(
+        "Every value a variant infers from the published numbers or fits to them, and the published cells it was "
+        "taken from (motorbench/data/fitted_values.yaml, also read by the held-out validation). A cell that a "
+        "value was taken from is *fitted*: its agreement is partly the fit, not evidence. Every other cell is "
+        "*predicted*; the agreement on those alone is the reproduction's evidence.")]
+    for variant, members in groups.items():
+        long = long_results(members, paper)
+        long = long[long.paper.notna()]
+        roles = cell_roles(variant, paper)
+        merged = long.merge(roles, on=["table", "row", "metric"], how="left")
+        merged["ratio"] = merged["ours"] / merged["paper"]
+        values = values_of(variant)
+        vframe = pd.DataFrame({
+            "value": [v.name for v in values], "shipped": [v.shipped for v in values], "kind": [v.kind for v in values],
+            "fitted to (published cells)": [v.describe_cells() for v in values],
+            "n cells": [str(len(v.expand(paper))) for v in values],
+        })
+        fitted, predicted = merged[merged.role == FITTED], merged[merged.role == PREDICTED]
+        agree = pd.DataFrame([_agreement_row(f"fitted ({len(fitted)})", fitted["ratio"]),
+                              _agreement_row(f"predicted ({len(predicted)})", predicted["ratio"]),
+                              _agreement_row(f"all ({len(merged)})", merged["ratio"])])
+        decimals = [decimals_of(m) for m in predicted["metric"]]
+        pframe = pd.DataFrame({
+            "Table": list(predicted["table"]),
+            "Row": [f"p = {r}" if t == SWEEP_TABLE else r for t, r in zip(predicted["table"], predicted["row"],
+                                                                           strict=True)],
+            "Metric": [HEADERS.get(m, m) for m in predicted["metric"]],
+            "ours": [fmt_number(v, d) for v, d in zip(predicted["ours"], decimals, strict=True)],
+            "paper": [_fmt_paper(v, d) for v, d in zip(predicted["paper"], decimals, strict=True)],
+            "ours/paper − 1": [_fmt_rel(v) for v in predicted["rel_diff"]],
+        })
+        blocks += [
+            Heading(f"Variant {variant}", level=3),
+            Table(f"Values of variant {variant} taken from published cells", vframe, align="p{3cm} p{3cm} l p{6cm} r"),
+            Table(f"Agreement of variant {variant} on fitted and on predicted cells", agree),
+            Table(f"The predicted cells of variant {variant} (no value was taken from them)", pframe,
+                  align="l l l r r r"),
+        ]
+    return blocks
+
+
+def heldout_blocks(folders: Sequence[FolderResults]) -> list[Block]:
+    """The held-out validation (heldout.py): per split the refit values and the cells it predicts."""
+    found = [(f, f.heldout_cells, f.heldout_values) for f in folders
+             if f.heldout_cells is not None and f.heldout_values is not None]
+    if not found:
+        return []
+    blocks: list[Block] = [Heading("Held-out validation"), Text(
+        "The calibrated variant's values refit on a declared subset of the published cells only (python -m "
+        "motorbench.heldout; docs/reproduction.md gives the procedure of each value), then every case and the "
+        "order sweep rerun with the refit values. \"shipped\" is the shipped configs (fitted on every cell), "
+        "\"held-out\" the refit; only the cells the split left out are a test.")]
+    for folder, all_cells, all_values in found:
+        splits = folder.manifest.get("splits") or {}
+        for name, cells in all_cells.groupby("split", sort=False):
+            info = splits.get(str(name)) or {}
+            values = all_values[all_values["split"] == str(name)]
+            blocks.append(Heading(f"Split {name}: {info.get('description', '')}", level=3))
+            blocks.append(Text(f"Cost: {info.get('seconds', DASH)} s on one core, {info.get('evaluations', DASH)} "
+                               "simulations and sweeps in the fits."))
+            blocks.append(Table(f"Split {name}: the values, refit on the fit cells", pd.DataFrame({
+                "value": list(values["value"]), "shipped": list(values["shipped"]), "refit": list(values["refit"]),
+                "fit on": [v or DASH for v in values["fit_cells"]], "status": list(values["status"])}),
+                align="p{3cm} p{3cm} p{4cm} p{3cm} p{4cm}"))
+            predicted = cells[cells["role"] == PREDICTED]
+            agree = pd.DataFrame([
+                _agreement_row(f"held-out ({len(predicted)} predicted cells)",
+                               predicted["heldout"] / predicted["paper"]),
+                _agreement_row(f"shipped, same cells ({len(predicted)})", predicted["shipped"] / predicted["paper"]),
+            ])
+            blocks.append(Table(f"Split {name}: agreement on the cells it left out", agree))
+            decimals = [decimals_of(m) for m in predicted["metric"]]
+            blocks.append(Table(f"Split {name}: every cell it left out", pd.DataFrame({
+                "Table": list(predicted["table"]),
+                "Row": [f"p = {r}" if t == SWEEP_TABLE else str(r)
+                        for t, r in zip(predicted["table"], predicted["row"], strict=True)],
+                "Metric": [HEADERS.get(m, m) for m in predicted["metric"]],
+                "paper": [_fmt_paper(v, d) for v, d in zip(predicted["paper"], decimals, strict=True)],
+                "held-out": [fmt_number(v, d) for v, d in zip(predicted["heldout"], decimals, strict=True)],
+                "held-out/paper − 1": [_fmt_rel(h / p - 1) for h, p in zip(predicted["heldout"], predicted["paper"],
+                                                                             strict=True)],
+                "shipped": [fmt_number(v, d) for v, d in zip(predicted["shipped"], decimals, strict=True)],
+                "shipped/paper − 1": [_fmt_rel(h / p - 1) for h, p in zip(predicted["shipped"], predicted["paper"],
+                                                                            strict=True)],
+            }), align="l l l r r r r r"))
+    return blocks
 
 
 def build_report(folders: Sequence[FolderResults], *, prov: Mapping[str, Any], date: str,
                  paper: pd.DataFrame | None = None) -> list[Block]:
-    """All blocks of the report, in order: provenance, one section per folder, the claims."""
+    """All blocks of the report, in order: provenance, one section per folder, fitted vs predicted cells, the
+    held-out validation, the claims."""
     paper = paper_tables() if paper is None else paper
     blocks = provenance_blocks(prov, date, folders)
     for folder in folders:
         blocks.extend(folder_blocks(folder, paper))
-    blocks.extend(claims_blocks(folders, paper))
+    blocks.extend(independence_blocks(folders, paper))
+    blocks.extend(heldout_blocks(folders))
+    blocks.extend(claims_blocks([f for f in folders if f.heldout_cells is None], paper))
     return blocks
 
 

@@ -15,7 +15,7 @@ import yaml
 
 from motorbench import report
 from motorbench.paper import paper_table, paper_tables
-from motorbench.report import (
+from motorbench.claims import (
     NOT_EVALUATED,
     NOT_REPRODUCED,
     REPRODUCED,
@@ -25,9 +25,11 @@ from motorbench.report import (
     check_order_jump,
     check_reductions,
     check_saturation,
+    effective_filter,
     evaluate_claims,
-    side_by_side,
 )
+from motorbench.formatting import fmt_number
+from motorbench.report import side_by_side
 from motorbench.results import ResultsTable
 
 TYPES = {"LQI": "lqi", "PID": "pid", "MPC_o": "flat_mpc", "MPC_p": "flat_mpc"}
@@ -148,13 +150,13 @@ def test_side_by_side_matches_orders_of_table_1():
 
 
 def test_number_formatting_follows_the_paper_without_hiding_differences():
-    assert report._fmt(1167.55, 3) == "1167.550"
-    assert report._fmt(0.021, 3) == "0.021"
-    assert report._fmt(0.0231, 3) == "0.0231"  # three significant digits, not "0.023"
-    assert report._fmt(0.0010, 3) == "0.001"  # equal to the paper: printed like the paper
-    assert report._fmt(0.0014, 3) == "0.0014"  # not "0.001": differs from the paper's 0.001
-    assert report._fmt(1.0748, 4) == "1.0748"
-    assert report._fmt(float("nan"), 3) == "–"
+    assert fmt_number(1167.55, 3) == "1167.550"
+    assert fmt_number(0.021, 3) == "0.021"
+    assert fmt_number(0.0231, 3) == "0.0231"  # three significant digits, not "0.023"
+    assert fmt_number(0.0010, 3) == "0.001"  # equal to the paper: printed like the paper
+    assert fmt_number(0.0014, 3) == "0.0014"  # not "0.001": differs from the paper's 0.001
+    assert fmt_number(1.0748, 4) == "1.0748"
+    assert fmt_number(float("nan"), 3) == "–"
     assert report._fmt_rel(0.1) == "+10.0 %"
     assert report._fmt_rel(-0.0004) == "-0.04 %"
 
@@ -188,19 +190,29 @@ def _case(nrmse, itae, u=(100.0, 100.0, 100.0)):
                          "itae": itae}, index=labels)
 
 
-def test_reductions_use_the_max_over_cases_and_baselines():
-    # case A: NRMSE 1 - 0.35/1.0 = 65 % vs LQI, ITAE 1 - 4/10 = 60 % vs LQI; case B smaller
-    cases = {"A": _case([1.0, 0.5, 0.35], [10.0, 5.0, 4.0]), "B": _case([0.5, 0.5, 0.45], [5.0, 5.0, 4.5])}
+def test_reductions_are_judged_against_the_strongest_baseline():
+    # case A: vs the strongest baseline (PID): NRMSE 1 - 0.2/0.5 = 60 %, ITAE 1 - 2/5 = 60 %; vs LQI 80 %
+    cases = {"A": _case([1.0, 0.5, 0.2], [10.0, 5.0, 2.0]), "B": _case([0.5, 0.5, 0.45], [5.0, 5.0, 4.5])}
     check = check_reductions(cases)
     assert check.verdict == REPRODUCED
-    assert "NRMSE max 65.0 % (A vs LQI" in check.text and "ITAE max 60.0 % (A vs LQI" in check.text
-    one = check_reductions({"A": cases["A"]}).text  # one case: one value, 1 - 0.35/0.5 and 1 - 4/5
-    assert "vs the strongest baseline 30.0 %;" in one and one.endswith("vs the strongest baseline 20.0 %")
-    assert "strongest baseline 10.0 %–30.0 %" in check.text  # B vs 0.5: 10 %, A vs PID 0.5: 30 %
-    short = {"A": _case([1.0, 0.5, 0.45], [10.0, 5.0, 4.0])}  # NRMSE only 55 %
-    check = check_reductions(short)
-    assert check.verdict == NOT_REPRODUCED and "NRMSE max 55.0 %" in check.text
+    assert "NRMSE vs the strongest baseline: A 60.0 % (PID), B 10.0 % (LQI); max 60.0 % ≥ 55.0 %" in check.text
+    assert '"up to" over every baseline, not judged: 80.0 % (A vs LQI)' in check.text
     assert check_reductions({}).verdict == NOT_EVALUATED
+
+
+def test_reductions_not_reproduced_when_only_a_weak_baseline_is_beaten():
+    """Constructed to fail: MPC_p is 90 % below the weak LQI but only 10 % below PID in the only case; the "up to"
+    reading over every baseline would pass it, the judged strongest-baseline reading must not."""
+    cases = {"A": _case([1.0, 0.111, 0.1], [10.0, 1.11, 1.0])}
+    check = check_reductions(cases)
+    assert check.verdict == NOT_REPRODUCED
+    assert "max 9.9 % < 55.0 %" in check.text and '"up to" over every baseline, not judged: 90.0 %' in check.text
+    # worse than the strongest baseline (the paper-literal situation): a negative reduction, not reproduced
+    worse = {"A": _case([1.0, 0.01, 0.2], [10.0, 0.1, 2.0])}
+    assert check_reductions(worse).verdict == NOT_REPRODUCED
+    # the paper's own tables pass: strongest-baseline maxima 87.5 % (NRMSE, Table 3) and 49.2 % (ITAE, Table 3)
+    paper_check = check_reductions({t: paper_case(t) for t in ("Table 3", "Table 4", "Table 5")})
+    assert paper_check.verdict == REPRODUCED and "max 87.5 %" in paper_check.text and "max 49.2 %" in paper_check.text
 
 
 def test_order_sweep_claims():
@@ -226,13 +238,39 @@ def test_effort_claim():
     assert check_effort({}).verdict == NOT_EVALUATED
 
 
-def test_no_retuning_claim():
+def test_no_retuning_claim_on_the_settings():
     same = {"A": {"type": "flat_mpc", "horizon": 20}, "B": {"type": "flat_mpc", "horizon": 20}}
     assert check_no_retuning(same).verdict == REPRODUCED
     other = {**same, "C": {"type": "flat_mpc", "horizon": 50}}
     check = check_no_retuning(other)
     assert check.verdict == NOT_REPRODUCED and "horizon" in check.text and "C=50" in check.text
     assert check_no_retuning({"A": same["A"], "B": None}).verdict == NOT_EVALUATED
+    # covariance parameters are not compared as written (only through the filter in real time)
+    scaled = {"A": {"type": "flat_mpc", "qw_scale": 1.0}, "B": {"type": "flat_mpc", "qw_scale": 2.0}}
+    assert check_no_retuning(scaled).verdict == REPRODUCED
+
+
+def _mpc_config(Ts, **params):
+    return {"sampling_time": Ts, "controllers": [{"label": "MPC_p", "type": "flat_mpc", "params": params}]}
+
+
+def test_no_retuning_claim_compares_the_filter_in_real_time():
+    """Constructed to fail: identical config text at 10 ms and 1 ms (the print's per-sample (74)-(75)) is a
+    different filter in real time (Qw of d_4 differs by 10^9); carried by reference_sampling_time it is the same."""
+    literal = {n: effective_filter(_mpc_config(ts)) for n, ts in (("II", 0.01), ("III", 0.001))}
+    settings = dict.fromkeys(literal, {"type": "flat_mpc"})
+    check = check_no_retuning(settings, literal)
+    assert check.verdict == NOT_REPRODUCED and "1e+09" in check.text
+    carried = {n: effective_filter(_mpc_config(ts, reference_sampling_time=0.01, qw_scale=7e-10,
+                                                      p0_scale=1e-5))
+               for n, ts in (("II", 0.01), ("III", 0.001))}
+    check = check_no_retuning(settings, carried)
+    assert check.verdict == REPRODUCED and "×1 " in check.text and "poles (shown, not judged)" in check.text
+    # the continuous-time equivalents by hand: Qw of d_j / Ts^(2j+1), P(0) of d_j / Ts^(2j)
+    f = literal["II"]
+    assert f.qc[2] == pytest.approx(1e8 / 0.01) and f.qc[6] == pytest.approx(1.0 / 0.01**9)
+    assert f.p0[0] == pytest.approx(1e-4) and f.p0[3] == pytest.approx(1e8 / 0.01**2)
+    assert check_no_retuning(settings, {"II": literal["II"], "III": None}).verdict == NOT_EVALUATED
 
 
 def test_resolved_params_fill_in_the_defaults():
@@ -249,9 +287,10 @@ def test_claims_without_inputs_are_not_evaluated_but_show_the_papers_numbers():
     assert all(c.verdict == NOT_EVALUATED for c in claims)
     by_key = {c.key: c for c in claims}
     assert by_key["a"].paper.startswith("holds")
-    # the paper's own max reductions (Table 3 vs LQI): 1 - 0.001/0.021 and 1 - 1.470/22.745
-    assert f"{100 * (1 - 0.001 / 0.021):.1f} %" in by_key["b"].paper
-    assert f"{100 * (1 - 1.470 / 22.745):.1f} %" in by_key["b"].paper
+    # the paper's own reductions against the strongest baseline (Table 3 vs PID): 1 - 0.001/0.008, 1 - 1.470/2.894
+    assert f"{100 * (1 - 0.001 / 0.008):.1f} %" in by_key["b"].paper
+    assert f"{100 * (1 - 1.470 / 2.894):.1f} %" in by_key["b"].paper
+    assert by_key["f"].paper.startswith("stated in the text") and "1e+09" in by_key["f"].paper
     assert by_key["c"].paper.startswith("holds") and by_key["d"].paper.startswith("holds")
     assert by_key["e"].paper.startswith("holds")
 
