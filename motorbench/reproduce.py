@@ -2,8 +2,9 @@
 
 One command regenerates docs/reproduction-report.md (the rendered part of docs/reproduction.md):
 the case configs (``case*.yaml``: the calibrated, paper-literal and forensic variants of Cases I-III) through the
-runner, the order-sweep configs (``sweep-order*.yaml``) through ``order_sweep.run_order_sweep``, and
-``report.write_report`` over all of their result folders.
+runner, the order-sweep configs (``sweep-order*.yaml``) through ``order_sweep.run_order_sweep``, the held-out
+validation (``heldout.run_heldout`` into ``<out>/heldout``; kept when its inputs are unchanged, refit with
+``force``) and ``report.write_report`` over all of their result folders.
 """
 
 from __future__ import annotations
@@ -11,6 +12,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from .executors import make_executor
+from .heldout import run_heldout
 from .order_sweep import run_order_sweep
 from .report import write_report
 from .runner import run_configs
@@ -33,4 +35,5 @@ def reproduce(*, configs_dir: Path, out: Path, report: Path, workers: int | None
         for scenario in sweep_scenarios:
             folders.append(run_order_sweep(scenario=scenario, orders=list(scenario.order_sweep.orders), out=out,
                                            progress=progress, executor=engine))
+    folders.append(run_heldout(configs=configs_dir, out=out / "heldout", workers=workers or 2, force=force))
     return write_report(results=folders, out=report)

@@ -14,7 +14,6 @@ import pytest
 import yaml
 
 from motorbench import report
-from motorbench.paper import paper_table, paper_tables
 from motorbench.claims import (
     NOT_EVALUATED,
     NOT_REPRODUCED,
@@ -29,6 +28,7 @@ from motorbench.claims import (
     evaluate_claims,
 )
 from motorbench.formatting import fmt_number
+from motorbench.paper import paper_table, paper_tables
 from motorbench.report import side_by_side
 from motorbench.results import ResultsTable
 
