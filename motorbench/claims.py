@@ -390,7 +390,7 @@ def printed_tuning_filters() -> dict[str, EffectiveFilter | None]:
     """The print's (74)-(75), R_v = sigma_y^2, taken per sample at Ts = 10 ms (Case II) and 1 ms (Case III)."""
     base = {"controllers": [{"label": REFERENCE, "type": "flat_mpc", "params": {}}]}
     return {name: effective_filter({**base, "sampling_time": ts})
-            for name, ts in (("Table 4 (10 ms)", 0.01), ("Table 5 (1 ms)", 0.001))}
+            for name, ts in (("Case II", 0.01), ("Case III", 0.001))}
 
 
 def evaluate_claims(cases: Mapping[str, pd.DataFrame], sweeps: Mapping[str, pd.DataFrame],

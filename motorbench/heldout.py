@@ -35,6 +35,7 @@ from typing import Any
 
 import numpy as np
 import pandas as pd
+from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 from scipy.optimize import least_squares, minimize_scalar
 
 from .atomic import atomic_write_text
@@ -341,7 +342,7 @@ def _split_task(item: tuple[str, str, int]) -> HeldoutResult:
 
 
 def run_heldout(*, configs: Path, out: Path, splits: Sequence[str] = tuple(SPLITS), workers: int | None = 2,
-                max_evaluations: int = 100, force: bool = False) -> Path:
+                max_evaluations: int = 100, force: bool = False, progress: bool = True) -> Path:
     """Run the splits (one worker each) and write ``out``: heldout_values.csv, heldout_cells.csv, manifest.json.
 
     A folder whose manifest has the same fingerprint (splits, configs, published data) is kept unless ``force``."""
@@ -361,13 +362,17 @@ def run_heldout(*, configs: Path, out: Path, splits: Sequence[str] = tuple(SPLIT
             pass
     t0 = time.perf_counter()
     results: dict[str, HeldoutResult] = {}
-    with make_executor("process", workers=min(workers or 1, len(splits))) as engine:
+    with make_executor("process", workers=min(workers or 1, len(splits))) as engine, \
+            Progress(TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
+                     disable=not progress, transient=False) as bar:
+        task = bar.add_task(f"held-out validation ({', '.join(splits)}; minutes)", total=len(splits))
         for outcome in engine.map_unordered(_split_task, [(s, str(configs), max_evaluations) for s in splits],
                                             describe=lambda item: f"held-out split {item[0]}"):
             if not outcome.ok:
                 raise ConfigError(f"held-out split {outcome.item[0]} failed: {outcome.error}")
             if outcome.result is not None:
                 results[outcome.item[0]] = outcome.result
+            bar.advance(task)
     ordered = [results[s] for s in splits]
     values = pd.concat([r.values.assign(split=r.split.name) for r in ordered], ignore_index=True)
     cells = pd.concat([r.cells for r in ordered], ignore_index=True)

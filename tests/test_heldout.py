@@ -1,0 +1,95 @@
+"""heldout.py: the cheap parts of the refit (closed forms, identifiability) and the report's held-out section.
+
+The full refit (minutes of CPU) runs in ``motorbench reproduce``; here each procedure is checked on its own."""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import pandas as pd
+import pytest
+
+from motorbench import report
+from motorbench.calibration import ideal_input_norms, noise_floor
+from motorbench.heldout import SPLITS, Split, _Refit
+from motorbench.paper import paper_tables
+from motorbench.scenario import load_scenario
+
+CONFIGS = Path(__file__).resolve().parents[1] / "configs"
+
+
+def test_noise_floor_closed_form():
+    """A perfect tracker through sigma = 0.015 noise over 50 s: IAE 0.598, ITAE 14.96 (the MPC_p rows' floor)."""
+    for name, samples in (("case2.yaml", 5000), ("case3.yaml", 50000)):
+        s = load_scenario(CONFIGS / name)
+        floor = noise_floor(s)
+        mean_abs = 0.015 * math.sqrt(2 / math.pi)
+        Ts = s.sampling_time
+        assert floor["iae"] == pytest.approx(mean_abs * samples * Ts, rel=1e-12)
+        assert floor["itae"] == pytest.approx(mean_abs * Ts**2 * sum(range(samples)), rel=1e-12)
+        assert round(floor["iae"], 3) == 0.598 and round(floor["itae"], 2) == 14.96
+
+
+def test_splits_partition_the_published_cells():
+    paper = paper_tables()
+    for split in SPLITS.values():
+        fit = [split.in_fit(t, r) for t, r in zip(paper.table, paper.row, strict=True)]
+        assert 0 < sum(fit) < len(paper)
+    assert SPLITS["A"].in_fit("Table 4", "PID") and not SPLITS["A"].in_fit("Table 5", "PID")
+    assert SPLITS["B"].in_fit("Table 1", "1") and not SPLITS["B"].in_fit("Table 1", "2")
+
+
+def test_duration_and_reference_refit_by_their_closed_forms():
+    refit = _Refit(SPLITS["A"], CONFIGS, max_evaluations=1)
+    refit.duration()
+    mean_abs = 0.015 * math.sqrt(2 / math.pi)
+    assert refit.overrides["duration"] == round(math.sqrt(2 * 15.663 / mean_abs)) == 51  # Table 4's MPC_p ITAE
+    refit.reference()
+    level, end = refit.overrides["reference.transitions[0].to"], refit.overrides["reference.transitions[0].end"]
+    s = refit.applied(refit.cases["Table 4"])
+    u, du = ideal_input_norms(s)
+    paper = paper_tables()
+    t4 = paper[paper.table == "Table 4"]
+    assert u == pytest.approx(t4[t4.metric == "u_l2"].value.mean(), rel=1e-3)
+    du_target = math.sqrt(0.164 * 0.157)  # LQI and MPC_o
+    assert du == pytest.approx(du_target, rel=1e-2)
+    assert 2.2 < level < 2.4 and 4.5 < end < 5.5
+
+
+def test_values_without_cells_in_the_fit_set_are_not_identifiable():
+    refit = _Refit(Split("none", "nothing", (("Table 3", ("LQI",)),)), CONFIGS, max_evaluations=1)
+    refit.duration()
+    refit.reference()
+    refit.baseline("PID", {"kp": (1e-3, 1.0)}, "PID gains")
+    refit.kalman()  # no Table 1 cell: the print's values, no sweep is run
+    by = {r["value"]: r for r in refit.rows}
+    assert "duration" not in refit.overrides and by["simulation length T"]["status"].startswith("not identifiable")
+    assert by["reference level and transition"]["status"].startswith("not identifiable")
+    assert by["PID gains"]["status"].startswith("not identifiable")
+    assert by["Kalman qw_steps[1]"]["refit"] == "1e-2 (the print)"
+    assert refit.overrides["controllers.MPC_p.params.qw_scale"] == 1.0
+    assert refit.overrides["controllers.MPC_p.params.qw_steps"] == [0.01, 0.01]
+    assert refit.evaluations == 0
+
+
+def test_report_shows_a_heldout_folder(tmp_path):
+    folder = tmp_path / "heldout"
+    folder.mkdir()
+    pd.DataFrame([{"split": "A", "value": "simulation length T", "shipped": "50 s", "refit": "51 s",
+                   "fit_cells": "Table 4 MPC_p ITAE", "status": "refit"}]).to_csv(folder / "heldout_values.csv",
+                                                                                   index=False)
+    pd.DataFrame([
+        {"split": "A", "table": "Table 4", "row": "MPC_p", "metric": "itae", "role": "fitted", "paper": 15.663,
+         "shipped": 15.5, "heldout": 15.6},
+        {"split": "A", "table": "Table 5", "row": "MPC_p", "metric": "itae", "role": "predicted", "paper": 14.911,
+         "shipped": 15.05, "heldout": 16.40},
+    ]).to_csv(folder / "heldout_cells.csv", index=False)
+    (folder / "manifest.json").write_text(json.dumps({"kind": "heldout", "splits": {"A": {
+        "description": "fit on Table 4", "seconds": 12.0, "evaluations": 3}}}))
+    md = report.write_report(results=[folder], out=tmp_path / "r.md").read_text(encoding="utf-8")
+    section = md.split("## Held-out validation")[1].split("## Claims")[0]
+    assert "Split A: fit on Table 4" in section and "Cost: 12.0 s" in section
+    assert "| held-out (1 predicted cells) | 1 | 10.0 % |" in section  # 16.40 / 14.911 - 1
+    assert "+10.0 %" in section and "Table 4" not in section.split("every cell it left out")[1]
