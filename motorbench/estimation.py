@@ -348,7 +348,10 @@ class KalmanFilter:
         kf.predict(u_k)         # prediction (70): x(k+1|k), P(k+1|k)
 
     The initial prediction is ``x(0|-1) = x0`` (default zeros, the paper's xhat(0) = 0) with covariance
-    ``P(0|-1) = P0``. Calls must alternate update/predict; nothing is checked per step.
+    ``P(0|-1) = P0``, corrected by the first measurement y(0). ``first_update=False`` is the paper's reading of
+    (70)-(72) instead: ``x(0|0) = x0``, ``P(0|0) = P0``, the first update leaves them unchanged (gain 0) and the
+    first correction uses y(1) (docs/model.md, "open readings"). Calls must alternate update/predict; nothing is
+    checked per step.
 
     The covariance is propagated with the Joseph form ``P = (I - K C) P (I - K C)' + Rv K K'`` and symmetrised
     after each update and prediction. The innovation covariance S is a scalar, so no matrix is inverted. With
@@ -377,6 +380,7 @@ class KalmanFilter:
         x0: np.ndarray | None = None,
         steady_state: bool = False,
         freeze_tol: float | None = None,
+        first_update: bool = True,
         label: str = "",
     ) -> None:
         if not isinstance(label, str):
@@ -398,6 +402,7 @@ class KalmanFilter:
         self._P0 = _as_covariance(P0, "P0", label, n, definite=True)
         self._x0 = np.zeros(n) if x0 is None else _as_vector(x0, "x0", label, n, what="an initial state")
         self._steady = bool(steady_state)
+        self._first_update = bool(first_update)
         self._AT = np.ascontiguousarray(self._A.T)
         for arr in (self._A, self._AT, self._b, self._c, self._Q, self._P0, self._x0):
             arr.flags.writeable = False
@@ -449,6 +454,13 @@ class KalmanFilter:
     def update(self, y: float) -> np.ndarray:
         """Correction (71)-(72) with measurement y(k); returns x(k|k) as a new array."""
         c = self._c
+        if self._updates == 0 and not self._first_update:
+            # the paper's start: x(0|0) = x0, P(0|0) = P0; the first correction is with y(1)
+            self._K[:] = 0.0
+            self._P_filt[:] = self._P_pred
+            self._updates = 1
+            self._x_filt[:] = self._x_pred
+            return self._x_filt.copy()
         if not self._steady and self._frozen_at is None:
             h = self._h
             if self._freeze_tol is not None:
@@ -482,7 +494,7 @@ class KalmanFilter:
         h = hashlib.blake2b(digest_size=20)
         for arr in (self._A, self._b, self._c, self._Q, self._P0, self._x0):
             h.update(np.ascontiguousarray(arr).tobytes())
-        h.update(repr((self._n, self._r, self._steady, self._freeze_tol)).encode())
+        h.update(repr((self._n, self._r, self._steady, self._freeze_tol, self._first_update)).encode())
         return h.digest()
 
     def gain_sequence(self, n: int) -> tuple[np.ndarray, int | None]:
@@ -496,7 +508,8 @@ class KalmanFilter:
         if m_max < 1:
             raise ParameterError(f"{_prefix(self.label)}gain_sequence needs n >= 1, got {n!r}")
         twin = KalmanFilter(self._A, self._b, self._c, self._Q, self._r, self._P0, x0=self._x0,
-                            steady_state=self._steady, freeze_tol=self._freeze_tol, label=self.label)
+                            steady_state=self._steady, freeze_tol=self._freeze_tol,
+                            first_update=self._first_update, label=self.label)
         if self._steady:
             return twin.gain[None, :], 0
         gains = np.empty((m_max, self._n))

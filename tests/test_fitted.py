@@ -7,7 +7,7 @@ from pathlib import Path
 
 import pytest
 
-from motorbench.fitted import FITTED, PREDICTED, cell_roles, fitted_values, values_of
+from motorbench.fitted import FITTED, PREDICTED, cell_roles, fitted_values, markdown_table, values_of
 from motorbench.paper import paper_tables
 from motorbench.report import resolved_params
 from motorbench.scenario import load_scenario
@@ -79,3 +79,9 @@ def test_cell_roles_partition_the_published_cells():
     assert forensic.loc[("Table 3", "LQI", "u_l2"), "role"] == FITTED
     # no values: every cell predicted
     assert set(cell_roles("calibrated", paper, values=[]).role) == {PREDICTED}
+
+
+def test_docs_show_the_table_of_the_data_file():
+    """docs/reproduction.md shows data/fitted_values.yaml as `python -m motorbench.fitted` prints it."""
+    docs = (Path(__file__).resolve().parents[1] / "docs" / "reproduction.md").read_text(encoding="utf-8")
+    assert markdown_table() in docs
