@@ -4,10 +4,10 @@ Every check is a pure function of our tables (or, for (f), the filters the confi
 with the numbers behind it; the same checks run on the paper's own tables for comparison. Judged:
 
 (a) lowest error: per case, MPC_p's NRMSE, IAE and ITAE, each strictly below every other controller's.
-(b) reductions "up to 60 % in NRMSE and 50 % in ITAE": per case the reduction against the strongest baseline,
-    1 - MPC_p / min over baselines; its maximum over the cases must reach the claimed figure to the abstract's
-    resolution (its figures are multiples of 10 %, so >= 55 % and >= 45 %; the paper's own tables give 87.5 % and
-    49.2 %). The "up to" reading over every baseline (the weakest included) is shown, not judged.
+(b) reductions "up to 60 % in NRMSE and 50 % in ITAE": in every case the reduction against the strongest baseline,
+    1 - MPC_p / min over baselines, reaches the claimed figure less one step of the abstract's 10 % rounding
+    (>= 50 % NRMSE, >= 40 % ITAE; the paper's own cases give 58.8-87.5 % and 44.7-49.2 %). The "up to" reading,
+    the largest reduction over cases and every baseline (the weakest included), is shown, not judged.
 (c) p >= 1 far better than p = 0: RMSE_tau(p=1) / RMSE_tau(p=0) < 0.5 in every order sweep.
 (d) saturation for p >= 2: max over consecutive swept orders p >= 2 of |RMSE_tau(p+1) / RMSE_tau(p) - 1| < 5 %.
 (e) comparable control effort: per case max ||u||2 / min ||u||2 - 1 <= 2 % over the controllers.
@@ -46,7 +46,7 @@ REPRODUCED, NOT_REPRODUCED, NOT_EVALUATED = "reproduced", "not reproduced", "not
 
 # abstract: "reductions of up to 60% in NRMSE and 50% in ITAE compared to the baseline controllers"
 CLAIMED_REDUCTION = {"nrmse": 0.60, "itae": 0.50}
-REDUCTION_RESOLUTION = 0.05  # half of the abstract's 10 % steps
+REDUCTION_ALLOWANCE = 0.10  # one step of the abstract's 10 % rounding
 ORDER_JUMP_RATIO = 0.5
 SATURATION_TOL = 0.05
 EFFORT_TOL = 0.02
@@ -57,8 +57,8 @@ COVARIANCE_PARAMS = frozenset({"qw", "p0", "q_lead", "p0_lead", "cov_step", "qw_
 
 CRITERIA = {
     "a": "per case: MPC_p's NRMSE, IAE, ITAE < every other controller's (strict)",
-    "b": "max over cases of 1 − MPC_p / strongest baseline ≥ 55 % (NRMSE) and ≥ 45 % (ITAE): the abstract's 60 % "
-         "and 50 % to its 10 % resolution",
+    "b": "per case: 1 − MPC_p / strongest baseline ≥ 50 % (NRMSE) and ≥ 40 % (ITAE), the abstract's 60 % and "
+         "50 % less one 10 % rounding step",
     "c": "RMSE_τ(p=1) / RMSE_τ(p=0) < 0.5 in every order sweep",
     "d": "max over consecutive swept orders p ≥ 2 of |RMSE_τ(p+1) / RMSE_τ(p) − 1| < 5 %, in every order sweep",
     "e": "per case: max ‖u‖₂ / min ‖u‖₂ − 1 ≤ 2 % over the controllers",
@@ -155,10 +155,11 @@ def check_lowest_error(cases: Mapping[str, pd.DataFrame], reference: str = REFER
 
 def check_reductions(cases: Mapping[str, pd.DataFrame], reference: str = REFERENCE,
                      claimed: Mapping[str, float] = CLAIMED_REDUCTION,
-                     resolution: float = REDUCTION_RESOLUTION) -> Check:
-    """(b) max over cases of 1 - reference / (strongest baseline of the case) >= claimed - resolution, per metric.
+                     allowance: float = REDUCTION_ALLOWANCE) -> Check:
+    """(b) in every case 1 - reference / (strongest baseline of the case) >= claimed - allowance, per metric.
 
-    The "up to" reading (max over cases and every baseline) is reported beside it, not judged."""
+    The "up to" reading (max over cases and every baseline, the weakest included) is reported beside it, not
+    judged."""
     cases = _comparable(cases, reference)
     if not cases:
         return Check(NOT_EVALUATED, f"no case with {reference} and a baseline")
@@ -173,21 +174,21 @@ def check_reductions(cases: Mapping[str, pd.DataFrame], reference: str = REFEREN
                           if math.isfinite(v) and v > 0 and math.isfinite(mine)}
             if not reductions:
                 continue
-            lab, low = min(reductions.items(), key=lambda kv: kv[1])
-            strongest[name] = (low, lab)
-            lab_hi, high = max(reductions.items(), key=lambda kv: kv[1])
+            strongest[name] = min((r, lab) for lab, r in reductions.items())
+            high, lab_hi = max((r, lab) for lab, r in reductions.items())
             if high > loosest[0]:
                 loosest = (high, f"{name} vs {lab_hi}")
         if not strongest:
             parts.append(f"{HEADERS[m]}: no values")
             continue
-        best_case, (best, _) = max(strongest.items(), key=lambda kv: kv[1][0])
-        threshold = target - resolution
-        reached.append(best >= threshold)
+        threshold = target - allowance
+        worst_case, (worst, _) = min(strongest.items(), key=lambda kv: kv[1][0])
+        reached.append(worst >= threshold)
         per_case = ", ".join(f"{n} {fmt_percent(r)} ({lab})" for n, (r, lab) in strongest.items())
-        parts.append(f"{HEADERS[m]} vs the strongest baseline: {per_case}; max {fmt_percent(best)} "
-                     f"{'≥' if best >= threshold else '<'} {fmt_percent(threshold)} (claim {fmt_percent(target)}); "
-                     f"\"up to\" over every baseline, not judged: {fmt_percent(loosest[0])} ({loosest[1]})")
+        parts.append(f"{HEADERS[m]} vs the strongest baseline: {per_case}; lowest {fmt_percent(worst)} "
+                     f"({worst_case}) {'≥' if worst >= threshold else '<'} {fmt_percent(threshold)} (claim "
+                     f"{fmt_percent(target)}); \"up to\" over every baseline, not judged: {fmt_percent(loosest[0])} "
+                     f"({loosest[1]})")
     if len(reached) < len(claimed):
         return Check(NOT_EVALUATED, "; ".join(parts))
     return Check(REPRODUCED if all(reached) else NOT_REPRODUCED, "; ".join(parts))

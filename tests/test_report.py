@@ -190,29 +190,31 @@ def _case(nrmse, itae, u=(100.0, 100.0, 100.0)):
                          "itae": itae}, index=labels)
 
 
-def test_reductions_are_judged_against_the_strongest_baseline():
+def test_reductions_are_judged_against_the_strongest_baseline_of_each_case():
     # case A: vs the strongest baseline (PID): NRMSE 1 - 0.2/0.5 = 60 %, ITAE 1 - 2/5 = 60 %; vs LQI 80 %
-    cases = {"A": _case([1.0, 0.5, 0.2], [10.0, 5.0, 2.0]), "B": _case([0.5, 0.5, 0.45], [5.0, 5.0, 4.5])}
+    # case B: NRMSE 1 - 0.25/0.5 = 50 %, ITAE 1 - 3/5 = 40 % (exactly the thresholds)
+    cases = {"A": _case([1.0, 0.5, 0.2], [10.0, 5.0, 2.0]), "B": _case([0.5, 0.5, 0.25], [5.0, 5.0, 3.0])}
     check = check_reductions(cases)
     assert check.verdict == REPRODUCED
-    assert "NRMSE vs the strongest baseline: A 60.0 % (PID), B 10.0 % (LQI); max 60.0 % ≥ 55.0 %" in check.text
+    assert "NRMSE vs the strongest baseline: A 60.0 % (PID), B 50.0 % (LQI); lowest 50.0 % (B) ≥ 50.0 %" in check.text
     assert '"up to" over every baseline, not judged: 80.0 % (A vs LQI)' in check.text
     assert check_reductions({}).verdict == NOT_EVALUATED
 
 
 def test_reductions_not_reproduced_when_only_a_weak_baseline_is_beaten():
-    """Constructed to fail: MPC_p is 90 % below the weak LQI but only 10 % below PID in the only case; the "up to"
-    reading over every baseline would pass it, the judged strongest-baseline reading must not."""
-    cases = {"A": _case([1.0, 0.111, 0.1], [10.0, 1.11, 1.0])}
+    """Constructed to fail: MPC_p is 90 % below the weak LQI in every case but only 10 % below PID in case B; the
+    "up to" reading over every baseline would pass it, the judged strongest-baseline reading must not."""
+    cases = {"A": _case([1.0, 0.4, 0.1], [10.0, 4.0, 1.0]), "B": _case([1.0, 0.111, 0.1], [10.0, 1.11, 1.0])}
     check = check_reductions(cases)
     assert check.verdict == NOT_REPRODUCED
-    assert "max 9.9 % < 55.0 %" in check.text and '"up to" over every baseline, not judged: 90.0 %' in check.text
+    assert "lowest 9.9 % (B) < 50.0 %" in check.text and '"up to" over every baseline, not judged: 90.0 %' in check.text
     # worse than the strongest baseline (the paper-literal situation): a negative reduction, not reproduced
     worse = {"A": _case([1.0, 0.01, 0.2], [10.0, 0.1, 2.0])}
     assert check_reductions(worse).verdict == NOT_REPRODUCED
-    # the paper's own tables pass: strongest-baseline maxima 87.5 % (NRMSE, Table 3) and 49.2 % (ITAE, Table 3)
+    # the paper's own tables pass: strongest-baseline reductions 58.8-87.5 % (NRMSE) and 44.7-49.2 % (ITAE)
     paper_check = check_reductions({t: paper_case(t) for t in ("Table 3", "Table 4", "Table 5")})
-    assert paper_check.verdict == REPRODUCED and "max 87.5 %" in paper_check.text and "max 49.2 %" in paper_check.text
+    assert paper_check.verdict == REPRODUCED
+    assert "lowest 58.8 % (Table 4)" in paper_check.text and "lowest 44.7 % (Table 4)" in paper_check.text
 
 
 def test_order_sweep_claims():
