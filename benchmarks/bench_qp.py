@@ -7,9 +7,12 @@ natural input (``U_unc`` for the lean layer, ``g`` for everyone else) and only t
 update of a reused workspace) is timed. Reference: quadprog (Goldfarb-Idnani dual active set, exact to rounding)
 on every step.
 
-Contenders (each set up once per sequence and repeat; warm-started where the API allows):
-    lean layer           TrackingQP.solve_from_unconstrained: fast path, exact active set, PIQP last
-    fast path + PIQP     the layer before issue #6: fast path, else PIQP dense with TrackingQP's tolerances
+Box-only sequences (the shipped configs' QP). Contenders (each set up once per sequence and repeat; warm-started
+where the API allows):
+    lean layer (active set)  TrackingQP(constrained="active_set").solve_from_unconstrained: fast path, exact
+                         active set from the previous step's set shifted by one sample, PIQP last
+    lean layer (PIQP)    TrackingQP(constrained="piqp").solve_from_unconstrained, the default: fast path, else PIQP
+    fast path + PIQP     fast path, else PIQP dense with TrackingQP's tolerances (called directly)
     PIQP dense (tight)   PIQP every step, TrackingQP's tightened tolerances (what fast_path=False does)
     PIQP dense (default) PIQP every step, PIQP's default tolerances
     PIQP sparse (tight)  PIQP's sparse interface, TrackingQP's tolerances
@@ -18,6 +21,17 @@ Contenders (each set up once per sequence and repeat; warm-started where the API
     ProxQP dense         box constraints, WARM_START_WITH_PREVIOUS_RESULT, eps_abs = 1e-9
     Clarabel             interior point (no warm start), data update of one solver, tolerances 1e-10
     quadprog             factorized (Cholesky inverse passed once), no warm start; also the reference
+
+Sequences with rows (input increment and armature current, constrained_qp.ConstrainedTrackingQP): the flat MPC's
+lean loop is run with the limits and every ``solve_from_unconstrained(U_unc, x0, u_prev)`` is captured; each step's
+QP in z = [U; s] is ``min 1/2 z'H_z z + q'z s.t. G z <= h``. Contenders (ROW_CONTENDERS):
+    QP layer (active set)  ConstrainedTrackingQP(solver="active_set"): fast path, dual active set from the previous
+                         step's working set shifted by one sample, KKT-certified; PIQP + polish last (counted)
+    QP layer (PIQP)      ConstrainedTrackingQP(solver="piqp"), the default: fast path, else PIQP, polished, certified
+    PIQP dense (tight) / (default)  PIQP every step on (H_z, q, G, h), TrackingQP's / PIQP's default tolerances
+    DAQP                 daqp.Model, rows and bounds updated, working set kept from the previous solve
+    OSQP, ProxQP dense   as above, with the rows
+    quadprog             every row, factorized; also the reference
 """
 
 from __future__ import annotations
@@ -37,7 +51,8 @@ from motorbench.qp import TrackingQP
 from motorbench.scenario import Scenario, load_scenario, parse_scenario
 from motorbench.simulate import simulate
 
-FAST_SOLVERS = ("lean layer", "fast path + PIQP", "DAQP")
+FAST_SOLVERS = ("lean layer (active set)", "lean layer (PIQP)", "fast path + PIQP", "DAQP", "QP layer (active set)",
+                "QP layer (PIQP)")
 
 
 # ----------------------------------------------------------------------------------------------------------
@@ -120,10 +135,12 @@ def _qp(seq, **kw) -> TrackingQP:
     return TrackingQP(*seq["qp_args"][0], **{**seq["qp_args"][1], **kw})
 
 
-def c_lean(seq):
-    qp = _qp(seq)
-    UU = seq["UU"]
-    return lambda k: qp.solve_from_unconstrained(UU[k]).u
+def c_lean(solver: str):
+    def make(seq):
+        qp = _qp(seq, constrained=solver)  # the solver the label names (PIQP is TrackingQP's default)
+        UU = seq["UU"]
+        return lambda k: qp.solve_from_unconstrained(UU[k]).u
+    return make
 
 
 def _piqp_dense(seq, tight: bool):
@@ -283,7 +300,8 @@ def c_quadprog(seq):
 
 
 CONTENDERS: dict[str, Callable] = {
-    "lean layer": c_lean,
+    "lean layer (active set)": c_lean("active_set"),
+    "lean layer (PIQP)": c_lean("piqp"),
     "fast path + PIQP": c_fast_piqp,
     "PIQP dense (tight)": c_piqp_dense(True),
     "PIQP dense (default)": c_piqp_dense(False),
@@ -294,7 +312,8 @@ CONTENDERS: dict[str, Callable] = {
     "Clarabel": c_clarabel,
     "quadprog": c_quadprog,
 }
-WARM = {"lean layer": "active set of the previous step", "fast path + PIQP": "no (interior point)",
+WARM = {"lean layer (active set)": "active set of the previous step, shifted by one sample",
+        "lean layer (PIQP)": "no (interior point; fast path first)", "fast path + PIQP": "no (interior point)",
         "PIQP dense (tight)": "no (interior point)", "PIQP dense (default)": "no (interior point)",
         "PIQP sparse (tight)": "no (interior point)", "DAQP": "yes (working set kept in the Model)",
         "OSQP": "yes (warm_starting)", "ProxQP dense": "yes (previous result)",
@@ -302,13 +321,186 @@ WARM = {"lean layer": "active set of the previous step", "fast path + PIQP": "no
 
 
 # ----------------------------------------------------------------------------------------------------------
+# sequences with input-increment and current rows (constrained_qp)
+# ----------------------------------------------------------------------------------------------------------
+def record_rows(sc: Scenario, label: str) -> dict[str, Any]:
+    """Run the flat MPC's lean loop with the scenario's limits and capture every constrained-QP call."""
+    from motorbench.factory import build_constraints
+
+    spec = next(c for c in sc.controllers if c.label == label)
+    ctx = build_context(sc)
+    if not build_constraints(sc).has_rows:
+        raise ValueError(f"{sc.name}: no constraints beyond the input box")
+    ctrl = build_controller(spec.type, ctx, label=label, params=dict(spec.params))
+    cqp = ctrl.cqp
+    calls: list[tuple[np.ndarray, np.ndarray, float]] = []
+    original = cqp.solve_from_unconstrained
+
+    def hook(u_unc, x0, u_prev):
+        calls.append((np.array(u_unc), np.array(x0), float(u_prev)))
+        return original(u_unc, x0, u_prev)
+
+    cqp.solve_from_unconstrained = hook
+    signals = build_signals(sc, sc.seed)
+    plant = build_plant(sc)
+    simulate(ctrl, plant, signals, initial_state=initial_state(sc, plant, signals))
+    UU = np.array([c[0] for c in calls])
+    X = np.array([c[1] for c in calls])
+    UP = np.array([c[2] for c in calls])
+    H = np.array(cqp.base.hessian)
+    Q = np.hstack([-(UU @ H), np.full((UU.shape[0], cqp.ns), cqp.rho)])
+    Hs = np.array([cqp.rhs(X[k], UP[k]) for k in range(UU.shape[0])])
+    constrained = np.array([not cqp.rows_satisfied(UU[k], X[k], UP[k]) for k in range(UU.shape[0])])
+    lim = build_constraints(sc)
+    return {"scenario": sc.name, "label": label, "ts": sc.sampling_time, "n": UU.shape[0], "N": cqp.horizon,
+            "UU": UU, "X": X, "UP": UP, "Q": Q, "Hs": Hs, "constrained": constrained, "lo": ctx.u_min,
+            "hi": ctx.u_max, "cqp": cqp, "G": np.array(cqp.G), "Hz": np.array(cqp.Hz), "nz": cqp.nz,
+            "box": 2 * cqp.horizon, "ns": cqp.ns, "rows": cqp.kinds, "limits": lim,
+            "make": lambda solver: build_controller(spec.type, ctx, label=label,
+                                                    params={**dict(spec.params), "qp_solver": solver}).cqp}
+
+
+def reference_rows(seq: dict[str, Any], idx: np.ndarray) -> np.ndarray:
+    import quadprog
+
+    Rinv = np.linalg.inv(np.linalg.cholesky(seq["Hz"]).T)
+    C = -seq["G"].T
+    out = np.empty((idx.size, seq["N"]))
+    for j, k in enumerate(idx):
+        out[j] = quadprog.solve_qp(Rinv, -seq["Q"][k], C, -seq["Hs"][k], 0, factorized=True)[0][: seq["N"]]
+    return out
+
+
+def _split(seq):
+    """PIQP/OSQP/ProxQP form: the rows beyond the box and the slacks' bounds, and the variable bounds."""
+    N, ns, box = seq["N"], seq["ns"], seq["box"]
+    m = seq["G"].shape[0]
+    rows = slice(box, m - ns)
+    x_l = np.r_[np.full(N, seq["lo"]), np.zeros(ns)]
+    x_u = np.r_[np.full(N, seq["hi"]), np.full(ns, 1e20)]
+    return rows, seq["G"][rows], x_l, x_u
+
+
+def r_layer(solver: str):
+    def make(seq):
+        cqp = seq["make"](solver)
+        UU, X, UP = seq["UU"], seq["X"], seq["UP"]
+        return lambda k: cqp.solve_from_unconstrained(UU[k], X[k], UP[k]).u
+    return make
+
+
+def r_piqp(tight: bool):
+    def make(seq):
+        import piqp
+
+        rows, Gr, x_l, x_u = _split(seq)
+        s = piqp.DenseSolver()
+        s.settings.verbose = False
+        if tight:
+            s.settings.eps_abs, s.settings.eps_rel = 1e-10, 1e-14
+            s.settings.eps_duality_gap_abs, s.settings.eps_duality_gap_rel = 1e-10, 1e-14
+        x_u = np.where(x_u > 1e19, np.inf, x_u)
+        s.setup(P=np.asfortranarray(seq["Hz"]), c=seq["Q"][0], G=np.asfortranarray(Gr), h_u=seq["Hs"][0][rows],
+                x_l=x_l, x_u=x_u)
+        Q, Hs, N = seq["Q"], seq["Hs"], seq["N"]
+
+        def solve(k):
+            s.update(c=Q[k], h_u=np.ascontiguousarray(Hs[k][rows]))
+            s.solve()
+            return np.array(s.result.x)[:N]
+        return solve
+    return make
+
+
+def r_daqp(seq):
+    import daqp
+
+    rows, Gr, x_l, x_u = _split(seq)
+    m = daqp.Model()
+    Q, Hs, N = seq["Q"], seq["Hs"], seq["N"]
+    lower_rows = np.full(Gr.shape[0], -1e30)
+    m.setup(np.ascontiguousarray(seq["Hz"]), Q[0], np.ascontiguousarray(Gr), np.r_[x_u, Hs[0][rows]],
+            np.r_[x_l, lower_rows])
+
+    def solve(k):
+        m.update(f=Q[k], bupper=np.r_[x_u, Hs[k][rows]])
+        return m.solve()[0][:N]
+    return solve
+
+
+def r_osqp(seq):
+    import osqp
+    import scipy.sparse as sp
+
+    rows, Gr, x_l, x_u = _split(seq)
+    nz = seq["nz"]
+    A = sp.vstack([sp.csc_matrix(Gr), sp.identity(nz)]).tocsc()
+    Q, Hs, N = seq["Q"], seq["Hs"], seq["N"]
+    low = np.r_[np.full(Gr.shape[0], -np.inf), x_l]
+    m = osqp.OSQP()
+    m.setup(P=sp.triu(sp.csc_matrix(seq["Hz"])).tocsc(), q=Q[0], A=A, l=low, u=np.r_[Hs[0][rows], x_u],
+            eps_abs=1e-8, eps_rel=1e-8, polishing=True, verbose=False, warm_starting=True, max_iter=20000)
+
+    def solve(k):
+        m.update(q=Q[k], u=np.r_[Hs[k][rows], x_u])
+        return m.solve().x[:N]
+    return solve
+
+
+def r_proxqp(seq):
+    import proxsuite
+
+    rows, Gr, x_l, x_u = _split(seq)
+    nz = seq["nz"]
+    Q, Hs, N = seq["Q"], seq["Hs"], seq["N"]
+    m = proxsuite.proxqp.dense.QP(nz, 0, Gr.shape[0], True)
+    m.settings.eps_abs = 1e-9
+    m.settings.eps_rel = 0.0
+    m.settings.verbose = False
+    m.settings.initial_guess = proxsuite.proxqp.InitialGuess.WARM_START_WITH_PREVIOUS_RESULT
+    low = np.full(Gr.shape[0], -1e20)
+    m.init(seq["Hz"], Q[0], None, None, Gr, low, Hs[0][rows], x_l, x_u)
+    m.solve()
+
+    def solve(k):
+        m.update(g=Q[k], u=Hs[k][rows])
+        m.solve()
+        return np.array(m.results.x)[:N]
+    return solve
+
+
+def r_quadprog(seq):
+    import quadprog
+
+    Rinv = np.linalg.inv(np.linalg.cholesky(seq["Hz"]).T)
+    C = -seq["G"].T
+    Q, Hs, N = seq["Q"], seq["Hs"], seq["N"]
+    return lambda k: quadprog.solve_qp(Rinv, -Q[k], C, -Hs[k], 0, factorized=True)[0][:N]
+
+
+ROW_CONTENDERS: dict[str, Callable] = {
+    "QP layer (active set)": r_layer("active_set"),
+    "QP layer (PIQP)": r_layer("piqp"),
+    "PIQP dense (tight)": r_piqp(True),
+    "PIQP dense (default)": r_piqp(False),
+    "DAQP": r_daqp,
+    "OSQP": r_osqp,
+    "ProxQP dense": r_proxqp,
+    "quadprog": r_quadprog,
+}
+WARM.update({"QP layer (active set)": "working set of the previous step, shifted by one sample; factor grown per row",
+             "QP layer (PIQP)": "no (interior point; fast path first, then polished to the exact active set)"})
+
+
+# ----------------------------------------------------------------------------------------------------------
 # runs
 # ----------------------------------------------------------------------------------------------------------
-def run_contender(name: str, seq: dict[str, Any], idx: np.ndarray, repeats: int) -> dict[str, Any]:
+def run_contender(name: str, seq: dict[str, Any], idx: np.ndarray, repeats: int,
+                  contenders: dict[str, Callable] | None = None) -> dict[str, Any]:
     times = []
     plans = None
     for _ in range(repeats):
-        solve = CONTENDERS[name](seq)
+        solve = (contenders or CONTENDERS)[name](seq)
         t = np.empty(idx.size)
         P = np.empty((idx.size, seq["N"]))
         clock = time.perf_counter
@@ -384,44 +576,71 @@ def os_path(rel: str) -> str:
     return str(ROOT / rel)
 
 
+def _bench(title: str, seq: dict[str, Any], ref_all: np.ndarray, contenders: dict[str, Callable],
+           window_size: int, repeats: int, extra: dict[str, Any]) -> dict[str, Any]:
+    n = seq["n"]
+    cons = seq["constrained"]
+    all_idx = np.arange(n)
+    win = window(cons, window_size)
+    print(f"  {title}: {n} QPs, {int(cons.sum())} constrained ({cons.mean():.2%}); window "
+          f"{win[0]}..{win[-1]} with {int(cons[win].sum())} constrained", flush=True)
+    res: dict[str, Any] = {"title": title, "n": n, "constrained": int(cons.sum()),
+                           "window": [int(win[0]), int(win[-1])], "window_constrained": int(cons[win].sum()),
+                           "ts": seq["ts"], "lo": seq["lo"], "hi": seq["hi"], "N": seq["N"],
+                           "full": {}, "win": {}, **extra}
+    for name in contenders:
+        idxs = [("win", win)] + ([("full", all_idx)] if name in FAST_SOLVERS and n > win.size else [])
+        for key, idx in idxs:
+            try:
+                r = run_contender(name, seq, idx, repeats, contenders)
+            except Exception as exc:  # a peer that is missing or fails must not stop the benchmark
+                res[key][name] = {"error": f"{type(exc).__name__}: {exc}"}
+                print(f"    {name}: {exc}")
+                continue
+            ref = ref_all[idx]
+            c = cons[idx]
+            res[key][name] = {"all": summarise(r, ref, np.ones(idx.size, dtype=bool)),
+                              "constrained": summarise(r, ref, c),
+                              "unconstrained": summarise(r, ref, ~c)}
+            s = res[key][name]
+            print(f"    [{key:4s}] {name:22s} all: med {s['all']['median'] * 1e6:8.1f} us p99 "
+                  f"{s['all']['p99'] * 1e6:8.1f} | constrained: med {s['constrained']['median'] * 1e6:8.1f} us "
+                  f"p99 {s['constrained']['p99'] * 1e6:8.1f} | du0 {s['all']['du0']:.1e} dU {s['all']['dU']:.1e}",
+                  flush=True)
+    return res
+
+
 def bench_qp(quick: bool, repeats: int, window_size: int) -> list[dict[str, Any]]:
+    """Box-only sequences (the shipped configs' QP)."""
     out = []
     for title, sc, label in sequences(quick):
-        t0 = time.perf_counter()
         seq = record(sc, label)
-        t_rec = time.perf_counter() - t0
-        n = seq["n"]
-        cons = seq["constrained"]
-        all_idx = np.arange(n)
-        win = window(cons, window_size)
-        t0 = time.perf_counter()
-        ref_all = reference(seq, all_idx)
-        t_ref = time.perf_counter() - t0
-        print(f"  {title}: {n} QPs, {int(cons.sum())} constrained ({cons.mean():.2%}); window "
-              f"{win[0]}..{win[-1]} with {int(cons[win].sum())} constrained (recorded in {t_rec:.1f} s, "
-              f"reference in {t_ref:.1f} s)", flush=True)
-        res: dict[str, Any] = {"title": title, "n": n, "constrained": int(cons.sum()),
-                               "window": [int(win[0]), int(win[-1])], "window_constrained": int(cons[win].sum()),
-                               "ts": seq["ts"], "lo": seq["lo"], "hi": seq["hi"], "N": seq["N"],
-                               "full": {}, "win": {}}
-        for name in CONTENDERS:
-            idxs = [("win", win)] + ([("full", all_idx)] if name in FAST_SOLVERS and n > win.size else [])
-            for key, idx in idxs:
-                try:
-                    r = run_contender(name, seq, idx, repeats)
-                except Exception as exc:  # a peer that is missing or fails must not stop the benchmark
-                    res[key][name] = {"error": f"{type(exc).__name__}: {exc}"}
-                    print(f"    {name}: {exc}")
-                    continue
-                ref = ref_all[idx]
-                c = cons[idx]
-                res[key][name] = {"all": summarise(r, ref, np.ones(idx.size, dtype=bool)),
-                                  "constrained": summarise(r, ref, c),
-                                  "unconstrained": summarise(r, ref, ~c)}
-                s = res[key][name]
-                print(f"    [{key:4s}] {name:22s} all: med {s['all']['median'] * 1e6:8.1f} us p99 "
-                      f"{s['all']['p99'] * 1e6:8.1f} | constrained: med {s['constrained']['median'] * 1e6:8.1f} us "
-                      f"| du0 {s['all']['du0']:.1e} dU {s['all']['dU']:.1e}", flush=True)
-        out.append(res)
+        ref_all = reference(seq, np.arange(seq["n"]))
+        out.append(_bench(title, seq, ref_all, CONTENDERS, window_size, repeats, {"rows": ["box"]}))
+        del seq
+    return out
+
+
+def row_sequences(quick: bool) -> list[tuple[str, Scenario, str]]:
+    """The shipped current-limit scenario (configs/limits-case3.yaml) and its variant with hard current rows."""
+    base = load_scenario(os_path("configs/limits-case3.yaml"))
+    if quick:
+        base = base.with_overrides({"duration": min(base.duration, 5.0)})
+    hard = base.with_overrides({"constraints.current_soft": False})
+    return [(f"configs/limits-case3.yaml (current, rate and voltage limits), first {base.duration:g} s", base,
+             "MPC_p"),
+            (f"the same with hard current rows, first {hard.duration:g} s", hard, "MPC_p")]
+
+
+def bench_qp_rows(quick: bool, repeats: int, window_size: int) -> list[dict[str, Any]]:
+    """Sequences with input-increment and current rows (constrained_qp)."""
+    out = []
+    for title, sc, label in row_sequences(quick):
+        seq = record_rows(sc, label)
+        ref_all = reference_rows(seq, np.arange(seq["n"]))
+        lim = seq["limits"]
+        out.append(_bench(title, seq, ref_all, ROW_CONTENDERS, window_size, repeats,
+                          {"rows": ["box", *seq["rows"]], "current_max": lim.current_max,
+                           "input_rate_max": lim.input_rate_max}))
         del seq
     return out

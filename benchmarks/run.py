@@ -66,6 +66,11 @@ def main(argv: list[str] | None = None) -> int:
     if "qp" not in skip:
         print("QP layer vs peers ...", flush=True)
         data["qp"] = bench_qp.bench_qp(args.quick, repeats, 600 if args.quick else 3000)
+        print("QP layer with rate and current rows vs peers ...", flush=True)
+        try:
+            data["qp_rows"] = bench_qp.bench_qp_rows(args.quick, repeats, 600 if args.quick else 3000)
+        except Exception as exc:  # e.g. the shipped limits config missing: report it, keep the other sections
+            data["qp_rows"] = {"error": f"{type(exc).__name__}: {exc}"}
     if "parallel" not in skip:
         print("1 vs 2 workers ...", flush=True)
         data["parallel"] = bench_parallel.bench_parallel_variants(args.quick, max(1, min(repeats, 2)))
@@ -308,7 +313,6 @@ def _best_peer(win: dict[str, Any]) -> tuple[str, float] | None:
 
 def render_qp(d: dict[str, Any], w, targets: list[list[str]]) -> None:
     import bench_qp
-    import numpy as np
 
     w("## The QP layer against peer solvers")
     w("")
@@ -322,7 +326,15 @@ def render_qp(d: dict[str, Any], w, targets: list[list[str]]) -> None:
     w(table(["contender", "how it is called / warm start"],
             [[k, bench_qp.WARM[k]] for k in bench_qp.CONTENDERS]))
     w("")
-    for s in d["qp"]:
+    _render_sequences(d["qp"], w)
+    _qp_targets(d, w, targets)
+    rows = d.get("qp_rows")
+    if rows is not None:
+        render_qp_rows(rows, w, targets)
+
+
+def _render_sequences(seqs: list[dict[str, Any]], w) -> None:
+    for s in seqs:
         frac = 1 - s["constrained"] / s["n"]
         w(f"### {s['title']}")
         w("")
@@ -349,10 +361,15 @@ def render_qp(d: dict[str, Any], w, targets: list[list[str]]) -> None:
                      "constrained: p99 [us]", "constrained: max du0 [V]", "constrained: max dU [V]",
                      "all: max du0 / dU [V]"], body))
             w("")
+
+
+def _qp_targets(d: dict[str, Any], w, targets: list[list[str]]) -> None:
+    import numpy as np
+
     # targets on the shipped (calibrated) sequence's window (every contender ran it)
     s = d["qp"][0]
     win = s["win"]
-    lean = win.get("lean layer", {}).get("all", {}).get("median")
+    lean = win.get("lean layer (active set)", {}).get("all", {}).get("median")
     best = _best_peer(win)
     piqp = win.get("PIQP dense (tight)", {}).get("all", {}).get("median")
     frac = 1 - s["constrained"] / s["n"]
@@ -366,13 +383,13 @@ def render_qp(d: dict[str, Any], w, targets: list[list[str]]) -> None:
         targets.append(["... >= 10x faster than PIQP every step", f"{piqp / lean:.0f}x ({us(piqp)} vs {us(lean)} us)",
                         verdict(ok)])
     full = s["full"]
-    if "lean layer" in full and "DAQP" in full and "all" in full["lean layer"]:
-        a, b = full["lean layer"]["all"]["median"], full["DAQP"]["all"]["median"]
+    if "lean layer (active set)" in full and "DAQP" in full and "all" in full["lean layer (active set)"]:
+        a, b = full["lean layer (active set)"]["all"]["median"], full["DAQP"]["all"]["median"]
         targets.append(["... the same on the whole calibrated sequence (lean layer vs DAQP)",
                         f"{us(a)} us vs {us(b)} us", verdict(a <= b)])
     for t in d["qp"][1:]:
         for subset in ("all", "constrained"):
-            lc = t["win"].get("lean layer", {}).get(subset, {}).get("median")
+            lc = t["win"].get("lean layer (active set)", {}).get(subset, {}).get("median")
             bc = [(k, v[subset]["median"]) for k, v in t["win"].items()
                   if k in ("DAQP", "OSQP", "ProxQP dense") and subset in v and np.isfinite(v[subset]["median"])]
             if lc is not None and bc:
@@ -380,6 +397,41 @@ def render_qp(d: dict[str, Any], w, targets: list[list[str]]) -> None:
                 targets.append([f"(information) {t['title']}: {subset} QPs of the window, lean layer vs fastest "
                                 "warm-started peer", f"{us(lc)} us vs {k} {us(v)} us",
                                 "faster" if lc <= v else f"slower by {lc / v:.1f}x"])
+
+
+def render_qp_rows(rows: Any, w, targets: list[list[str]]) -> None:
+    """The sequences with input-increment and current rows (bench_qp.bench_qp_rows) and issue 13's targets."""
+    import bench_qp
+
+    w("### With input-increment and armature-current rows")
+    w("")
+    if isinstance(rows, dict):
+        w(f"Not measured: {rows.get('error')}")
+        w("")
+        return
+    w("The flat MPC's lean loop with the limits of the scenario, every `ConstrainedTrackingQP.solve_from_unconstrained"
+      "(U_unc, x0, u_prev)` captured; each contender solves the same QPs in z = [U; s] (plan and slack) in sequence "
+      "order, the layer from U_unc, the peers from (H_z, q, G, h). Accuracy of u against quadprog with every row.")
+    w("")
+    w(table(["contender", "how it is called / warm start"],
+            [[k, bench_qp.WARM.get(k, "")] for k in bench_qp.ROW_CONTENDERS]))
+    w("")
+    _render_sequences(rows, w)
+    for s in rows:
+        full = s["full"] or s["win"]
+        for subset in ("constrained",):
+            a = full.get("QP layer (active set)", {}).get(subset)
+            b = full.get("DAQP", {}).get(subset)
+            if a and b:
+                targets.append([f"{s['title']}: active set median <= DAQP warm-started median ({subset} QPs)",
+                                f"{us(a['median'])} us vs {us(b['median'])} us", verdict(a["median"] <= b["median"])])
+                targets.append(["... p99 <= 1.5x DAQP's p99", f"{us(a['p99'])} us vs 1.5 x {us(b['p99'])} us",
+                                verdict(a["p99"] <= 1.5 * b["p99"])])
+            for name in ("QP layer (active set)", "QP layer (PIQP)"):
+                v = full.get(name, {}).get("all")
+                if v:
+                    targets.append([f"{s['title']}: {name} plans within 1e-8 V of quadprog", sci(v["dU"]),
+                                    verdict(v["dU"] <= 1e-8)])
 
 
 def render_parallel(d: dict[str, Any], w, targets: list[list[str]]) -> None:

@@ -14,9 +14,9 @@ import numpy as np
 import pandas as pd
 
 from .controllers import build_controller
-from .factory import build_context, build_plant, build_reference, build_signals, initial_state
+from .factory import build_constraints, build_context, build_plant, build_reference, build_signals, initial_state
 from .flat import TorqueReconstructor
-from .metrics import estimation_metrics, tracking_metrics
+from .metrics import estimation_metrics, limit_metrics, tracking_metrics
 from .scenario import Scenario, parse_scenario
 from .simulate import simulate
 from .step_response import step_response_metrics
@@ -62,13 +62,16 @@ def step_time_stats(compute_time: np.ndarray, sampling_time: float) -> dict[str,
 
 
 def evaluate(scenario: Scenario, series: pd.DataFrame) -> dict[str, float]:
-    """Tracking metrics on the configured output, the estimation metrics of tau_hat, then the step-response
-    figures of the true output (``step_response``)."""
+    """Tracking metrics on the configured output, the estimation metrics of tau_hat, the step-response figures of
+    the true output (``step_response``), then the limit metrics (appended, so the earlier columns keep their place)."""
     output = series["y_meas"] if scenario.metrics.output == "measured" else series["y"]
     metrics = tracking_metrics(series["y_ref"].to_numpy(), output.to_numpy(), series["u"].to_numpy(),
                                scenario.sampling_time)
     metrics.update(estimation_metrics(series["tau_load"].to_numpy(), series["tau_hat"].to_numpy()))
     metrics.update(step_response_metrics(series["t"].to_numpy(), series["y"].to_numpy(), build_reference(scenario)))
+    metrics.update(limit_metrics(series["current"].to_numpy(), series["u"].to_numpy(), scenario.sampling_time,
+                                 u_min=scenario.input_limits.min, u_max=scenario.input_limits.max,
+                                 current_max=build_constraints(scenario).current_max))
     return {k: float(v) for k, v in metrics.items()}
 
 

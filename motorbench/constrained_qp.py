@@ -24,6 +24,8 @@ the largest such norm met on the steps without slack, the margin actually used.
 Solution paths, each counted in ``stats()``:
 
     fast_path       the unconstrained plan satisfies every row: it is the optimum (all multipliers zero)
+    shifted_set     ``solver="piqp"``: the previous step's working set shifted by one sample, solved once (the dual
+                    solve below) and KKT-certified: the exact optimum without PIQP (a second fast path)
     active_set      ``solver="active_set"``: the dual active-set solve below, started from the previous step's
                     working set shifted by one sample, KKT-certified
     piqp_polished   PIQP (dense, with the rows), then the active set its multipliers identify solved exactly
@@ -48,20 +50,16 @@ import numpy as np
 import piqp
 import scipy.linalg
 
+from .constraints import SLACK_NORMS
 from .errors import ParameterError, SolverError
-from .kkt import KKTReport, KKTTolerances, check_kkt
+from .kkt import KKT_EXACT, KKT_PIQP, KKTReport, check_kkt
 from .plant import MotorParameters
 from .qp import TrackingQP, condense
 
 __all__ = ["KKT_EXACT", "KKT_PIQP", "ConstrainedSolution", "ConstrainedTrackingQP", "current_row"]
 
-#: Tolerances an exact (dual active-set) plan must meet; rounding gives ~1e-14.
-KKT_EXACT = KKTTolerances(primal=1e-9, dual=1e-9, stationarity=1e-9, complementarity=1e-9)
-#: Tolerances PIQP's own iterate must meet when polishing did not certify it (its eps_rel = 1e-14 gives ~1e-12).
-KKT_PIQP = KKTTolerances(primal=1e-7, dual=1e-7, stationarity=1e-8, complementarity=1e-7)
-SLACK_NORMS = ("max", "sum")
 SOLVERS = ("piqp", "active_set")
-PATHS = ("fast_path", "active_set", "piqp_polished", "piqp", "last_resort")
+PATHS = ("fast_path", "shifted_set", "active_set", "piqp_polished", "piqp", "last_resort")
 
 
 def current_row(p: MotorParameters, n: int) -> np.ndarray:
@@ -123,7 +121,7 @@ class ConstrainedTrackingQP:
                  current: tuple[np.ndarray, float] | None = None,
                  speed: tuple[float | None, float | None] | None = None, current_soft: bool = True,
                  speed_soft: bool = True, slack_weight: float = 1e8, slack_norm: str = "max", solver: str = "piqp",
-                 max_iter: int = 30, label: str = "") -> None:
+                 max_iter: int = 60, label: str = "") -> None:
         self.label = label
         pre = self._pre = f"{label}: " if label else ""
         self.base = TrackingQP(A, B, C, horizon=horizon, qy=qy, qu=qu, qdu=qdu, u_min=u_min, u_max=u_max,
@@ -331,6 +329,8 @@ class ConstrainedTrackingQP:
         if self.solver == "active_set":
             a = self._start(z_unc, h)
             sol = self._pdas(z_unc, h, q, a, "active_set")
+        elif self._warm:  # the previous step's working set, shifted: one solve, then the certificate decides
+            sol = self._shifted(z_unc, h, q)
         if sol is None:
             sol = self._piqp(q, h, z_unc, last_resort=self.solver == "active_set")
         self._record(sol)
@@ -350,38 +350,99 @@ class ConstrainedTrackingQP:
             a[self.m - self.ns:] = True
         return a.copy()
 
+    def _shifted(self, z_unc, h, q) -> ConstrainedSolution | None:
+        a = self._start(z_unc, h)
+        out = self._dual_solve(z_unc, h, a)
+        if out is None:
+            return None
+        z, lam = out
+        sol = self._certify(z, lam, q, h, "shifted_set", 1, KKT_EXACT)
+        if sol is not None:
+            self._active[:] = a
+        return sol
+
     def _dual_solve(self, z_unc, h, a) -> tuple[np.ndarray, np.ndarray] | None:
         A = np.flatnonzero(a)
         lam = np.zeros(self.m)
         if A.size == 0:
             return z_unc.copy(), lam
         rhs = self.G[A] @ z_unc - h[A]
+        MA = self._M[np.ix_(A, A)]
         try:
-            c = scipy.linalg.cho_factor(self._M[np.ix_(A, A)], lower=True, check_finite=False)
+            c = scipy.linalg.cho_factor(MA, lower=True, check_finite=False)
         except np.linalg.LinAlgError:
-            return None
+            # linearly dependent working rows (e.g. both bounds of u(j-1), u(j) and the rate row between them, as
+            # the unconstrained plan's violations can propose): a tiny ridge picks one set of multipliers; the
+            # update below drops the superfluous rows and the KKT check decides
+            MA[np.diag_indices(A.size)] += 1e-10 * float(np.max(np.diag(MA)))
+            try:
+                c = scipy.linalg.cho_factor(MA, lower=True, check_finite=False)
+            except np.linalg.LinAlgError:
+                return None
         lamA = scipy.linalg.cho_solve(c, rhs, check_finite=False)
         lam[A] = lamA
         z = z_unc - self._W[:, A] @ lamA
         return z, lam
 
     def _pdas(self, z_unc, h, q, a, status: str, tries: int = 0) -> ConstrainedSolution | None:
-        tol_row = 1e-10 * (1.0 + np.abs(h))
-        for it in range(1, self.max_iter + 1):
-            out = self._dual_solve(z_unc, h, a)
-            if out is None:
+        """The exact solve: an active-set method on the dual ``min_{lambda >= 0} 1/2 lambda' M lambda - b' lambda``
+        (``b = G z_unc - h``, only bounds: Lawson-Hanson's scheme), started from the working set ``a``: negative
+        multipliers of the start leave it one solve at a time; then the most violated row (scaled by 1 + |h|)
+        joins, and a multiplier that would turn negative stops the step at zero and leaves (monotone in the dual
+        objective, so no cycling). The Cholesky factor of ``M_AA`` grows by one row per joining row (no
+        refactorisation) and is rebuilt when a row leaves. Settled = every row within 1e-10 (1 + |h_i|) and every
+        multiplier >= 0; then certified by the KKT check. ``max_iter`` solves at most, else None."""
+        row_scale = 1.0 + np.abs(h)
+        tol = 1e-10
+        b = self.G @ z_unc - h
+        fac = _Factor(self._M)
+        if not fac.reset(list(np.flatnonzero(a))):
+            return None
+        solves = 1
+        lamF = fac.solve(b)
+        # phase 1: a working set with non-negative multipliers
+        while lamF.size and lamF.min() < 0.0:
+            solves += 1
+            if solves > self.max_iter or not fac.drop(int(np.argmin(lamF))):
                 return None
-            z, lam = out
-            viol = (self.G @ z - h > tol_row) & ~a
-            neg = a & (lam < -1e-10 * max(1.0, float(np.max(np.abs(lam)))))
-            if not viol.any() and not neg.any():
-                sol = self._certify(z, lam, q, h, status, tries + it, KKT_EXACT)
+            lamF = fac.solve(b)
+        # phase 2: add the most violated row, keep the multipliers non-negative
+        while True:
+            idx = np.asarray(fac.idx, dtype=np.intp)
+            viol = b - (self._M[:, idx] @ lamF if idx.size else 0.0)  # G z - h with z = z_unc - W_F lambda_F
+            viol /= row_scale
+            viol[idx] = -np.inf
+            j = int(np.argmax(viol))
+            if viol[j] <= tol:
+                lam = np.zeros(self.m)
+                lam[idx] = lamF
+                z = z_unc - self._W[:, idx] @ lamF if idx.size else z_unc.copy()
+                sol = self._certify(z, lam, q, h, status, tries + solves, KKT_EXACT)
                 if sol is not None:
-                    self._active[:] = a
+                    self._active[:] = False
+                    self._active[idx] = True
                     self._warm = True
                 return sol
-            a = (a & ~neg) | viol
-        return None
+            if not fac.add(j):
+                return None
+            lam_old = np.r_[lamF, 0.0]
+            while True:
+                solves += 1
+                if solves > self.max_iter:
+                    return None
+                trial = fac.solve(b)
+                bad = trial < 0.0
+                bad[-1] = False if fac.idx[-1] == j else bad[-1]
+                if not bad.any():
+                    lamF = trial
+                    break
+                pos = np.flatnonzero(bad)
+                steps = lam_old[pos] / (lam_old[pos] - trial[pos])
+                k = int(np.argmin(steps))
+                lam_old = lam_old + float(steps[k]) * (trial - lam_old)
+                lam_old = np.delete(lam_old, pos[k])
+                if not fac.drop(int(pos[k])):
+                    return None
 
     def _certify(self, z, lam, q, h, status, iterations, tol) -> ConstrainedSolution | None:
         rep = check_kkt(self.Hz, q, self.G, h, z, lam, tol)
@@ -449,3 +510,54 @@ class ConstrainedTrackingQP:
             if fam.soft:
                 best = max(best, sum(float(np.sum(lam[sl])) for sl in rows if sl is not None))
         return best
+
+
+class _Factor:
+    """Cholesky factor of ``M[idx][:, idx]`` for a working set ``idx`` that grows by one row at a time."""
+
+    def __init__(self, M: np.ndarray) -> None:
+        self.M = M
+        self.idx: list[int] = []
+        self.L = np.zeros((0, 0))
+
+    def reset(self, idx: list[int]) -> bool:
+        self.idx = list(idx)
+        if not self.idx:
+            self.L = np.zeros((0, 0))
+            return True
+        MA = self.M[np.ix_(self.idx, self.idx)]
+        try:
+            self.L = np.linalg.cholesky(MA)
+        except np.linalg.LinAlgError:
+            # linearly dependent rows (e.g. both bounds of u(j-1), u(j) and the rate row between them, as the
+            # unconstrained plan's violations can propose): a tiny ridge; the KKT check decides
+            MA[np.diag_indices(len(self.idx))] += 1e-10 * float(np.max(np.diag(MA)))
+            try:
+                self.L = np.linalg.cholesky(MA)
+            except np.linalg.LinAlgError:
+                return False
+        return True
+
+    def add(self, j: int) -> bool:
+        k = len(self.idx)
+        col = self.M[self.idx, j] if k else np.zeros(0)
+        row = scipy.linalg.solve_triangular(self.L, col, lower=True, check_finite=False) if k else col
+        d2 = float(self.M[j, j] - row @ row)
+        if not d2 > 1e-12 * float(self.M[j, j]):  # j depends on the working rows: refactor with the ridge
+            return self.reset([*self.idx, j])
+        L = np.zeros((k + 1, k + 1))
+        L[:k, :k] = self.L
+        L[k, :k] = row
+        L[k, k] = math.sqrt(d2)
+        self.L = L
+        self.idx.append(j)
+        return True
+
+    def drop(self, pos: int) -> bool:
+        return self.reset(self.idx[:pos] + self.idx[pos + 1:])
+
+    def solve(self, b: np.ndarray) -> np.ndarray:
+        if not self.idx:
+            return np.zeros(0)
+        y = scipy.linalg.solve_triangular(self.L, b[self.idx], lower=True, check_finite=False)
+        return scipy.linalg.solve_triangular(self.L.T, y, lower=False, check_finite=False)

@@ -10,8 +10,9 @@ from __future__ import annotations
 
 import numpy as np
 
+from .constraints import Constraints, steady_state_current
 from .controllers.base import ControlContext
-from .errors import ConfigError
+from .errors import ConfigError, ParameterError
 from .plant import DiscretePlant, MotorParameters
 from .scenario import Scenario
 from .signals import Reference, ScenarioSignals, Transition, composite_load, make_signals, step_load
@@ -82,11 +83,54 @@ def build_plant(scenario: Scenario) -> DiscretePlant:
                          motor_inertia_fraction=p.motor_inertia_fraction)
 
 
+def build_constraints(scenario: Scenario) -> Constraints:
+    """The scenario's operating limits beyond the input box (``constraints:``; none when the key is absent)."""
+    cfg = getattr(scenario, "constraints", None)
+    if cfg is None:
+        return Constraints()
+    try:
+        limits = Constraints(input_rate_max=cfg.input_rate_max, current_max=cfg.current_max,
+                             speed_min=cfg.speed_min, speed_max=cfg.speed_max, current_soft=cfg.current_soft,
+                             speed_soft=cfg.speed_soft, slack_weight=cfg.slack_weight, slack_norm=cfg.slack_norm)
+    except ParameterError as exc:
+        key, _, detail = str(exc).partition(" ")
+        raise ConfigError(detail, file=scenario.source, key=key) from None
+    if limits.current_max is not None:
+        need, at = steady_current_need(scenario)
+        if limits.current_max < need:
+            raise ConfigError(
+                f"must be >= {need:.4g} A, the steady-state current (12) that holds the reference against the "
+                f"configured load at t = {at:g} s (a lower limit can never be met), got {limits.current_max!r}",
+                file=scenario.source, key="constraints.current_max")
+    return limits
+
+
+def steady_current_need(scenario: Scenario) -> tuple[float, float]:
+    """max_k |i_ss(k)| [A] and its time [s]: the current that holds y*(k) against the deterministic load (scaled),
+    (12) with y' = 0 on the design parameters (the AR(1) part and transients come on top)."""
+    t = np.arange(scenario.n_steps) * scenario.sampling_time
+    ref = build_reference(scenario).evaluate(t)[0]
+    tau = scenario.load_torque.scale * deterministic_load(scenario)
+    need = np.abs(steady_state_current(design_parameters(scenario), ref, tau))
+    k = int(np.argmax(need))
+    return float(need[k]), float(t[k])
+
+
+def limit_lines(scenario: Scenario) -> dict[str, float | None] | None:
+    """The limits a constrained scenario's plots draw (plots.plot_limits); None when only the input box is set."""
+    c = build_constraints(scenario)
+    if not c.has_rows:
+        return None
+    return {"u_min": scenario.input_limits.min, "u_max": scenario.input_limits.max,
+            "input_rate_max": c.input_rate_max, "current_max": c.current_max, "speed_min": c.speed_min,
+            "speed_max": c.speed_max}
+
+
 def build_context(scenario: Scenario) -> ControlContext:
     return ControlContext(
         params=design_parameters(scenario), sampling_time=scenario.sampling_time,
         u_min=scenario.input_limits.min, u_max=scenario.input_limits.max,
-        reference=build_reference(scenario), n_steps=scenario.n_steps,
+        reference=build_reference(scenario), n_steps=scenario.n_steps, constraints=build_constraints(scenario),
     )
 
 

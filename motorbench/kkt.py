@@ -18,7 +18,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["KKTReport", "KKTTolerances", "check_kkt"]
+__all__ = ["KKT_EXACT", "KKT_PIQP", "KKTReport", "KKTTolerances", "check_kkt"]
 
 
 @dataclass(frozen=True)
@@ -29,6 +29,13 @@ class KKTTolerances:
     dual: float = 1e-9
     stationarity: float = 1e-9
     complementarity: float = 1e-9
+
+
+#: Tolerances an exact (active-set) plan must meet; rounding gives ~1e-14.
+KKT_EXACT = KKTTolerances(primal=1e-9, dual=1e-9, stationarity=1e-9, complementarity=1e-9)
+#: Tolerances PIQP's own iterate must meet (with qp.TrackingQP's eps_rel = 1e-14 it reaches ~1e-12; a plan error
+#: of up to ~1e-5 V at the far end of the horizon remains, the accuracy study in qp.py).
+KKT_PIQP = KKTTolerances(primal=1e-7, dual=1e-7, stationarity=1e-8, complementarity=1e-7)
 
 
 @dataclass(frozen=True)

@@ -1,4 +1,5 @@
-"""Performance metrics of Sec. 5, computed exactly as printed, and the estimation metrics of Sec. 4.6."""
+"""Performance metrics of Sec. 5, computed exactly as printed, the estimation metrics of Sec. 4.6 and the
+operating-limit metrics of every run (docs/constraints.md)."""
 
 from __future__ import annotations
 
@@ -6,6 +7,10 @@ import numpy as np
 
 TRACKING_METRICS = ("nrmse", "iae", "itae", "u_l2", "du_l2")
 ESTIMATION_METRICS = ("rmse_tau", "mae_tau", "emax_tau", "std_tau")
+LIMIT_METRICS = ("i_peak", "i_over_time", "i_over_integral", "du_peak", "u_at_bound")
+#: An input within this distance of a voltage bound is at it (1 uV: interior-point and exact plans of the same
+#: saturated step differ by far less, the plans' accuracy study in qp.py).
+AT_BOUND_TOL = 1e-6
 
 
 def tracking_metrics(y_ref: np.ndarray, y: np.ndarray, u: np.ndarray, sampling_time: float) -> dict[str, float]:
@@ -44,4 +49,31 @@ def estimation_metrics(tau_load: np.ndarray, tau_hat: np.ndarray) -> dict[str, f
         "mae_tau": float(np.mean(np.abs(e))),
         "emax_tau": float(np.max(np.abs(e))),
         "std_tau": float(np.std(e)),
+    }
+
+
+def limit_metrics(current: np.ndarray, u: np.ndarray, sampling_time: float, *, u_min: float, u_max: float,
+                  current_max: float | None) -> dict[str, float]:
+    """Operating limits of one run, on the samples k = 0..N of the true current i(k) [A] and the applied input u(k) [V]:
+
+    ``i_peak`` = max |i| [A]; ``i_over_time`` = Ts * #{k: |i(k)| > i_max} [s] and ``i_over_integral`` =
+    Ts * sum (|i| - i_max)_+ [A s] (0 without a current limit); ``du_peak`` = max_{k>=1} |u(k) - u(k-1)| / Ts
+    [V/s]; ``u_at_bound`` = #{k: u(k) within AT_BOUND_TOL = 1 uV of u_min or u_max} [samples]. The plant enforces
+    only the voltage bounds, so a current above i_max is a real violation.
+    """
+    i = np.abs(np.asarray(current, dtype=float))
+    u = np.asarray(u, dtype=float)
+    if current_max is None:  # no limit: nothing is above it
+        over_time = over_integral = 0.0
+    else:
+        excess = i - current_max
+        over_time = float(np.count_nonzero(excess > 0.0)) * sampling_time
+        over_integral = float(np.sum(np.maximum(excess, 0.0))) * sampling_time
+    at_bound = (np.abs(u - u_min) <= AT_BOUND_TOL) | (np.abs(u - u_max) <= AT_BOUND_TOL)
+    return {
+        "i_peak": float(i.max()) if i.size else float("nan"),
+        "i_over_time": over_time,
+        "i_over_integral": over_integral,
+        "du_peak": float(np.max(np.abs(np.diff(u)))) / sampling_time if u.size > 1 else float("nan"),
+        "u_at_bound": float(np.count_nonzero(at_bound)),
     }

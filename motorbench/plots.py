@@ -44,6 +44,7 @@ __all__ = [
     "normalise_metrics",
     "plot_disturbance_estimates",
     "plot_inputs",
+    "plot_limits",
     "plot_metric_grid",
     "plot_normalised_bars",
     "plot_order_sweep",
@@ -819,6 +820,70 @@ def plot_inputs(
     return _finish_overlay(fig, ax, series, windows, draw, points, ylabel="input voltage $u$ [V]", title=title,
                            path=path)
 
+#: Keys of the ``limits`` mapping of :func:`plot_limits` (None or absent: no such limit).
+LIMIT_KEYS = ("u_min", "u_max", "input_rate_max", "current_max", "speed_min", "speed_max")
+_LIMIT_COLOR = "#b2182b"
+
+
+@_styled
+def plot_limits(
+    series: Mapping[str, pd.DataFrame],
+    path: str | os.PathLike[str],
+    *,
+    limits: Mapping[str, float | None],
+    title: str = "",
+) -> Path:
+    """Operating limits (docs/constraints.md): speed, armature current, input voltage and input rate du/Ts of all
+    controllers overlaid, every limit of ``limits`` (keys ``LIMIT_KEYS``) drawn as a dash-dotted line; the current
+    limit is drawn at +-current_max (the plant does not enforce it, so a violation shows)."""
+    _check_series(series)
+    unknown = set(limits) - set(LIMIT_KEYS)
+    if unknown:
+        raise ParameterError(f"plot_limits: unknown limit keys {sorted(unknown)}; allowed: {', '.join(LIMIT_KEYS)}")
+    colors = controller_colors(series)
+    fig = _new_figure(10.0, 9.0)
+    axes = fig.subplots(4, 1, sharex=True, squeeze=False)[:, 0]
+    rows = (("y", r"speed $\omega_1$ [rad/s]", ("speed_min", "speed_max"), 1.0),
+            ("current", "current $i$ [A]", ("current_max",), -1.0),
+            ("u", "input $u$ [V]", ("u_min", "u_max"), 1.0),
+            ("du", r"input rate $\Delta u / T_s$ [V/s]", ("input_rate_max",), -1.0))
+    for ax, (name, ylabel, keys, _) in zip(axes, rows, strict=True):
+        for label, df in series.items():
+            t = _time(df, label)
+            if name == "du":
+                u = _col(df, "u")
+                if u is None or t.size < 2:
+                    continue
+                arr: np.ndarray | None = np.diff(u) / np.diff(t)
+                t = t[1:]
+            else:
+                arr = _col(df, name)
+            if arr is None:
+                continue
+            ax.plot(*minmax_decimate(t, arr), color=colors[label], linewidth=1.0, label=display_label(label))
+            if name == "y":
+                ref = _col(df, "y_ref")
+                if ref is not None and label == next(iter(series)):
+                    ax.plot(*minmax_decimate(t, ref), color=_REF_COLOR, ls="--", linewidth=1.0, label="reference")
+        for key in keys:
+            value = limits.get(key)
+            if value is None:
+                continue
+            values = (value,) if key in ("u_min", "u_max", "speed_min", "speed_max") else (value, -value)
+            for v in values:
+                ax.axhline(float(v), color=_LIMIT_COLOR, ls="-.", linewidth=1.0, zorder=4)
+        ax.set_ylabel(ylabel)
+    t_all = np.concatenate([_time(df, lab) for lab, df in series.items()])
+    axes[0].set_xlim(*_span(t_all))
+    axes[-1].set_xlabel("time $t$ [s]")
+    handles, labels = axes[0].get_legend_handles_labels()
+    handles.append(Line2D([], [], color=_LIMIT_COLOR, ls="-.", linewidth=1.0))
+    labels.append("limit")
+    fig.legend(handles, labels, loc="upper center", ncols=min(6, len(labels)), frameon=False)
+    if title:
+        fig.suptitle(title, y=1.02)
+    return _save(fig, path)
+
 
 def _finish_overlay(fig: Figure, ax: Axes, series: Mapping[str, pd.DataFrame], windows: Sequence[tuple[float, float]],
                     draw: Callable[[Axes, tuple[float, float]], list[np.ndarray | None]],
@@ -1333,11 +1398,13 @@ def write_scenario_plots(
     out_dir: str | os.PathLike[str],
     *,
     title: str = "",
+    limits: Mapping[str, float | None] | None = None,
 ) -> list[Path]:
     """All figures of one scenario into ``out_dir``; returns the written paths.
 
     responses.png, tracking.png, inputs.png, disturbance.png (only if some controller estimates the load),
-    radar.png, bars.png, and seeds.png when some label has metrics for more than one seed.
+    limits.png (when ``limits`` is given, :func:`plot_limits`), radar.png, bars.png, and seeds.png when some
+    label has metrics for more than one seed.
     """
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -1349,6 +1416,8 @@ def write_scenario_plots(
     disturbance = plot_disturbance_estimates(series, out / "disturbance.png", title=title)
     if disturbance is not None:
         paths.append(disturbance)
+    if limits is not None:
+        paths.append(plot_limits(series, out / "limits.png", limits=limits, title=title))
     cols = [c for c in DEFAULT_METRICS if c in metrics.columns]
     usable = _usable_cols(metrics, cols)
     if len(usable) >= 3:

@@ -103,6 +103,7 @@ import piqp
 import scipy.linalg
 
 from motorbench.errors import ParameterError
+from motorbench.kkt import KKT_PIQP, check_kkt
 
 __all__ = ["QPSolution", "TrackingQP", "condense"]
 
@@ -367,6 +368,12 @@ class TrackingQP:
         self._as_tail: tuple[int, bool] | None = None  # the tail set of the last bisection
         self._as_max_iter = max(20, N // 5)
 
+        # --- KKT certificate of PIQP's plans: rows [I; -I] U <= [u_max; -u_min] ---------------------------
+        self._box_G = np.vstack([np.eye(N), -np.eye(N)])
+        self._box_h = np.r_[np.full(N, u_max), np.full(N, -u_min)]
+        self.piqp_certified = 0  # PIQP plans whose KKT conditions passed kkt.KKT_PIQP
+        self.piqp_uncertified = 0  # ... and those that did not (applied all the same, counted in the manifest)
+
         # --- PIQP dense solver, set up once ----------------------------------------------------------------
         self._x_l = np.full(N, u_min)
         self._x_u = np.full(N, u_max)
@@ -501,6 +508,12 @@ class TrackingQP:
         # The interior-point iterate may sit a hair outside the box; projecting onto the box can only move it
         # closer to the (feasible) optimum.
         np.clip(u, self.u_min, self.u_max, out=u)
+        # KKT certificate with PIQP's bound multipliers (kkt.KKT_PIQP); counted, the plan is PIQP's either way
+        lam = np.r_[np.asarray(result.z_bu, dtype=np.float64), np.asarray(result.z_bl, dtype=np.float64)]
+        if check_kkt(self._H, g, self._box_G, self._box_h, u, lam, KKT_PIQP).ok:
+            self.piqp_certified += 1
+        else:
+            self.piqp_uncertified += 1
         return QPSolution(u=u, status="solved", fallback=False, iterations=iterations)
 
     # ------------------------------------------------------------------------------------------------------

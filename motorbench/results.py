@@ -379,9 +379,11 @@ class ScenarioStore:
                 label: read_timeseries(folder / str(rec.timeseries)) for label, rec in first_seed.items()
             }
             try:
+                from .factory import limit_lines
                 from .plots import write_scenario_plots
 
-                written = write_scenario_plots(series, table.frame, folder / "plots", title=scenario.name)
+                written = write_scenario_plots(series, table.frame, folder / "plots", title=scenario.name,
+                                               limits=limit_lines(scenario))
                 plot_files = [Path(p).relative_to(folder).as_posix() for p in written]
             except Exception as exc:  # noqa: BLE001 - the results are worth more than the figures
                 plots_error = f"{type(exc).__name__}: {' '.join(str(exc).split())}"

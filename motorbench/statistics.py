@@ -52,7 +52,7 @@ def metric_columns(metrics: pd.DataFrame) -> list[str]:
     """The metric columns of a metrics table: the known ones in display order, then further numeric columns."""
     extras = [c for c in metrics.columns if c not in (*ALL_METRICS, "label", "type", "seed")
               and pd.api.types.is_numeric_dtype(metrics[c])]
-    return defined_metrics(metrics, ALL_METRICS) + extras
+    return defined_metrics(metrics, ALL_METRICS) + defined_metrics(metrics, extras)  # all-NaN extras: none to show
 
 
 def several_seeds(metrics: pd.DataFrame) -> bool:

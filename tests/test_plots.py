@@ -372,3 +372,20 @@ def test_bad_series_input(tmp_path: Path) -> None:
     with pytest.raises(ParameterError, match="'t'"):
         plots.plot_tracking({"LQI": pd.DataFrame({"y": [1.0, 2.0]})}, tmp_path / "x.png")
     assert list(tmp_path.iterdir()) == []
+
+
+def test_plot_limits_draws_every_limit_as_a_line(tmp_path):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    from motorbench.plots import plot_limits
+
+    t = np.arange(200) * 0.001
+    df = pd.DataFrame({"t": t, "y": np.sin(t), "y_ref": np.sin(t), "current": 5 * np.cos(9 * t),
+                       "u": np.clip(30 * np.sin(20 * t), -20, 20)})
+    limits = {"u_min": -20.0, "u_max": 20.0, "input_rate_max": 300.0, "current_max": 4.0, "speed_min": None,
+              "speed_max": 0.15}
+    path = plot_limits({"MPC_p": df, "PID": df * 1.0}, tmp_path / "limits.png", limits=limits)
+    assert path.exists() and path.stat().st_size > 1000
+    with pytest.raises(ParameterError, match="unknown limit keys"):
+        plot_limits({"MPC_p": df}, tmp_path / "x.png", limits={"i_max": 1.0})

@@ -61,9 +61,11 @@ def test_run_metrics_have_the_step_columns_after_the_existing_ones():
     s = load_scenario(Path(__file__).resolve().parents[1] / "configs" / "case2.yaml").with_overrides(
         {"duration": 12.0})
     out = run_scenario_controller(s, "PID", 1)
+    from motorbench.metrics import LIMIT_METRICS
+
     keys = list(out.metrics)
-    assert keys[-4:] == list(STEP_METRICS)
-    assert keys[:-4] == ["nrmse", "iae", "itae", "u_l2", "du_l2", "rmse_tau", "mae_tau", "emax_tau", "std_tau"]
+    assert keys[9:13] == list(STEP_METRICS) and keys[13:] == list(LIMIT_METRICS)  # the limit metrics come last
+    assert keys[:9] == ["nrmse", "iae", "itae", "u_l2", "du_l2", "rmse_tau", "mae_tau", "emax_tau", "std_tau"]
     ref = control.step_info(out.series["y"].to_numpy()[100:1200], timepts=np.arange(1100) * 0.01, final_output=2.335)
     assert out.metrics["step_overshoot"] == pytest.approx(ref["Overshoot"], abs=1e-9)
     assert out.metrics["step_rise_time"] == pytest.approx(ref["RiseTime"], abs=1e-12)

@@ -4,7 +4,8 @@ A controller is a small class registered under a type name (``motorbench.control
 
 * It is built as ``Controller(context, label=..., **params)``: ``context`` (a ``ControlContext``) gives the
   design model parameters (what the controller believes the plant is), the sampling time, the input limits,
-  the reference known a priori and the run length; ``params`` are its own tuning from the config's ``params``.
+  the reference known a priori, the run length and the operating limits (``constraints``, which an MPC
+  plans with and other controllers may ignore); ``params`` are its own tuning from the config's ``params``.
   Unknown or invalid params raise ``ParameterError`` naming the label, the parameter and what is allowed.
   Declare the params in ``Params`` as a frozen pydantic model (subclass ``ParamsModel``; put a
   ``motorbench.checks`` check in each field's ``Annotated`` metadata for the one-line messages): ``parse_params``
@@ -37,6 +38,7 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, ValidationError
 
 from ..checks import first_error
+from ..constraints import Constraints
 from ..errors import ParameterError
 from ..plant import MotorParameters
 from ..signals import Reference
@@ -52,6 +54,7 @@ class ControlContext:
     u_max: float
     reference: Reference
     n_steps: int
+    constraints: Constraints = Constraints()  # limits beyond the input box, for the MPCs (constraints.py)
 
     def reference_samples(self, extra: int = 0) -> np.ndarray:
         """y*(k Ts) for k = 0..n_steps-1+extra (the reference is planned a priori, so previews are allowed)."""

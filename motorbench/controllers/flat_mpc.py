@@ -43,7 +43,8 @@ from typing import Annotated
 import numpy as np
 
 from ..checks import Boolean, Choice, Integer, ListOf, Nullable, Number
-from ..errors import MotorbenchError, ParameterError
+from ..constrained_qp import ConstrainedTrackingQP, current_row
+from ..errors import MotorbenchError, ParameterError, SolverError
 from ..estimation import KalmanFilter, augmented_flat_model, polynomial_chain, scaled_covariances
 from ..flat import FlatCoefficients, discrete_flat_model
 from ..qp import CONSTRAINED_SOLVERS, TrackingQP
@@ -133,6 +134,7 @@ class FlatMPC(Controller):
     _fallbacks: int
     _fast: int
     _active_set: int
+    _cert0: tuple[int, int]
     _xbuf: np.ndarray
 
     def __init__(self, context: ControlContext, *, label: str = "", **params: object) -> None:
@@ -145,9 +147,22 @@ class FlatMPC(Controller):
         self._lean = p.lean and p.fast_path and p.delay == 0
         self.kalman = flat_kalman_filter(context, p, label=self.label,
                                          freeze_tol=GAIN_FREEZE_TOL if self._lean else None)
-        self.qp = TrackingQP(A, B, C, horizon=N, qy=p.qy, qu=p.qu, qdu=p.qdu, u_min=context.u_min,
-                             u_max=context.u_max, fast_path=p.fast_path, constrained=p.qp_solver,
-                             label=self.label)
+        limits = context.constraints
+        self.cqp: ConstrainedTrackingQP | None = None
+        if limits.has_rows:
+            # the rows of constrained_qp: rate, current (corrected (12) with the static tau_L of (17)), speed
+            self.cqp = ConstrainedTrackingQP(
+                A, B, C, horizon=N, qy=p.qy, qu=p.qu, qdu=p.qdu, u_min=context.u_min, u_max=context.u_max,
+                rate_max=limits.rate_per_sample(Ts),
+                current=None if limits.current_max is None else (current_row(context.params, A.shape[0]),
+                                                                 limits.current_max),
+                speed=limits.speed, current_soft=limits.current_soft, speed_soft=limits.speed_soft,
+                slack_weight=limits.slack_weight, slack_norm=limits.slack_norm, solver=p.qp_solver)
+            self.qp = self.cqp.base
+        else:
+            self.qp = TrackingQP(A, B, C, horizon=N, qy=p.qy, qu=p.qu, qdu=p.qdu, u_min=context.u_min,
+                                 u_max=context.u_max, fast_path=p.fast_path, constrained=p.qp_solver,
+                                 label=self.label)
         # Reference preview y*(k+1..k+N) and the flat feed-forward of the reference (analytic derivatives).
         n = context.n_steps
         t = np.arange(n + N + 1 + p.delay) * Ts
@@ -334,11 +349,15 @@ class FlatMPC(Controller):
                 U += self._Kp * self._u_prev
         self._xi = float(x[self._n_flat])
         lo, hi = self.context.u_min, self.context.u_max
-        if _min(U) >= lo and _max(U) <= hi:
+        if self.cqp is not None:
+            u = self._constrained(k, U, x)
+        elif _min(U) >= lo and _max(U) <= hi:
             u = float(U[0])
             self._fast += 1
         else:
             sol = self.qp.solve_from_unconstrained(U)
+            if sol.status == "fallback:non_finite_data":
+                raise self._non_finite(k)
             self._solves += 1
             self._fallbacks += int(sol.fallback)
             self._active_set += sol.status == "active_set"
@@ -367,6 +386,24 @@ class FlatMPC(Controller):
         self._u_prev = u
         return u
 
+    def _constrained(self, k: int, U: np.ndarray, x: np.ndarray) -> float:
+        """u(k) from the constrained QP (constrained_qp; every plan fast-path exact or KKT-certified)."""
+        cqp = self.cqp
+        if cqp is None:  # only called when constraints are configured
+            raise MotorbenchError(f"{self.label}: constrained step without a constrained QP")
+        if not (np.all(np.isfinite(U)) and np.all(np.isfinite(x))):
+            raise self._non_finite(k)
+        try:
+            sol = cqp.solve_from_unconstrained(U, x, self._u_prev)
+        except SolverError as exc:
+            raise SolverError(f"{self.label}: sample {k} (t = {k * self.context.sampling_time:g} s): {exc}") from None
+        return self.saturate(float(sol.u[0]))
+
+    def _non_finite(self, k: int) -> SolverError:
+        return SolverError(f"{self.label}: the state estimate is non-finite at sample {k} "
+                           f"(t = {k * self.context.sampling_time:g} s); the run is stopped rather than applying "
+                           f"an arbitrary input")
+
     def reset(self) -> None:
         self._reset_state()
         if self._lean:
@@ -385,6 +422,9 @@ class FlatMPC(Controller):
         self._active_set = 0
         self._fused = False
         self._pending = [0.0] * self._delay  # inputs sent but not yet applied: u(k-d) .. u(k-1)
+        self._cert0 = (self.qp.piqp_certified, self.qp.piqp_uncertified)  # the QP's counters at the run's start
+        if self.cqp is not None:
+            self.cqp.reset()
 
     @property
     def state_estimate(self) -> np.ndarray:
@@ -407,13 +447,18 @@ class FlatMPC(Controller):
             ustar = self._u_ff[k + dl : k + dl + N] - self._xi_rows_over_b @ d
         else:
             ustar = self._zero
-        sol = self.qp.solve(x, r, ustar, self._u_prev)
-        if sol.status == "fast_path":
-            self._fast += 1
+        if self.cqp is not None:
+            u = self._constrained(k, self.qp.unconstrained(x, r, ustar, self._u_prev), x)
         else:
-            self._solves += 1
-            self._fallbacks += int(sol.fallback)
-        u = self.saturate(float(sol.u[0]))
+            sol = self.qp.solve(x, r, ustar, self._u_prev)
+            if sol.status == "fallback:non_finite_data":
+                raise self._non_finite(k)
+            if sol.status == "fast_path":
+                self._fast += 1
+            else:
+                self._solves += 1
+                self._fallbacks += int(sol.fallback)
+            u = self.saturate(float(sol.u[0]))
         if dl:
             self._pending.append(u)
             self.kalman.predict(self._pending.pop(0))  # the input the plant receives at k
@@ -429,8 +474,13 @@ class FlatMPC(Controller):
     def stats(self) -> dict[str, float]:
         # qp_solves: samples where a bound was violated (qp_active_set of them solved by the exact active set,
         # the rest by PIQP); qp_fast_path: samples where the unconstrained plan was the optimum.
+        if self.cqp is not None:  # constrained QP: steps per path (constrained_qp), qp_solves = all but the fast path
+            out = self.cqp.stats()
+            return {"qp_solves": sum(v for key, v in self.cqp.counts.items() if key != "fast_path"),
+                    "qp_fallbacks": 0, **out}
         return {"qp_fast_path": self._fast, "qp_solves": self._solves, "qp_fallbacks": self._fallbacks,
-                "qp_active_set": self._active_set}
+                "qp_active_set": self._active_set, "qp_piqp_certified": self.qp.piqp_certified - self._cert0[0],
+                "qp_piqp_uncertified": self.qp.piqp_uncertified - self._cert0[1]}
 
 
 def _diagonal(label: str, name: str, values: tuple[float, ...], n: int) -> np.ndarray:
