@@ -85,9 +85,7 @@ def build_plant(scenario: Scenario) -> DiscretePlant:
 
 def build_constraints(scenario: Scenario) -> Constraints:
     """The scenario's operating limits beyond the input box (``constraints:``; none when the key is absent)."""
-    cfg = getattr(scenario, "constraints", None)
-    if cfg is None:
-        return Constraints()
+    cfg = scenario.constraints
     try:
         limits = Constraints(input_rate_max=cfg.input_rate_max, current_max=cfg.current_max,
                              speed_min=cfg.speed_min, speed_max=cfg.speed_max, current_soft=cfg.current_soft,

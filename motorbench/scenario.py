@@ -67,6 +67,7 @@ __all__ = [
     "AR1Config",
     "CompositeLoad",
     "Config",
+    "ConstraintsConfig",
     "ControllerSpec",
     "InputLimits",
     "LoadTorqueConfig",
@@ -343,6 +344,28 @@ class InputLimits(Config):
         return self
 
 
+class ConstraintsConfig(Config):
+    """Operating limits beyond the input box, shared by every MPC of the scenario (docs/constraints.md); null =
+    none. The plant enforces only ``input_limits``; LQI and PID ignore these (their violations are measured)."""
+
+    input_rate_max: Annotated[float | None, Nullable(Number(gt=0, unit="V/s"))] = None  # |u(k) - u(k-1)| / Ts
+    current_max: Annotated[float | None, Nullable(Number(gt=0, unit="A"))] = None  # |i| of the armature
+    speed_min: Annotated[float | None, Nullable(Number(unit="rad/s"))] = None  # gearhead speed omega_1
+    speed_max: Annotated[float | None, Nullable(Number(unit="rad/s"))] = None
+    current_soft: Annotated[bool, Boolean()] = True  # exact-penalty slack (true) or hard rows
+    speed_soft: Annotated[bool, Boolean()] = True
+    # rho of the exact penalty, cost units per unit of relative violation (constrained_qp)
+    slack_weight: Annotated[float, Number(gt=0, unit="QP cost per relative violation")] = 1e8
+    slack_norm: Annotated[str, Choice(("max", "sum"))] = "max"  # rho * the largest / the summed violation
+
+    @model_validator(mode="after")
+    def _ordered(self) -> ConstraintsConfig:
+        if self.speed_min is not None and self.speed_max is not None and not self.speed_min < self.speed_max:
+            raise custom_error(f"must be > speed_min ({self.speed_min!r} rad/s), got {self.speed_max!r}",
+                               "speed_max")
+        return self
+
+
 class MetricsConfig(Config):
     """How the metrics are computed."""
 
@@ -399,6 +422,7 @@ class Scenario(Config):
     load_torque: LoadTorqueConfig = Field(default_factory=NoLoad)
     measurement_noise: NoiseConfig = Field(default_factory=NoiseConfig)
     input_limits: InputLimits = Field(default_factory=InputLimits)
+    constraints: ConstraintsConfig = Field(default_factory=ConstraintsConfig)
     metrics: MetricsConfig = Field(default_factory=MetricsConfig)
     controllers: Annotated[tuple[ControllerSpec, ...], ListOf(section(ControllerSpec), nonempty=True)]
     order_sweep: OrderSweepConfig = Field(default_factory=OrderSweepConfig)
