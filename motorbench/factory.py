@@ -51,11 +51,22 @@ def deterministic_load(scenario: Scenario) -> np.ndarray:
     if cfg.kind == "none":
         return np.zeros_like(t)
     if cfg.kind == "step":
-        return step_load(t, time=_given(cfg.time), magnitude=_given(cfg.magnitude), initial=_given(cfg.initial))
+        return step_load(t, time=load_step_time(scenario), magnitude=_given(cfg.magnitude),
+                         initial=_given(cfg.initial))
     c_tau = None if cfg.c_tau == "auto" else _given(cfg.c_tau)
     return composite_load(t, tau0=_given(cfg.tau0), alpha1=_given(cfg.alpha1), alpha2=_given(cfg.alpha2),
                           amplitude=_given(cfg.amplitude), omega=_given(cfg.omega), t_switch=_given(cfg.t_switch),
                           tau_c=_given(cfg.tau_c), c_tau=c_tau)
+
+
+def load_step_time(scenario: Scenario) -> float:
+    """The absolute time [s] of a step load: ``time``, counted from the first reference transition's start when
+    ``time_from`` is ``motion_start`` (from 0 without transitions)."""
+    cfg = scenario.load_torque
+    offset = 0.0
+    if getattr(cfg, "time_from", "run_start") == "motion_start" and scenario.reference.transitions:
+        offset = float(scenario.reference.transitions[0].start)
+    return _given(getattr(cfg, "time", None)) + offset
 
 
 def _given(value: float | str | None) -> float:

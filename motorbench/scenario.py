@@ -253,10 +253,13 @@ class NoLoad(_Load):
 
 
 class StepLoad(_Load):
-    """A load step: ``initial`` before ``time``, ``magnitude`` from ``time`` on (Case I)."""
+    """A load step: ``initial`` before ``time``, ``magnitude`` from ``time`` on (Case I). ``time_from``: the time
+    counts from the start of the run (``run_start``) or of the first reference transition (``motion_start``;
+    Sec. 5.1's "eight seconds after start the motion", docs/model.md, open readings)."""
 
     kind: Literal["step"]
     time: Annotated[float, Number(ge=0, unit=_S)]
+    time_from: Annotated[str, Choice(("run_start", "motion_start"))] = "run_start"
     magnitude: Annotated[float, Number(unit="N m")]
     initial: Annotated[float, Number(unit="N m")] = 0.0
     ar1: _AR1 = None

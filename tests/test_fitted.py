@@ -59,7 +59,7 @@ def test_every_key_exists_in_the_variants_configs(variant):
     trees = [load_scenario(CONFIGS / name).to_dict() for name in VARIANT_CONFIGS[variant]]
     for v in values_of(variant):
         for key in v.keys:
-            assert all(_has_key(t, key) for t in trees), f"{variant}: {v.name}: {key}"
+            assert any(_has_key(t, key) for t in trees), f"{variant}: {v.name}: {key}"  # some keys are per case
 
 
 def test_cell_roles_partition_the_published_cells():

@@ -48,3 +48,44 @@ def test_default_start_uses_the_first_measurement_and_the_gain_schedule_follows_
     gains, _ = paper.gain_sequence(5)
     assert np.all(gains[0] == 0.0) and np.any(gains[1] != 0.0)
     assert paper.fingerprint != kf.fingerprint
+
+
+def test_lean_loop_equals_straightforward_loop_with_the_papers_start():
+    """kalman_start: posterior through the controller: the lean loop's gain schedule (gain 0 at k = 0) computes the
+    straightforward loop's inputs."""
+    import pytest
+
+    from motorbench.closed_loop import run_scenario_controller
+
+    params = {"order": 4, "horizon": 50, "qw_scale": 7e-10, "qw_steps": [0.3, 1e-4], "p0_scale": 1e-5,
+              "reference_sampling_time": 0.01, "kalman_start": "posterior"}
+    sc = parse_scenario({
+        "name": "start", "seed": 2, "sampling_time": 0.01, "duration": 3.0, "plant": {"initial_state": "rest"},
+        "reference": {"initial": 0.0, "transitions": [{"start": 0.5, "end": 2.0, "to": 2.3}]},
+        "load_torque": {"kind": "step", "time": 1.0, "magnitude": 3.5}, "measurement_noise": {"speed_std": 0.015},
+        "input_limits": {"min": -48.0, "max": 48.0}, "metrics": {"output": "measured"},
+        "controllers": [{"label": "lean", "type": "flat_mpc", "params": {**params, "lean": True}},
+                        {"label": "ref", "type": "flat_mpc", "params": {**params, "lean": False}},
+                        {"label": "prior", "type": "flat_mpc", "params": {**params, "kalman_start": "prior"}}],
+    })
+    lean, ref, prior = (run_scenario_controller(sc, label, sc.seed) for label in ("lean", "ref", "prior"))
+    np.testing.assert_allclose(lean.series.u, ref.series.u, rtol=0, atol=1e-6)
+    assert not np.array_equal(lean.series.u, prior.series.u)  # the readings differ (P0 is diagonal: xi is first
+    # corrected at k = 1 in both, through the speed estimate of k = 0)
+    assert lean.metrics["iae"] == pytest.approx(prior.metrics["iae"], rel=1e-3)  # a small P(0): nearly the same
+
+
+def test_load_step_time_counts_from_the_motion_start():
+    from motorbench.factory import load_step_time
+
+    base = {"name": "t", "sampling_time": 0.01, "duration": 12.0,
+            "reference": {"initial": 0.0, "transitions": [{"start": 1.0, "end": 5.5, "to": 2.3}]},
+            "load_torque": {"kind": "step", "time": 8.0, "magnitude": 3.5},
+            "controllers": [{"label": "P", "type": "pid"}]}
+    assert load_step_time(parse_scenario(base)) == 8.0
+    moved = parse_scenario({**base, "load_torque": {**base["load_torque"], "time_from": "motion_start"}})
+    assert load_step_time(moved) == 9.0
+    from motorbench.factory import deterministic_load
+
+    tau = deterministic_load(moved)
+    assert tau[899] == 0.0 and tau[900] == 3.5

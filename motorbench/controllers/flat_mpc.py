@@ -54,6 +54,9 @@ _max, _min = np.maximum.reduce, np.minimum.reduce
 
 USTAR_MODES = ("zero", "feedforward")
 KALMAN_MODES = ("time_varying", "steady_state")
+#: The Kalman filter's first step (docs/model.md, open readings): ``prior``: P(0) is P(0|-1) and y(0) corrects it at
+#: k = 0; ``posterior``: (70)-(72) from x(0|0) = 0, P(0|0) = P(0), the first correction with y(1).
+KALMAN_STARTS = ("prior", "posterior")
 #: Lean loop: the time-varying Kalman gain is frozen once no component changes by more than this (relative) between
 #: two samples (tests/test_performance_equivalence.py bounds the effect on the inputs).
 GAIN_FREEZE_TOL = 1e-13
@@ -85,6 +88,8 @@ class FlatMPCParams(ParamsModel):
     chain would be. d_j is a j-th difference per sample, Ts^j times the j-th derivative, so P(0) of d_j is
     multiplied by (Ts / Ts_ref)^(2j); Qw's flat-state entries by Ts / Ts_ref and its d_j entry by
     (Ts / Ts_ref)^(2j + 1). The same tuning then means the same filter in real time at 10 ms and at 1 ms.
+    ``kalman_start``: ``prior`` (default) takes P(0) of (75) as P(0|-1), corrected by y(0) at k = 0; ``posterior``
+    reads (70)-(72) literally from x(0|0) = 0, P(0|0) = P(0), the first correction with y(1) (docs/model.md).
     ``delay`` = d > 0 makes the controller aware of a computation delay of d samples (the plant's
     ``delay``): the Kalman prediction uses the input the plant receives, u(k - d), and the plan starts from the state
     predicted d samples ahead through the inputs already sent, with the reference and feed-forward shifted by d
@@ -112,6 +117,7 @@ class FlatMPCParams(ParamsModel):
     p0_scale: _POSITIVE = 1.0
     reference_sampling_time: Annotated[float | None, Nullable(Number(gt=0, finite_word=True))] = None
     kalman: Annotated[str, Choice(KALMAN_MODES, quote=False)] = "time_varying"
+    kalman_start: Annotated[str, Choice(KALMAN_STARTS, quote=False)] = "prior"
     fast_path: Annotated[bool, Boolean()] = True
     lean: Annotated[bool, Boolean()] = True
     qp_solver: Annotated[str, Choice(CONSTRAINED_SOLVERS, quote=False)] = "piqp"
@@ -517,7 +523,7 @@ def flat_kalman_filter(context: ControlContext, p: FlatMPCParams, *, order: int 
             qw[2 + j, 2 + j] *= ratio ** (2 * j + 1)
             p0[2 + j, 2 + j] *= ratio ** (2 * j)
     return KalmanFilter(A, B, C, p.qw_scale * qw, p.rv, p.p0_scale * p0, steady_state=p.kalman == "steady_state",
-                        freeze_tol=freeze_tol, label=label)
+                        freeze_tol=freeze_tol, first_update=p.kalman_start == "prior", label=label)
 
 
 def prediction_model(context: ControlContext, order: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

@@ -202,6 +202,20 @@ values:
     kind: CHOICE
     cells: []
     how: "exact discrete inversion of (17); the static map agrees to < 1 % at 10 ms"
+  - name: Case I load instant
+    keys: [load_torque.time_from]
+    variants: [calibrated, forensic, paper-literal]
+    shipped: "run_start (8 s after t = 0)"
+    kind: CHOICE
+    cells: []
+    how: "'eight seconds after start the motion': 8 s or 9 s; refits of the baselines prefer 8 s slightly (docs/model.md)"
+  - name: Kalman first step
+    keys: [controllers.MPC_p.params.kalman_start, controllers.MPC_o.params.kalman_start]
+    variants: [calibrated, forensic]
+    shipped: "prior (paper-literal: posterior)"
+    kind: CHOICE
+    cells: []
+    how: "P(0) as P(0|-1) with y(0) at k = 0, or x(0|0), P(0|0) with y(1) first; no cell changes by more than 8e-8"
   - name: load gain
     keys: [plant.parameters.load_gain]
     variants: [forensic]
