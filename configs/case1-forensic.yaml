@@ -1,8 +1,9 @@
 # yaml-language-server: $schema=scenario.schema.json
 # Case I, FORENSIC variant: the calibrated case1.yaml plus the smallest named deviation from the print that
 # reconciles the published baseline rows: the load torque acts on the output shaft with load_gain times the
-# effect Table 2 implies (DEVIATION, fitted; docs/reproduction.md gives the evidence: the Case I / Case II ||u||2
-# gap and the PID integral identity both need about 3.2x). Not the paper's plant.
+# effect Table 2 implies (DEVIATION, fitted to the Case I / Case II ||u||2 gap, the one derivation that yields
+# 3.246; the PID integral identity shows the PID row then fits), and on that plant refits of the PID gains, the LQI
+# weights and the reference level (docs/reproduction.md). Not the paper's plant.
 extends: case1.yaml
 name: case1-forensic
 variant: forensic

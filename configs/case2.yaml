@@ -1,8 +1,10 @@
 # yaml-language-server: $schema=scenario.schema.json
 # Case II (paper Sec. 5.2, Table 4): time-varying load (85)-(86) plus AR(1) (87)-(88), measurement noise (89),
-# Ts = 10 ms. Variant: CALIBRATED (the default). Printed values are used as printed; values the paper leaves out
-# are INFERRED (from the published numbers, with the evidence in docs/reproduction.md) or CALIBRATED (fitted to
-# the published tables by `python -m motorbench.calibration`, command in docs/reproduction.md).
+# Ts = 10 ms. Variant: CALIBRATED (the default). Table 2's plant as printed; values the paper leaves out are INFERRED
+# (from the published numbers, with the evidence in docs/reproduction.md) or CALIBRATED (fitted to the published
+# tables by `python -m motorbench.calibration`), and the printed Kalman tuning (74)-(75) is replaced by four fitted
+# values (qw_scale, qw_steps, p0_scale, reference_sampling_time, below). The published cells each value was taken
+# from are listed in motorbench/data/fitted_values.yaml: those cells are not independent evidence.
 name: case2
 description: "Case II, time-varying + AR(1) load, noise, Ts = 10 ms (calibrated variant)"
 paper_table: Table 4
