@@ -484,6 +484,26 @@ def reproduce(
     typer.echo(f"report: {path}")
 
 
+@app.command(epilog="Example: motorbench heldout --split A --out results/heldout")
+def heldout(
+    split: Annotated[list[str] | None, typer.Option(
+        "--split", help="A (fit on Tables 4 and 1, predict 3 and 5) or B (fit on Tables 3, 5 and Table 1 p <= 1, "
+                        "predict the rest); repeatable, default both.")] = None,
+    configs_dir: Annotated[Path, typer.Option("--configs", help="Folder of the shipped configs.")] = Path("configs"),
+    out: Annotated[Path, typer.Option("--out", help="The held-out folder.")] = RESULTS / "heldout",
+    workers: WorkersOpt = None,
+    force: Annotated[bool, typer.Option("--force", help="Refit even if OUT holds this result.")] = False,
+) -> None:
+    """Held-out validation: refit the calibrated values on part of the published cells, predict the rest
+    (docs/reproduction.md; minutes of CPU per split)."""
+    from .heldout import SPLITS, run_heldout
+
+    with _errors():
+        folder = run_heldout(configs=_resolve_config(configs_dir), out=out, splits=split or list(SPLITS),
+                             workers=_workers(workers) or 2, force=force)
+    typer.echo(f"held-out validation: {folder}")
+
+
 @app.command(epilog="Example: motorbench analyze configs/case2.yaml --set plant.mismatch.J_e=-0.3,0,0.3 "
                      "--format png --format pdf")
 def analyze(

@@ -16,17 +16,15 @@ prints one (qw_steps[1]: 1e-2), else keeps the shipped value, and the result say
 structure (metrics on the measured output, the LQI feed-forward, the plant at rest, the sweep's signals, the
 covariances' reference sampling time) are kept as shipped and listed.
 
-    python -m motorbench.heldout --out results/heldout            # splits A and B, ~4 CPU-minutes, 2 workers
+    motorbench heldout --out results/heldout            # splits A and B, 3-4 CPU-minutes each, 2 workers
 """
 
 from __future__ import annotations
 
-import argparse
 import datetime as _dt
 import hashlib
 import json
 import math
-import sys
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -41,7 +39,7 @@ from scipy.optimize import least_squares, minimize_scalar
 from .atomic import atomic_write_text
 from .calibration import TRACKING_TARGETS, FreeParameter, fit, ideal_input_norms, noise_floor
 from .closed_loop import run_scenario_controller
-from .errors import ConfigError, MotorbenchError
+from .errors import ConfigError
 from .fitted import FITTED, PREDICTED
 from .order_sweep import order_sweep_table
 from .paper import paper_tables
@@ -388,27 +386,3 @@ def run_heldout(*, configs: Path, out: Path, splits: Sequence[str] = tuple(SPLIT
     }
     atomic_write_text(manifest_path, json.dumps(manifest, indent=2, default=str) + "\n")
     return out
-
-
-def main(argv: Sequence[str] | None = None) -> None:
-    ap = argparse.ArgumentParser(prog="python -m motorbench.heldout", description=__doc__.splitlines()[0],
-                                 epilog="example: python -m motorbench.heldout --split A --out results/heldout")
-    ap.add_argument("--configs", default="configs",
-                    help="the folder of the shipped configs (case*.yaml, sweep-order.yaml)")
-    ap.add_argument("--out", default="results/heldout")
-    ap.add_argument("--split", action="append", choices=list(SPLITS), help="repeatable; default: every split")
-    ap.add_argument("--workers", type=int, default=2)
-    ap.add_argument("--max-evaluations", type=int, default=100, help="per baseline fit (Nelder-Mead)")
-    ap.add_argument("--force", action="store_true", help="refit even if OUT holds this result")
-    args = ap.parse_args(argv)
-    try:
-        folder = run_heldout(configs=Path(args.configs), out=Path(args.out), splits=args.split or list(SPLITS),
-                             workers=args.workers, max_evaluations=args.max_evaluations, force=args.force)
-    except (MotorbenchError, OSError) as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        raise SystemExit(2) from None
-    print(f"held-out validation in {folder}")
-
-
-if __name__ == "__main__":
-    main()

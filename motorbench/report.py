@@ -724,8 +724,8 @@ def heldout_blocks(folders: Sequence[FolderResults]) -> list[Block]:
     if not found:
         return []
     blocks: list[Block] = [Heading("Held-out validation"), Text(
-        "The calibrated variant's values refit on a declared subset of the published cells only (python -m "
-        "motorbench.heldout; docs/reproduction.md gives the procedure of each value), then every case and the "
+        "The calibrated variant's values refit on a declared subset of the published cells only (motorbench "
+        "heldout; docs/reproduction.md gives the procedure of each value), then every case and the "
         "order sweep rerun with the refit values. \"shipped\" is the shipped configs (fitted on every cell), "
         "\"held-out\" the refit; only the cells the split left out are a test.")]
     for folder, all_cells, all_values in found:

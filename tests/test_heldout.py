@@ -93,3 +93,15 @@ def test_report_shows_a_heldout_folder(tmp_path):
     assert "Split A: fit on Table 4" in section and "Cost: 12.0 s" in section
     assert "| held-out (1 predicted cells) | 1 | 10.0 % |" in section  # 16.40 / 14.911 - 1
     assert "+10.0 %" in section and "Table 4" not in section.split("every cell it left out")[1]
+
+
+def test_cli_rejects_an_unknown_split_with_one_line(tmp_path):
+    from typer.testing import CliRunner
+
+    from motorbench.cli import app
+
+    result = CliRunner().invoke(app, ["heldout", "--split", "Z", "--configs", str(CONFIGS), "--out",
+                                      str(tmp_path / "h")])
+    assert result.exit_code == 2
+    assert "unknown split 'Z'" in result.output and "Traceback" not in result.output
+    assert not (tmp_path / "h").exists()
