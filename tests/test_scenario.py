@@ -435,7 +435,8 @@ def test_step_defaults() -> None:
     assert s.load_torque == StepLoad(kind="step", time=8.0, magnitude=3.5, initial=0.0, ar1=None, scale=1.0)
     assert s.load_torque.resolved_c_tau() is None
     assert s.to_dict()["load_torque"] == {
-        "kind": "step", "time": 8.0, "time_from": "run_start", "magnitude": 3.5, "initial": 0.0, "ar1": None, "scale": 1.0,
+        "kind": "step", "time": 8.0, "time_from": "run_start", "magnitude": 3.5, "initial": 0.0, "ar1": None,
+        "scale": 1.0,
     }  # fmt: skip
 
 
