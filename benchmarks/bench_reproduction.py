@@ -74,7 +74,7 @@ def _checks(results: Path, report: Path) -> dict[str, Any]:
             data = json.loads(m.read_text())
         except (OSError, ValueError):
             continue
-        if "tasks" not in data:  # e.g. the order sweep's folder: no closed-loop tasks, no step times
+        if "tasks" not in data or data.get("kind", "run") != "run":  # order sweeps and grids: other tables
             continue
         manifests.append(m)
         ctrls = data.get("controllers") or {}

@@ -519,14 +519,10 @@ def render_reproduction(d: dict[str, Any], w, targets: list[list[str]]) -> None:
              if "run" in x and "run --no-plots" in x]
     if plots:
         v = statistics.median(plots)
-        w(f"The PNGs cost {v:.1f} s of `run` (the difference of the two `run` lines): `results.py` renders them "
-          "in the parent process, one scenario after the other, after that scenario's tasks. A profile of an "
-          "inline run (`--executor inline`) when issue #6 was done put ~65 % of its time in matplotlib "
-          "(constrained layout and tick labels of figures with up to 50 000 samples per line), ~11 % in "
-          "`pandas.to_csv` of the time series and ~18 % in the closed loops themselves. What would close the "
-          "gap: render the plots in the worker pool (or a second pool) instead of the parent, draw decimated "
-          "series (a figure cannot show 50 000 samples per line anyway), and write the series with a faster "
-          "writer; the controllers are no longer the bottleneck.")
+        w(f"The PNGs cost {v:.1f} s of `run` (the difference of the two `run` lines): `pipeline.py` submits one "
+          "plot job per folder to the worker pool as soon as that folder's tasks are done, so the figures of one "
+          "scenario are drawn while the tasks of the others run; a single scenario's plot job still runs on one "
+          "worker after its last task.")
         w("")
     ok = total <= TARGET_REPRODUCTION
     targets.append(["full reproduction (run all configs + sweep-order + report) <= 60 s", f"{total:.1f} s",

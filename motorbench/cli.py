@@ -2,15 +2,17 @@
 
 This is the only place that turns a ``MotorbenchError`` into a message and an exit code: one line on stderr,
 ``error: <message>``, no traceback; exit code 2 for bad input (``ConfigError``, ``ParameterError``,
-``ControllerNotFound``, malformed options) and 1 for ``TaskFailed`` and other failures. Options whose form
-motorbench checks itself (``--seeds``, ``--orders``, ``--workers``, ``--set``) are parsed here and rejected
-with one line that names the option and what is allowed.
+``ControllerNotFound``, ``ResultsConflict``: a folder holding other results, malformed options) and 1 for
+``TaskFailed``, ``WriteFailed`` (disk full, permissions), ``PlotsIncomplete`` and other failures. Options whose
+form motorbench checks itself (``--seeds``, ``--orders``, ``--workers``, ``--set``) are parsed by options.py and
+rejected with one line that names the option and what is allowed.
 
-Commands delegate to: ``runner.run_configs`` (run), ``runner.load_configs`` (validate),
-``order_sweep.run_order_sweep(scenario=, orders=, out=, progress=)`` (sweep-order),
-``report.write_report(results=, out=)`` (report) and ``grid.run_grid(scenario=, grid=, out=, workers=,
-progress=)`` (sweep; ``grid`` maps a dotted config key to the list of its values, parsed as YAML; ``seeds=``,
-``executor=``, ``scheduler=`` and ``plots=`` only when the options are given).
+Every command that writes results takes the same options with the same meaning (``--out``, ``--workers``,
+``--executor``, ``--scheduler``, ``--seeds``, ``--set``, ``--force``, ``--plots/--no-plots``,
+``--progress/--no-progress``; ``--only`` where there is a choice of controllers) and goes through the one
+pipeline (pipeline.py). Commands delegate to: ``runner.run_configs`` (run), ``runner.load_configs`` (validate),
+``order_sweep.run_order_sweep`` (sweep-order), ``grid.run_grid`` (sweep; ``grid`` maps a dotted config key to
+the list of its values), ``report.write_report(results=, out=)`` (report) and ``reproduce.reproduce``.
 """
 
 from __future__ import annotations
@@ -23,7 +25,6 @@ from pathlib import Path
 from typing import Annotated, Any, NoReturn
 
 import typer
-import yaml
 from typer.core import TyperGroup
 
 from . import __version__
@@ -93,6 +94,9 @@ def _errors() -> Iterator[None]:
         _fail(str(exc), BAD_INPUT)
     except MotorbenchError as exc:
         _fail(str(exc), FAILED)
+    except OSError as exc:  # a write outside the pipeline (the report): one line, like a full disk in a run
+        where = f" {exc.filename}" if exc.filename else ""
+        _fail(f"cannot write{where}: {exc.strerror or exc}", FAILED)
 
 
 def _workers(value: str | None) -> int | None:
@@ -136,6 +140,7 @@ def main(
     """Speed control of a DC motor-gearhead drive: run YAML-defined controller comparisons and sweeps."""
 
 
+OutOpt = Annotated[Path, typer.Option("--out", help="Results root: one folder per scenario (and per sweep).")]
 WorkersOpt = Annotated[
     str | None, typer.Option("--workers", metavar="N", help="Worker processes (default: the number of cores).")
 ]
@@ -143,10 +148,26 @@ ExecutorOpt = Annotated[str, typer.Option("--executor", metavar="process|inline|
 SchedulerOpt = Annotated[
     str | None, typer.Option("--scheduler", metavar="ADDRESS", help="Dask scheduler address (with --executor dask).")
 ]
+SeedsOpt = Annotated[
+    str | None,
+    typer.Option("--seeds", metavar="SPEC", help="N (N seeds from each scenario's seed), A-B (inclusive) or a list "
+                 "1,2,3 (default: the config's)."),
+]
+OnlyOpt = Annotated[
+    list[str] | None, typer.Option("--only", metavar="LABEL", help="Run only this controller label (repeatable).")
+]
+SetOpt = Annotated[
+    list[str] | None,
+    typer.Option("--set", metavar="KEY=VALUE", help="Set a dotted config key, value as in YAML (repeatable)."),
+]
+ForceOpt = Annotated[bool, typer.Option("--force", help="Rerun finished tasks and replace a folder holding other "
+                                        "results.")]
+PlotsOpt = Annotated[bool, typer.Option("--plots/--no-plots", help="Draw the PNGs into plots/.")]
+ProgressOpt = Annotated[bool, typer.Option("--progress/--no-progress", help="Show a progress bar (on a terminal).")]
 
 
 def _check_executor(executor: str, scheduler: str | None) -> None:
-    """--executor and --scheduler, as run and sweep take them."""
+    """--executor and --scheduler, as every command that runs tasks takes them."""
     from .executors import available_executors
 
     if executor not in ("process", "inline", "dask"):
@@ -155,6 +176,18 @@ def _check_executor(executor: str, scheduler: str | None) -> None:
         raise ParameterError("--executor: 'dask' is not available in this version of motorbench; use process or inline")
     if scheduler is not None and executor != "dask":
         raise ParameterError("--scheduler: only allowed with --executor dask")
+
+
+def _seeds(text: str | None) -> Any:
+    from .options import parse_seeds
+
+    return parse_seeds(text) if text is not None else None
+
+
+def _overrides(assignments: list[str] | None) -> dict[str, Any] | None:
+    from .options import parse_overrides
+
+    return parse_overrides(assignments) if assignments else None
 
 
 ConfigsArg = Annotated[
@@ -167,55 +200,44 @@ ConfigsArg = Annotated[
 @app.command()
 def run(
     configs: ConfigsArg,
-    out: Annotated[Path, typer.Option("--out", help="Results root: one folder per scenario.")] = RESULTS,
+    out: OutOpt = RESULTS,
     workers: WorkersOpt = None,
-    seeds: Annotated[
-        str | None,
-        typer.Option(
-            "--seeds",
-            metavar="SPEC",
-            help="N (N seeds from each scenario's seed), A-B (inclusive) or a list 1,2,3 "
-            "(default: the config's).",
-        ),
-    ] = None,
-    only: Annotated[
-        list[str] | None,
-        typer.Option("--only", metavar="LABEL", help="Run only this controller label (repeatable)."),
-    ] = None,
-    force: Annotated[bool, typer.Option("--force", help="Rerun tasks whose results are complete.")] = False,
+    seeds: SeedsOpt = None,
+    only: OnlyOpt = None,
+    assignments: SetOpt = None,
+    force: ForceOpt = False,
     executor: ExecutorOpt = "process",
     scheduler: SchedulerOpt = None,
-    plots: Annotated[bool, typer.Option("--plots/--no-plots", help="Write the PNGs into plots/.")] = True,
-    progress: Annotated[bool, typer.Option("--progress/--no-progress", help="Show a progress bar.")] = True,
+    plots: PlotsOpt = True,
+    progress: ProgressOpt = True,
 ) -> None:
-    """Run every controller of each scenario for each seed; write OUT/<scenario>/ (resumes finished tasks)."""
-    from .runner import parse_seeds, run_configs
+    """Run every controller of each scenario for each seed; write OUT/<scenario>/ (resumes finished tasks).
+
+    Example: motorbench run configs/case3.yaml --seeds 8 --set controllers.MPC_p.params.horizon=50
+    """
+    from .runner import run_configs
 
     with _errors():
         _check_executor(executor, scheduler)
-        run_configs(
-            configs=[_resolve_config(c) for c in configs],
-            out=out,
-            workers=_workers(workers),
-            seeds=parse_seeds(seeds) if seeds is not None else None,
-            only=only or None,
-            force=force,
-            executor=executor,
-            progress=progress,
-            scheduler=scheduler,
-            plots=plots,
-        )
+        run_configs(configs=[_resolve_config(c) for c in configs], out=out, workers=_workers(workers),
+                    seeds=_seeds(seeds), only=only or None, overrides=_overrides(assignments), force=force,
+                    executor=executor, progress=progress, scheduler=scheduler, plots=plots)
 
 
 @app.command()
-def validate(configs: ConfigsArg) -> None:
-    """Load each config and build every controller once (checks the schema and the controller params)."""
+def validate(configs: ConfigsArg, assignments: SetOpt = None) -> None:
+    """Load each config and build every controller once (checks the schema and the controller params).
+
+    Example: motorbench validate configs/*.yaml --set sampling_time=0.001
+    """
     from .runner import load_configs
 
+    with _errors():
+        overrides = _overrides(assignments)
     bad = False
     for path in configs:
         try:
-            (scenario,) = load_configs([_resolve_config(path)])
+            (scenario,) = load_configs([_resolve_config(path)], overrides=overrides)
         except (ConfigError, ParameterError) as exc:
             typer.echo(f"error: {' '.join(str(exc).split())}", err=True)
             bad = True
@@ -317,20 +339,25 @@ def sweep_order(
     ),
     orders: Annotated[
         str | None,
-        typer.Option(
-            "--orders",
-            metavar="SPEC",
-            help="Polynomial orders: A-B or a list 0,1,3 (default: the config's order_sweep.orders).",
-        ),
+        typer.Option("--orders", metavar="SPEC",
+                     help="Polynomial orders: A-B or a list 0,1,3 (default: the config's order_sweep.orders)."),
     ] = None,
-    out: Annotated[Path, typer.Option("--out", help="Results root.")] = Path("results"),
+    out: OutOpt = RESULTS,
     workers: WorkersOpt = None,
+    seeds: SeedsOpt = None,
+    assignments: SetOpt = None,
+    force: ForceOpt = False,
     executor: ExecutorOpt = "process",
     scheduler: SchedulerOpt = None,
+    plots: PlotsOpt = True,
+    progress: ProgressOpt = True,
 ) -> None:
-    """Sensitivity of the disturbance estimate to the polynomial order p (Sec. 4.6, Table 1, Fig. 3)."""
-    from .executors import make_executor
-    from .runner import parse_int_list
+    """Sensitivity of the disturbance estimate to the polynomial order p (Sec. 4.6, Table 1, Fig. 3); writes
+    OUT/<name>-order-sweep/ (resumes finished rows).
+
+    Example: motorbench sweep-order configs/sweep-order.yaml --orders 0-3 --seeds 4
+    """
+    from .options import parse_int_list
     from .scenario import load_scenario
 
     with _errors():
@@ -338,149 +365,114 @@ def sweep_order(
         n_workers = _workers(workers)
         chosen = parse_int_list(orders, option="--orders", what="orders") if orders is not None else None
         scenario = load_scenario(_resolve_config(config))
+        seed_spec, overrides = _seeds(seeds), _overrides(assignments)
         run_order_sweep = _lazy("motorbench.order_sweep", "run_order_sweep", "sweep-order")
-        with make_executor(executor, workers=n_workers, scheduler=scheduler) as engine:
-            run_order_sweep(
-                scenario=scenario,
-                orders=chosen if chosen is not None else list(scenario.order_sweep.orders),
-                out=out,
-                progress=True,
-                executor=engine,
-            )
+        run_order_sweep(scenario=scenario, orders=chosen if chosen is not None else list(scenario.order_sweep.orders),
+                        out=out, seeds=seed_spec, overrides=overrides, force=force, plots=plots, progress=progress,
+                        executor=executor, workers=n_workers, scheduler=scheduler)
 
 
 @app.command()
 def report(
     results: Annotated[
         list[Path] | None,
-        typer.Argument(
-            help="Scenario result folders, or results roots holding them (default: ./results).",
-            show_default=False,
-        ),
+        typer.Argument(help="Scenario result folders, or results roots holding them (default: ./results).",
+                       show_default=False),
     ] = None,
-    out: Annotated[Path, typer.Option("--out", help="The report file.")] = Path("results") / "report.md",
+    out: Annotated[Path, typer.Option("--out", help="The report file (+ .csv and .tex beside it).")] = (
+        RESULTS / "report.md"),
 ) -> None:
-    """Tables in the paper's layout from result folders, with provenance."""
+    """Tables in the paper's layout from result folders, with provenance; prints the files it wrote.
+
+    Example: motorbench report results/case1 results/case2 --out results/report.md
+    """
     from .results import find_result_dirs
 
     with _errors():
         folders: list[Path] = []
-        for path in results or [Path("results")]:
+        for path in results or [RESULTS]:
             if (path / "manifest.json").is_file():
                 folders.append(path)
                 continue
             found = find_result_dirs(path)
             if not found:
-                raise ConfigError(
-                    "not a results folder (no manifest.json) and no result folders inside", file=str(path)
-                )
+                raise ConfigError("not a results folder (no manifest.json) and no result folders inside",
+                                  file=str(path))
             folders.extend(found)
         write_report = _lazy("motorbench.report", "write_report", "report")
-        write_report(results=folders, out=out)
-
-
-def _split_values(text: str) -> list[str]:
-    """Split at commas that are not inside [...] or {...}."""
-    parts, depth, current = [], 0, ""
-    for ch in text:
-        if ch in "[{":
-            depth += 1
-        elif ch in "]}":
-            depth -= 1
-        if ch == "," and depth == 0:
-            parts.append(current)
-            current = ""
-        else:
-            current += ch
-    parts.append(current)
-    return parts
-
-
-def parse_grid(assignments: list[str]) -> dict[str, list[Any]]:
-    """``["a.b=1,2", "c=[1,2],[3,4]"]`` -> ``{"a.b": [1, 2], "c": [[1, 2], [3, 4]]}`` (values read as in a
-    scenario file, ``scenario.parse_value``: ``1e4`` is a number)."""
-    from .scenario import parse_value
-
-    allowed = "KEY=V1,V2,... with a dotted config key, e.g. controllers.MPC_p.params.horizon=5,10,20"
-    grid: dict[str, list[Any]] = {}
-    for item in assignments:
-        key, sep, values = item.partition("=")
-        key = key.strip()
-        if not sep or not key or not values.strip():
-            raise ParameterError(f"--set: must be {allowed}, got {item!r}")
-        if key in grid:
-            raise ParameterError(f"--set: key {key!r} is given twice")
-        parsed = []
-        for raw in _split_values(values):
-            if not raw.strip():
-                raise ParameterError(f"--set: empty value in {item!r}; must be {allowed}")
-            try:
-                parsed.append(parse_value(raw))
-            except yaml.YAMLError:
-                raise ParameterError(f"--set: value {raw.strip()!r} of {key} is not valid YAML") from None
-        grid[key] = parsed
-    return grid
+        written = write_report(results=folders, out=out)
+    path = Path(written) if isinstance(written, (str, Path)) else out
+    typer.echo(f"wrote {path} (+ {path.with_suffix('.csv').name}, {path.with_suffix('.tex').name}) from "
+               f"{len(folders)} folder(s)")
 
 
 @app.command()
 def sweep(
     config: Annotated[Path, typer.Argument(help="Scenario YAML.")],
     assignments: Annotated[
-        list[str],
-        typer.Option("--set", metavar="KEY=V1,V2", help="A config key and its values (repeatable: a grid)."),
+        list[str], typer.Option("--set", metavar="KEY=V1,V2", help="A config key and its values (repeatable: a grid).")
     ],
-    out: Annotated[Path, typer.Option("--out", help="Results root.")] = Path("results"),
+    out: OutOpt = RESULTS,
     workers: WorkersOpt = None,
-    seeds: Annotated[
-        str | None,
-        typer.Option("--seeds", metavar="SPEC", help="Seeds of every grid point, as for run (default: the config's)."),
-    ] = None,
+    seeds: SeedsOpt = None,
+    only: OnlyOpt = None,
+    force: ForceOpt = False,
     executor: ExecutorOpt = "process",
     scheduler: SchedulerOpt = None,
-    plots: Annotated[bool, typer.Option("--plots/--no-plots", help="Write the PNGs into plots/.")] = True,
-    force: Annotated[bool, typer.Option("--force", help="Rerun tasks an earlier run of this sweep finished.")] = False,
+    plots: PlotsOpt = True,
+    progress: ProgressOpt = True,
 ) -> None:
-    """Run a scenario over a grid of config values (every combination of the --set values); resumes finished
-    tasks."""
-    from .runner import parse_seeds
+    """Run a scenario over a grid of config values (every combination of the --set values); writes
+    OUT/<name>-sweep/ (resumes finished tasks).
+
+    Example: motorbench sweep configs/case2.yaml --set controllers.MPC_p.params.horizon=20,50,100 --seeds 4
+    """
+    from .options import parse_grid
     from .scenario import load_scenario
 
     with _errors():
         grid = parse_grid(assignments)
         n_workers = _workers(workers)
         _check_executor(executor, scheduler)
-        seed_spec = parse_seeds(seeds) if seeds is not None else None
+        seed_spec = _seeds(seeds)
         scenario = load_scenario(_resolve_config(config))
+        if only:
+            missing = [label for label in only if label not in scenario.labels]
+            if missing:
+                raise ConfigError(f"--only: unknown controller label {missing[0]!r}; labels: "
+                                  f"{', '.join(scenario.labels)}")
+            scenario = scenario.select([label for label in scenario.labels if label in only])
         run_grid = _lazy("motorbench.grid", "run_grid", "sweep")
-        extra: dict[str, Any] = {}
-        if seed_spec is not None:
-            extra["seeds"] = seed_spec
-        if executor != "process" or scheduler is not None:
-            extra.update(executor=executor, scheduler=scheduler)
-        if not plots:
-            extra["plots"] = False
-        if force:
-            extra["force"] = True
-        run_grid(scenario=scenario, grid=grid, out=out, workers=n_workers, progress=True, **extra)
+        run_grid(scenario=scenario, grid=grid, out=out, workers=n_workers, progress=progress, seeds=seed_spec,
+                 executor=executor, scheduler=scheduler, plots=plots, force=force)
 
 
 @app.command()
 def reproduce(
     configs_dir: Annotated[Path, typer.Option("--configs", help="Folder of the shipped configs.")] = Path("configs"),
-    out: Annotated[Path, typer.Option("--out", help="Results root.")] = RESULTS,
+    out: OutOpt = RESULTS,
     report_path: Annotated[
         Path, typer.Option("--report", help="Where the Markdown report goes (+ .csv and .tex beside it).")
     ] = Path("docs") / "reproduction-report.md",
     workers: WorkersOpt = None,
-    force: Annotated[bool, typer.Option("--force", help="Rerun tasks whose results are complete.")] = False,
+    force: ForceOpt = False,
+    executor: ExecutorOpt = "process",
+    scheduler: SchedulerOpt = None,
+    plots: PlotsOpt = True,
+    progress: ProgressOpt = True,
 ) -> None:
-    """Run every shipped case and order-sweep config, then write the side-by-side report
-    (docs/reproduction-report.md)."""
+    """Run every shipped case and order-sweep config on one pool, then write the side-by-side report
+    (docs/reproduction-report.md).
+
+    Example: motorbench reproduce --out results --report results/reproduction-report.md
+    """
     from .reproduce import reproduce as run_reproduction
 
     with _errors():
+        _check_executor(executor, scheduler)
         path = run_reproduction(configs_dir=_resolve_config(configs_dir), out=out, report=report_path,
-                                workers=_workers(workers), force=force)
+                                workers=_workers(workers), force=force, executor=executor, scheduler=scheduler,
+                                plots=plots, progress=progress)
     typer.echo(f"report: {path}")
 
 
@@ -525,6 +517,7 @@ def analyze(
 ) -> None:
     """Linear analysis of the LQI, PID and flat MPC loops: closed-loop poles, gain/phase/delay margins, Ms, Mt,
     bandwidth (margins.csv, poles.csv, Bode and sensitivity plots; docs/analysis.md)."""
+    from .options import parse_grid
     from .scenario import load_scenario
 
     with _errors():

@@ -21,7 +21,9 @@ from .scenario import Scenario, parse_scenario
 from .simulate import simulate
 from .step_response import step_response_metrics
 
-__all__ = ["Task", "TaskOutput", "evaluate", "run_scenario_controller", "run_task", "step_time_stats"]
+__all__ = [
+    "Task", "TaskOutput", "estimated_cost", "evaluate", "run_scenario_controller", "run_task", "step_time_stats",
+]
 
 
 @dataclass(frozen=True)
@@ -37,16 +39,20 @@ class Task:
     def key(self) -> str:
         return f"{self.label}@seed{self.seed}"
 
+    def run(self) -> TaskOutput:
+        return run_task(self)
+
 
 @dataclass
 class TaskOutput:
-    """What one task produced: a flat metrics record, the time series and run statistics."""
+    """What one task produced: a flat metrics record, the time series (None for a task that keeps none, such as
+    a row of an order sweep) and run statistics."""
 
     label: str
     type: str
     seed: int
     metrics: dict[str, float]
-    series: pd.DataFrame
+    series: pd.DataFrame | None
     stats: dict[str, float] = field(default_factory=dict)
 
     def record(self) -> dict[str, Any]:
@@ -91,6 +97,15 @@ def run_scenario_controller(scenario: Scenario, label: str, seed: int) -> TaskOu
              **controller.stats()}
     return TaskOutput(label=spec.label, type=spec.type, seed=seed, metrics=evaluate(scenario, series),
                       series=series, stats=stats)
+
+
+#: Relative cost of a step per controller type, for ordering tasks only (flat MPC: Kalman update and QP).
+STEP_COST = {"flat_mpc": 10.0}
+
+
+def estimated_cost(scenario: Scenario, type_name: str) -> float:
+    """A rough relative cost of one task (steps x a per-type weight), used to run the longest tasks first."""
+    return scenario.n_steps * STEP_COST.get(type_name, 1.0)
 
 
 def run_task(task: Task) -> TaskOutput:

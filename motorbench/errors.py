@@ -36,3 +36,16 @@ class SolverError(MotorbenchError):
 
 class TaskFailed(MotorbenchError):
     """One or more runner tasks failed; the others' results were written."""
+
+
+class ResultsConflict(ConfigError):
+    """A results folder holds results that this command would replace or drop (a different config, another
+    command's results); the message says how to proceed (--force, another --out or scenario name)."""
+
+
+class WriteFailed(MotorbenchError):
+    """Results could not be written (disk full, permissions); what was finished before is kept."""
+
+
+class PlotsIncomplete(MotorbenchError):
+    """The results were written but some figures were not (the message names the folder and the cause)."""

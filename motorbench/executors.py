@@ -9,6 +9,9 @@ The protocol is deliberately small so that any backend (a process pool, Dask, a 
 * ``fn`` is a plain top-level function (importable by name) and every item is picklable.
 * Outcomes arrive in completion order; ``outcome.index`` is the item's position in ``items``, so the caller
   can assemble results in a deterministic order whatever the number of workers.
+* ``then`` (optional) is called in the caller's process with each outcome before it is yielded; the items it
+  returns are run too, after the ones given (their indices continue ``items``). This is how work that depends
+  on finished tasks (the plots of a folder whose tasks are done) joins the same pool while other tasks run.
 * A task never raises out of ``map_unordered``: an exception inside ``fn`` becomes ``outcome.error``, a
   :class:`TaskError` (picklable; it carries the exception's type name, message and formatted traceback),
   because arbitrary exceptions do not always survive pickling. Only ``KeyboardInterrupt``/``SystemExit`` in
@@ -60,13 +63,12 @@ from collections.abc import Callable, Iterable, Iterator, Sequence
 from concurrent.futures import ALL_COMPLETED, FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any, Generic, Protocol, TypeVar
+from typing import TYPE_CHECKING, Any, Generic, Protocol, TypeAlias, TypeVar
 
 from .errors import ParameterError
 
 if TYPE_CHECKING:
     from multiprocessing.context import DefaultContext, ForkContext, ForkServerContext, SpawnContext
-    from typing import TypeAlias
 
     #: A start method's context, as ``multiprocessing.get_context`` returns it (``BaseContext`` has no ``Process``).
     MPContext: TypeAlias = DefaultContext | SpawnContext | ForkContext | ForkServerContext
@@ -177,13 +179,17 @@ def _outcome(index: int, item: Any, payload: tuple[str, Any]) -> Outcome[Any, An
     return Outcome(index, item, error=value if isinstance(value, TaskError) else TaskError(str(value)))
 
 
+#: ``then`` of ``map_unordered``: outcome -> further items to run.
+Then: TypeAlias = Callable[[Outcome[T, R]], Iterable[T]]
+
+
 class Executor(Protocol):
     """Runs ``fn`` over ``items`` and yields an :class:`Outcome` per item, in completion order."""
 
     name: str
 
-    def map_unordered(self, fn: Callable[[T], R], items: Iterable[T], *,
-                      describe: Callable[[T], str] = str) -> Iterator[Outcome[T, R]]: ...
+    def map_unordered(self, fn: Callable[[T], R], items: Iterable[T], *, describe: Callable[[T], str] = str,
+                      then: Then[T, R] | None = None) -> Iterator[Outcome[T, R]]: ...
 
     def close(self) -> None: ...
 
@@ -213,10 +219,16 @@ class InlineExecutor(_Base):
     def __init__(self, workers: int | None = None) -> None:
         self.workers = 1
 
-    def map_unordered(self, fn: Callable[[T], R], items: Iterable[T], *,
-                      describe: Callable[[T], str] = str) -> Iterator[Outcome[T, R]]:
-        for index, item in enumerate(items):
-            yield _outcome(index, item, call_safely(fn, item))
+    def map_unordered(self, fn: Callable[[T], R], items: Iterable[T], *, describe: Callable[[T], str] = str,
+                      then: Then[T, R] | None = None) -> Iterator[Outcome[T, R]]:
+        queue = list(items)
+        index = 0
+        while index < len(queue):
+            outcome: Outcome[T, R] = _outcome(index, queue[index], call_safely(fn, queue[index]))
+            index += 1
+            if then is not None:
+                queue.extend(then(outcome))
+            yield outcome
 
 
 def default_context() -> MPContext:
@@ -268,26 +280,36 @@ class ProcessExecutor(_Base):
         return ProcessPoolExecutor(max_workers=size, mp_context=self._context(), initializer=_init_worker,
                                    initargs=(list(sys.path),))
 
-    def map_unordered(self, fn: Callable[[T], R], items: Iterable[T], *,
-                      describe: Callable[[T], str] = str) -> Iterator[Outcome[T, R]]:
-        items = list(items)
-        todo: deque[int] = deque(range(len(items)))
+    def map_unordered(self, fn: Callable[[T], R], items: Iterable[T], *, describe: Callable[[T], str] = str,
+                      then: Then[T, R] | None = None) -> Iterator[Outcome[T, R]]:
+        queue = list(items)
+        todo: deque[int] = deque(range(len(queue)))
+
+        def emit(outcome: Outcome[Any, Any]) -> Outcome[Any, Any]:
+            if then is not None:
+                for item in then(outcome):
+                    queue.append(item)
+                    todo.append(len(queue) - 1)
+            return outcome
+
         while todo:
             suspects: list[int] = []
-            before = len(todo)
-            yield from self._run_pool(fn, items, todo, suspects)
-            if len(todo) == before and not suspects:
+            emitted = 0
+            for outcome in self._run_pool(fn, queue, todo, suspects, grows=then is not None):
+                emitted += 1
+                yield emit(outcome)
+            if not emitted and not suspects:
                 raise RuntimeError("the process pool broke before it could run any task")
             for index in sorted(suspects):  # the pool broke: find the culprit(s) one at a time
-                yield self._run_isolated(fn, index, items[index], describe)
+                yield emit(self._run_isolated(fn, index, queue[index], describe))
 
     def _run_pool(self, fn: Callable[[Any], Any], items: list[Any], todo: deque[int],
-                  suspects: list[int]) -> Iterator[Outcome[Any, Any]]:
+                  suspects: list[int], *, grows: bool = False) -> Iterator[Outcome[Any, Any]]:
         """Run items from ``todo`` until it is empty or the pool breaks (then the in-flight ones go to
         ``suspects``). At most ``queue_depth`` items per worker are in flight, so only those can be to blame for
         a break; the queued ones keep the workers busy while the caller handles an outcome (writes results,
-        renders plots)."""
-        size = min(self.workers, len(todo))
+        submits plot jobs). With ``grows`` (items may join while it runs) the pool has every worker."""
+        size = self.workers if grows else min(self.workers, len(todo))
         pool = self._pool(size)
         depth = size * self.queue_depth
         running: dict[Future[Any], int] = {}
@@ -527,23 +549,33 @@ class DaskExecutor(_Base):
             if cluster is not None:
                 cluster.close()
 
-    def map_unordered(self, fn: Callable[[T], R], items: Iterable[T], *,
-                      describe: Callable[[T], str] = str) -> Iterator[Outcome[T, R]]:
+    def map_unordered(self, fn: Callable[[T], R], items: Iterable[T], *, describe: Callable[[T], str] = str,
+                      then: Then[T, R] | None = None) -> Iterator[Outcome[T, R]]:
         from distributed import as_completed
 
         client = self.start()
-        items = list(items)
+        queue = list(items)
         sys_path = list(sys.path) if self.local else None  # a remote machine has its own installation
         token = os.urandom(4).hex()
         futures: dict[Any, int] = {}
-        for index, item in enumerate(items):
-            key = "-".join(["motorbench", token, str(index), *describe(item).split()])
-            futures[client.submit(_call_with_path, fn, item, sys_path, key=key, pure=False)] = index
+
+        def submit(index: int) -> Any:
+            key = "-".join(["motorbench", token, str(index), *describe(queue[index]).split()])
+            future = client.submit(_call_with_path, fn, queue[index], sys_path, key=key, pure=False)
+            futures[future] = index
+            return future
+
+        pending = as_completed([submit(index) for index in range(len(queue))])
         try:
-            for future in as_completed(list(futures)):
+            for future in pending:
                 index = futures.pop(future)
-                yield self._collect(future, index, items[index], describe)
+                outcome: Outcome[T, R] = self._collect(future, index, queue[index], describe)
                 future.release()
+                if then is not None:
+                    for item in then(outcome):
+                        queue.append(item)
+                        pending.add(submit(len(queue) - 1))
+                yield outcome
         finally:
             if futures:  # closed early (break, Ctrl-C, an error in the caller): stop what is still pending
                 with contextlib.suppress(Exception):

@@ -13,33 +13,42 @@ u and y are generated; ``order_sweep.signals`` chooses:
 Each filter uses the controller's Kalman tuning with the covariances built for its order by the rule of (74)-(75)
 (Sec. 4.6: "the disturbance covariance matrix was scaled accordingly to p"); tau_hat is reconstructed from xi_hat as
 the scenario's ``metrics.tau_hat`` says, and the metrics are those of Sec. 4.6 on e_tau = tau_L - tau_hat.
+
+``motorbench sweep-order`` (:func:`run_order_sweep`) writes ``OUT/<name>-order-sweep/`` through the shared pipeline
+(pipeline.py: resume, executors, plots in the pool, atomic assembly): one task per (table, order, seed), Table 1 in
+``order_sweep.csv`` (columns ``order, rmse_tau, mae_tau, emax_tau, std_tau``; with several seeds a leading
+``seed`` column, one base realisation per seed), the closed-loop variant in ``order_sweep_closed_loop.csv``, Fig. 3
+in ``plots/order_sweep.png`` (mean over seeds) and ``tasks/<table>-p<order>@seed<S>.json`` to resume from.
 """
 
 from __future__ import annotations
 
 import json
+import os
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
+from functools import lru_cache
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import pandas as pd
-from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
-from .closed_loop import run_scenario_controller
+from .atomic import atomic_write_text
+from .closed_loop import TaskOutput, estimated_cost, run_scenario_controller
 from .controllers.base import parse_params
 from .controllers.flat_mpc import FlatMPCParams, flat_kalman_filter
-from .errors import ParameterError, TaskFailed
-from .executors import Executor, InlineExecutor
+from .executors import Executor
 from .factory import build_context, build_plant, build_signals, initial_state
 from .flat import TorqueReconstructor, feedforward
 from .metrics import ESTIMATION_METRICS, estimation_metrics
+from .options import SeedSpec, apply_overrides, seed_spec
 from .paper import SWEEP_TABLE, paper_tables
-from .plots import plot_metric_grid, plot_order_sweep
-from .results import MANIFEST_FORMAT, ScenarioStore, atomic_write_text, command_line, jsonable, now_iso, provenance
-from .scenario import Scenario, dump_scenario, parse_scenario
+from .pipeline import FolderPlan, PlannedTask, PlotJob, check_workers, execute
+from .results import TaskRecord, jsonable, task_fingerprint
+from .scenario import Scenario, parse_scenario
+from .validation import validate_scenario
 
 SWEEP_COLUMNS = ("order", *ESTIMATION_METRICS)
 
@@ -49,6 +58,8 @@ def base_signals(scenario: Scenario, seed: int) -> tuple[np.ndarray, np.ndarray,
     spec = scenario.sweep_controller()
     if scenario.order_sweep.signals == "closed_loop":
         series = run_scenario_controller(scenario, spec.label, seed).series
+        if series is None:
+            raise ValueError("the closed loop of the sweep controller returned no time series")
         return series["u"].to_numpy(), series["y_meas"].to_numpy(), series["tau_load"].to_numpy()
     signals = build_signals(scenario, seed)
     plant = build_plant(scenario)
@@ -113,90 +124,138 @@ def order_sweep_table(
     return pd.DataFrame(rows, columns=list(SWEEP_COLUMNS))
 
 
-@dataclass(frozen=True)
-class SweepTask:
-    """A picklable row of a sweep: the resolved scenario (``Scenario.to_dict()``), one order, and which table.
+#: What each table of an order sweep is called in task names and files.
+ESTIMATE, CLOSED_LOOP = "estimate", "closed_loop"
 
-    ``kind`` is ``"estimate"`` (Table 1: one filter over the fixed base signals ``signals`` = (u, y_m, tau_L)) or
-    ``"closed_loop"`` (the sweep controller in closed loop with this order, for ``seed``).
-    """
+
+def order_sweep_folder_name(scenario: Scenario) -> str:
+    """``<name>-order-sweep``: never the folder of ``motorbench run`` on the same config."""
+    return f"{scenario.name}-order-sweep"
+
+
+@lru_cache(maxsize=4)
+def _base_signals_of(resolved: str, source: str, seed: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The base signals of a resolved scenario (JSON), computed once per process for all its orders."""
+    return base_signals(parse_scenario(json.loads(resolved), source=source), seed)
+
+
+@dataclass(frozen=True)
+class OrderTask:
+    """A picklable row of an order sweep: the resolved scenario (``Scenario.to_dict()``), one order, one seed and
+    which table (``ESTIMATE``: Table 1, one filter over the fixed base signals; ``CLOSED_LOOP``: the sweep
+    controller in closed loop with this order)."""
 
     kind: str
     scenario: dict[str, Any]
     source: str
     order: int
     seed: int
-    signals: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
 
-    def __str__(self) -> str:
-        return f"p = {self.order} ({self.kind})"
+    @property
+    def key(self) -> str:
+        return f"{self.kind}-p{self.order}@seed{self.seed}"
+
+    def run(self) -> TaskOutput:
+        """Re-validate the resolved scenario and compute the row."""
+        scenario = parse_scenario(self.scenario, source=self.source)
+        spec = scenario.sweep_controller()
+        t0 = time.perf_counter()
+        if self.kind == ESTIMATE:
+            signals = _base_signals_of(json.dumps(jsonable(self.scenario), sort_keys=True), self.source, self.seed)
+            row = estimation_row(scenario, self.order, *signals)
+        else:
+            row = closed_loop_row(scenario, self.order, self.seed)
+        return TaskOutput(label=spec.label, type=spec.type, seed=self.seed, metrics=row, series=None,
+                          stats={"wall_time": time.perf_counter() - t0})
 
 
-def run_sweep_task(task: SweepTask) -> dict[str, float]:
-    """The executor entry point: re-validate the resolved scenario and compute one row."""
-    scenario = parse_scenario(task.scenario, source=task.source)
-    if task.kind == "estimate":
-        if task.signals is None:
-            raise ParameterError(f"{task}: an estimate task needs its base signals")
-        return estimation_row(scenario, task.order, *task.signals)
-    return closed_loop_row(scenario, task.order, task.seed)
+def _rows(records: Sequence[TaskRecord], tasks: Sequence[PlannedTask], kind: str, several: bool) -> pd.DataFrame:
+    rows = [{**({"seed": rec.seed} if several else {}),
+             **{k: v for k, v in rec.record.items() if k not in ("label", "type", "seed")}}
+            for task, rec in zip(tasks, records, strict=True) if rec.ok and task.info["table"] == kind]
+    return pd.DataFrame(rows)
 
 
-def run_order_sweep(*, scenario: Scenario, orders: Sequence[int], out: Path, progress: bool = True,
-                    closed_loop: bool | None = None, executor: Executor | None = None) -> Path:
-    """``motorbench sweep-order``: Table 1 (and its closed-loop variant) written to ``out/<scenario>/``.
+def order_sweep_plots(out_dir: Path, *, table: pd.DataFrame, closed: pd.DataFrame | None, label: str,
+                      title: str) -> list[Path]:
+    """Fig. 3 (``table``: Table 1 with the paper's rows when the scenario reproduces it) and the closed-loop
+    metrics against p."""
+    from .plots import plot_metric_grid, plot_order_sweep  # matplotlib only where figures are drawn
 
-    ``closed_loop`` (default: the config's ``order_sweep.closed_loop``) adds the closed-loop variant.
-    Every order's row of each table is one task on ``executor`` (default: in this process). If any fails, nothing
-    is written and TaskFailed names the order. Folder: config.yaml, manifest.json, order_sweep.csv,
-    order_sweep_closed_loop.csv, plots/order_sweep.png, plots/order_sweep_closed_loop.png; written complete in a
-    temporary folder and swapped into place.
-    """
-    started, t0 = now_iso(), time.perf_counter()
-    orders = list(orders)
+    paths = [plot_order_sweep(table, out_dir / "order_sweep.png", title=title)]
+    if closed is not None and not closed.empty:
+        paths.append(plot_metric_grid(closed.assign(label=label), out_dir / "order_sweep_closed_loop.png",
+                                      x="order", title=f"{title}: closed-loop metrics of the flat MPC against p"))
+    return paths
+
+
+def plan_order_sweep(scenario: Scenario, orders: Sequence[int] | None = None, *,
+                     closed_loop: bool | None = None) -> FolderPlan:
+    """The folder ``OUT/<name>-order-sweep/``: one task per (table, order, seed); Table 1 in order_sweep.csv
+    (with a leading ``seed`` column when several seeds ran), the closed-loop variant in
+    order_sweep_closed_loop.csv."""
+    orders = list(scenario.order_sweep.orders if orders is None else orders)
     closed_loop = scenario.order_sweep.closed_loop if closed_loop is None else closed_loop
-    seed = scenario.seed
-    resolved, source = scenario.to_dict(), scenario.source
-    signals = base_signals(scenario, seed)
-    tasks = [SweepTask("closed_loop", resolved, source, order, seed) for order in orders] if closed_loop else []
-    tasks += [SweepTask("estimate", resolved, source, order, seed, signals) for order in orders]  # the short ones last
-    engine = executor if executor is not None else InlineExecutor()
-    rows: dict[tuple[str, int], dict[str, float]] = {}
-    failures: list[str] = []
-    with Progress(TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
-                  disable=not progress, transient=False) as bar:
-        task_id = bar.add_task(f"{scenario.name}: order sweep", total=len(tasks))
-        for outcome in engine.map_unordered(run_sweep_task, tasks, describe=str):
-            if outcome.ok:
-                rows[(outcome.item.kind, outcome.item.order)] = outcome.result  # type: ignore[assignment]
-            else:
-                failures.append(f"{outcome.item}: {outcome.error}")
-            bar.advance(task_id)
-    if failures:
-        raise TaskFailed(f"{scenario.name}: order sweep failed, nothing written: " + "; ".join(failures))
-    table = pd.DataFrame([rows[("estimate", p)] for p in orders], columns=list(SWEEP_COLUMNS))
-    closed = pd.DataFrame([rows[("closed_loop", p)] for p in orders]) if closed_loop else None
-    manifest = {
-        "format": MANIFEST_FORMAT, "kind": "order_sweep", "scenario": scenario.name, "source": scenario.source,
-        **provenance(), "date": started, "finished": now_iso(), "command": command_line(),
-        "wall_time": time.perf_counter() - t0, "seeds": [seed], "orders": orders,
-        "signals": scenario.order_sweep.signals, "controller": scenario.sweep_controller().label, "status": "ok",
-        "executor": {"name": engine.name, "workers": getattr(engine, "workers", 1)},
-    }
+    spec, data, several = scenario.sweep_controller(), scenario.to_dict(), len(scenario.seed_list) > 1
+    kinds = [CLOSED_LOOP, ESTIMATE] if closed_loop else [ESTIMATE]
+    tasks = []
+    for kind in kinds:
+        for order in orders:
+            for seed in scenario.seed_list:
+                job = OrderTask(kind, data, scenario.source, order, seed)
+                extra = {"table": kind, "order": order, "signals": scenario.order_sweep.signals}
+                cost = estimated_cost(scenario, spec.type) if kind == CLOSED_LOOP else 2.0 * scenario.n_steps
+                tasks.append(PlannedTask(key=job.key, file=job.key, label=spec.label, type=spec.type, seed=seed,
+                                         fingerprint=task_fingerprint(data, spec.label, seed, extra), job=job,
+                                         cost=cost, info={"table": kind, "order": order}))
 
-    def write(folder: Path) -> None:
-        dump_scenario(scenario, folder / "config.yaml")
-        table.to_csv(folder / "order_sweep.csv", index=False)
-        (folder / "plots").mkdir()
-        plot_order_sweep(_with_paper(table, scenario), folder / "plots" / "order_sweep.png", title=scenario.name)
-        if closed is not None:
-            closed.to_csv(folder / "order_sweep_closed_loop.csv", index=False)
-            plot_metric_grid(closed.assign(label=scenario.sweep_controller().label),
-                             folder / "plots" / "order_sweep_closed_loop.png", x="order",
-                             title=f"{scenario.name}: closed-loop metrics of the flat MPC against p")
-        atomic_write_text(folder / "manifest.json", json.dumps(jsonable(manifest), indent=2) + "\n")
+    def write(folder: Path, records: Sequence[TaskRecord]) -> dict[str, str]:
+        table = _rows(records, tasks, ESTIMATE, several).reindex(
+            columns=["seed", *SWEEP_COLUMNS] if several else list(SWEEP_COLUMNS))
+        atomic_write_text(folder / "order_sweep.csv", table.to_csv(index=False, lineterminator="\n"))
+        files = {"order_sweep": "order_sweep.csv"}
+        closed = _rows(records, tasks, CLOSED_LOOP, several) if closed_loop else pd.DataFrame()
+        if not closed.empty:  # (a closed-loop table whose every row failed is not written)
+            atomic_write_text(folder / "order_sweep_closed_loop.csv", closed.to_csv(index=False, lineterminator="\n"))
+            files["order_sweep_closed_loop"] = "order_sweep_closed_loop.csv"
+        return files
 
-    return ScenarioStore(out, scenario.name).publish(write)
+    def plots(records: Sequence[TaskRecord], series: Mapping[str, Any]) -> PlotJob | None:
+        table = _rows(records, tasks, ESTIMATE, several)
+        if table.empty:
+            return None
+        mean = table.groupby("order", sort=True)[list(SWEEP_COLUMNS[1:])].mean().reset_index()
+        closed = _rows(records, tasks, CLOSED_LOOP, several) if closed_loop else None
+        if closed is not None and several and not closed.empty:
+            closed = closed.drop(columns="seed").groupby("order", sort=True).mean().reset_index()
+        return PlotJob(order_sweep_plots, {"table": _with_paper(mean, scenario), "closed": closed,
+                                           "label": spec.label, "title": scenario.name},
+                       name=f"{order_sweep_folder_name(scenario)}: plots")
+
+    manifest = {"orders": orders, "signals": scenario.order_sweep.signals, "controller": spec.label,
+                "closed_loop": closed_loop}
+    return FolderPlan(name=order_sweep_folder_name(scenario), kind="order_sweep", scenario=scenario, tasks=tasks,
+                      write=write, plots=plots, manifest=manifest)
+
+
+def run_order_sweep(*, scenario: Scenario, orders: Sequence[int] | None = None, out: str | os.PathLike[str],
+                    seeds: SeedSpec | Sequence[int] | None = None, overrides: Mapping[str, Any] | None = None,
+                    closed_loop: bool | None = None, force: bool = False, plots: bool = True, progress: bool = True,
+                    summary: bool = True, executor: str = "process", workers: int | None = None,
+                    scheduler: str | None = None, engine: Executor | None = None) -> Path:
+    """``motorbench sweep-order``: Table 1 (and its closed-loop variant) in ``out/<name>-order-sweep/``.
+
+    ``orders`` default to the config's ``order_sweep.orders``, ``closed_loop`` to ``order_sweep.closed_loop``;
+    ``seeds`` as for ``run`` (one base realisation per seed). Resumes finished rows unless ``force``; raises
+    before running anything on bad input, ``TaskFailed`` after writing everything else if a row failed."""
+    check_workers(workers)
+    scenario = seed_spec(seeds).apply(apply_overrides(scenario, overrides))
+    validate_scenario(scenario, [scenario.sweep_controller().label])
+    result = execute([plan_order_sweep(scenario, orders, closed_loop=closed_loop)], out=Path(out),
+                     executor=executor, workers=workers, scheduler=scheduler, force=force, plots=plots,
+                     progress=progress, summary=summary, title=f"motorbench sweep-order {scenario.name}",
+                     engine=engine)
+    return result.folders[0].folder
 
 
 def _with_paper(table: pd.DataFrame, scenario: Scenario) -> pd.DataFrame:

@@ -1,22 +1,24 @@
-"""``motorbench reproduce``: every shipped case and order-sweep config, then the side-by-side report.
+"""``motorbench reproduce``: every shipped case and order-sweep config on one pool, then the side-by-side report.
 
-One command regenerates docs/reproduction-report.md (the rendered part of docs/reproduction.md):
-the case configs (``case*.yaml``: the calibrated, paper-literal and forensic variants of Cases I-III) through the
-runner, the order-sweep configs (``sweep-order*.yaml``) through ``order_sweep.run_order_sweep``, the held-out
-validation (``heldout.run_heldout`` into ``<out>/heldout``; kept when its inputs are unchanged, refit with
-``force``) and ``report.write_report`` over all of their result folders.
+One command regenerates docs/reproduction-report.md (the rendered part of docs/reproduction.md): the case
+configs (``case*.yaml``: the calibrated, paper-literal and forensic variants of Cases I-III, ``runner.plan_run``)
+and the order-sweep configs (``sweep-order*.yaml``, ``order_sweep.plan_order_sweep``) are one pipeline run
+(every task and every plot job on the same executor), then the held-out validation (``heldout.run_heldout`` into
+``<out>/heldout``; kept when its inputs are unchanged, refit with ``force``), then ``report.write_report`` reads
+all of their folders.
 """
 
 from __future__ import annotations
 
 from pathlib import Path
 
-from .executors import make_executor
 from .heldout import run_heldout
-from .order_sweep import run_order_sweep
+from .order_sweep import plan_order_sweep
+from .pipeline import check_workers, execute
 from .report import write_report
-from .runner import run_configs
+from .runner import load_configs, plan_run
 from .scenario import load_scenario
+from .validation import Validator
 
 
 def shipped_configs(configs_dir: Path) -> tuple[list[Path], list[Path]]:
@@ -25,15 +27,18 @@ def shipped_configs(configs_dir: Path) -> tuple[list[Path], list[Path]]:
 
 
 def reproduce(*, configs_dir: Path, out: Path, report: Path, workers: int | None = None, force: bool = False,
-              progress: bool = True) -> Path:
+              progress: bool = True, executor: str = "process", scheduler: str | None = None,
+              plots: bool = True) -> Path:
     """Run the reproduction and write the report; returns the report's path."""
+    check_workers(workers)
     cases, sweeps = shipped_configs(configs_dir)
-    sweep_scenarios = [load_scenario(p) for p in sweeps]  # validate everything before running anything
-    summary = run_configs(configs=cases, out=out, workers=workers, force=force, progress=progress)
-    folders = [r.folder for r in summary.scenarios]
-    with make_executor("process", workers=workers) as engine:
-        for scenario in sweep_scenarios:
-            folders.append(run_order_sweep(scenario=scenario, orders=list(scenario.order_sweep.orders), out=out,
-                                           progress=progress, executor=engine))
+    scenarios = load_configs(cases)  # everything validated before anything runs
+    validate, sweep_scenarios = Validator(), [load_scenario(p) for p in sweeps]
+    for scenario in sweep_scenarios:
+        validate(scenario, [scenario.sweep_controller().label])
+    plans = [plan_run(s) for s in scenarios] + [plan_order_sweep(s) for s in sweep_scenarios]
+    result = execute(plans, out=out, executor=executor, workers=workers, scheduler=scheduler, force=force,
+                     plots=plots, progress=progress, title="motorbench reproduce")
+    folders = [f.folder for f in result.folders]
     folders.append(run_heldout(configs=configs_dir, out=out / "heldout", workers=workers or 2, force=force))
     return write_report(results=folders, out=report)

@@ -1,6 +1,12 @@
 """The results layout: one folder per scenario, written atomically, with per-task resume.
 
-Layout (``OUT`` is ``--out``, ``results`` by default)::
+Every command writes its own folders (pipeline.py does the writing): ``motorbench run`` ``OUT/<scenario>/`` (below),
+``motorbench sweep`` ``OUT/<scenario>-sweep/`` (grid.py), ``motorbench sweep-order`` ``OUT/<scenario>-order-sweep/``
+(order_sweep.py); all three have ``config.yaml``, ``manifest.json`` (the format below, with ``kind`` "run",
+"sweep" or "order_sweep") and ``tasks/``. A folder is replaced only by the same command and only when every
+finished task it holds is part of the new run with the same fingerprint (pipeline.py).
+
+Layout of a run folder (``OUT`` is ``--out``, ``results`` by default)::
 
     OUT/<scenario>/
         config.yaml            the resolved scenario of this run (selected controllers, the seeds run);
@@ -49,7 +55,7 @@ Atomicity and resume:
   use ``--force``.
 * Two runs writing the same scenario into the same ``OUT`` at the same time are not supported.
 
-``manifest.json`` (``MANIFEST_FORMAT``): ``scenario``, ``source`` (the config file), ``motorbench`` (version),
+``manifest.json`` (``MANIFEST_FORMAT``): ``kind``, ``scenario``, ``source`` (the config file), ``motorbench`` (version),
 ``versions`` (python, numpy, scipy, piqp, pandas, matplotlib; null when not installed), ``git``
 (``revision``, ``dirty``; revision null outside a git checkout), ``machine`` (platform, machine, processor,
 cpu_count), ``date`` (run start, ISO 8601 UTC), ``finished``, ``command`` (argv), ``wall_time`` (s from the
@@ -57,17 +63,16 @@ start of the run to the assembly of this folder), ``executor`` (name, workers), 
 warnings of ``defaults.scenario_warnings``, also printed once by ``run``; absent from older manifests), ``seeds``,
 ``labels``,
 ``status`` ("ok" if every task succeeded, else "failed"), ``tasks`` (one entry per (label, seed) in config
-order: key, label, type, seed, status "ok"/"failed", resumed (true if reused from an earlier run), error
+order: key, label, type, seed, status "ok"/"failed", resumed (true if reused from an earlier run), fingerprint, error
 (one line) and error_details (traceback) when failed, wall_time, stats), ``controllers`` (per label: type,
 seeds_ok, seeds_failed, step-time statistics over its seeds: median of the per-seed medians, max of the
 per-seed p99 and max, mean of the means, and every other counter of ``TaskOutput.stats`` summed over seeds),
-``files`` (metrics, summary and paired when written, timeseries per task key, plots) and ``plots_error`` (null
-unless plotting failed).
+``files`` (metrics, summary and paired when written, timeseries per task key, plots: the figures drawn) and
+``plots_error`` (null unless plotting failed; then ``plots`` lists the figures drawn before the failure).
 """
 
 from __future__ import annotations
 
-import contextlib
 import datetime as _dt
 import hashlib
 import json
@@ -91,7 +96,6 @@ from . import __version__, build_info
 from .atomic import atomic_write_text, current_umask
 from .errors import ConfigError
 from .paper import REFERENCE
-from .scenario import Scenario, dump_scenario
 from .statistics import paired_comparison, seed_statistics
 from .step_response import STEP_METRICS
 
@@ -225,15 +229,19 @@ def task_key(label: str, seed: int) -> str:
 _NOT_IN_FINGERPRINT = ("name", "description", "paper_table", "seed", "seeds", "order_sweep", "controllers")
 
 
-def task_fingerprint(scenario: Mapping[str, Any], label: str, seed: int) -> str:
-    """A hash of what determines one task's result (see the module docstring)."""
+def task_fingerprint(scenario: Mapping[str, Any], label: str, seed: int,
+                     extra: Mapping[str, Any] | None = None) -> str:
+    """A hash of what determines one task's result (see the module docstring); ``extra`` adds what else does
+    (an order sweep's order and table, its ``order_sweep`` settings)."""
     data = {
         k: v
         for k, v in scenario.items()
         if k not in _NOT_IN_FINGERPRINT
     }
     spec = next((c for c in scenario.get("controllers", ()) if c.get("label") == label), None)
-    payload = {"motorbench": __version__, "scenario": data, "controller": spec, "seed": int(seed)}
+    payload: dict[str, Any] = {"motorbench": __version__, "scenario": data, "controller": spec, "seed": int(seed)}
+    if extra:
+        payload["extra"] = dict(extra)
     text = json.dumps(jsonable(payload), sort_keys=True, separators=(",", ":"), allow_nan=True)
     return hashlib.sha256(text.encode()).hexdigest()[:32]
 
@@ -268,59 +276,55 @@ class ScenarioStore:
     def clear_staging(self) -> None:
         shutil.rmtree(self.staging, ignore_errors=True)
 
-    def save(self, record: TaskRecord, series: pd.DataFrame) -> TaskRecord:
-        """Write a finished task to staging: time series first, then the record (each atomically)."""
+    def save(self, record: TaskRecord, series: pd.DataFrame | None, *, file: str | None = None) -> TaskRecord:
+        """Write a finished task to staging as ``tasks/<file>`` (default: its key): the time series first (if
+        any), then the record (each atomically)."""
+        file = file or record.key
         self.staging_tasks.mkdir(parents=True, exist_ok=True)
-        csv = self.staging_tasks / f"{record.key}.csv"
-        atomic_write_text(csv, series.to_csv(index=False, lineterminator="\n"))
-        record.timeseries = f"tasks/{csv.name}"
-        atomic_write_text(self.staging_tasks / f"{record.key}.json", record.to_json())
+        if series is not None:
+            csv = self.staging_tasks / f"{file}.csv"
+            atomic_write_text(csv, series.to_csv(index=False, lineterminator="\n"))
+            record.timeseries = f"tasks/{csv.name}"
+        atomic_write_text(self.staging_tasks / f"{file}.json", record.to_json())
         return record
 
-    def completed(self, key: str, fingerprint: str) -> TaskRecord | None:
-        """The record of a complete task with this fingerprint (staging first, then the scenario folder),
-        copied into staging so that the assembly finds it there; ``None`` if the task has to run."""
-        found = self._read_record(self.staging, key, fingerprint)
+    def completed(self, file: str, fingerprint: str) -> TaskRecord | None:
+        """The record ``tasks/<file>.json`` of a complete task with this fingerprint (staging first, then the
+        scenario folder), copied into staging so that the assembly finds it there; ``None`` if the task has to
+        run."""
+        found = self._read_record(self.staging, file, fingerprint)
         if found is not None:
             return found
-        found = self._read_record(self.final, key, fingerprint)
+        found = self._read_record(self.final, file, fingerprint)
         if found is None:
             return None
         self.staging_tasks.mkdir(parents=True, exist_ok=True)
-        csv = self.staging_tasks / f"{key}.csv"
-        _link_or_copy(self.final / str(found.timeseries), csv)
-        found.timeseries = f"tasks/{csv.name}"
-        atomic_write_text(self.staging_tasks / f"{key}.json", found.to_json())
+        if found.timeseries:
+            csv = self.staging_tasks / f"{file}.csv"
+            self.link(self.final / found.timeseries, csv)
+            found.timeseries = f"tasks/{csv.name}"
+        atomic_write_text(self.staging_tasks / f"{file}.json", found.to_json())
         return found
 
     @staticmethod
-    def _read_record(folder: Path, key: str, fingerprint: str) -> TaskRecord | None:
-        path = folder / "tasks" / f"{key}.json"
+    def _read_record(folder: Path, file: str, fingerprint: str) -> TaskRecord | None:
+        path = folder / "tasks" / f"{file}.json"
         try:
             record = TaskRecord.from_json(path.read_text(encoding="utf-8"))
         except (OSError, ValueError, TypeError):
             return None
-        if not (record.ok and record.fingerprint == fingerprint and record.timeseries):
+        if not (record.ok and record.fingerprint == fingerprint):
             return None
-        if not (folder / record.timeseries).is_file():
+        if record.timeseries and not (folder / record.timeseries).is_file():
             return None
         return record
 
+    @staticmethod
+    def link(src: Path, dst: Path) -> None:
+        """``dst`` as a hard link to ``src`` (a copy where links are not possible)."""
+        _link_or_copy(src, dst)
+
     # -- assembly --------------------------------------------------------------------------------------------
-
-    def assemble(
-        self, *, scenario: Scenario, records: Sequence[TaskRecord], run: Mapping[str, Any], plots: bool = True
-    ) -> Path:
-        """Build the scenario folder from staging in a temporary sibling and swap it into place.
-
-        ``records`` in the order of metrics.csv (one per task, ok or failed); ``run`` holds the run-level
-        manifest entries (date, command, wall_time, executor, ...).
-        """
-        self.publish(lambda tmp: self._write_folder(tmp, scenario, records, run, plots))
-        self.clear_staging()
-        with contextlib.suppress(OSError):
-            (self.root / STAGING).rmdir()  # only if no other scenario is staged
-        return self.final
 
     def publish(self, write: Callable[[Path], None]) -> Path:
         """Let ``write`` fill a temporary sibling folder, then swap it into place as the scenario folder.
@@ -340,77 +344,6 @@ class ScenarioStore:
             raise
         return self.final
 
-    def _write_folder(
-        self,
-        folder: Path,
-        scenario: Scenario,
-        records: Sequence[TaskRecord],
-        run: Mapping[str, Any],
-        plots: bool,
-    ) -> None:
-        dump_scenario(scenario, folder / "config.yaml")
-        os.chmod(folder / "config.yaml", 0o666 & ~current_umask())
-        (folder / "tasks").mkdir()
-        (folder / "timeseries").mkdir()
-        several = len(scenario.seed_list) > 1
-        files: dict[str, str] = {}
-        final_records: list[TaskRecord] = []
-        for rec in records:
-            rec = TaskRecord(**asdict(rec))
-            if rec.ok:
-                name = timeseries_name(rec.label, rec.seed, several_seeds=several)
-                _link_or_copy(self.staging / str(rec.timeseries), folder / "timeseries" / name)
-                rec.timeseries = f"timeseries/{name}"
-                files[rec.key] = rec.timeseries
-                atomic_write_text(folder / "tasks" / f"{rec.key}.json", rec.to_json())
-            final_records.append(rec)
-        ok = [r for r in final_records if r.ok]
-        table = ResultsTable.from_records(r.record for r in ok)
-        table.write_csv(folder / "metrics.csv")
-        statistics = write_seed_statistics(folder, table.frame) if several else {}
-
-        plot_files: list[str] = []
-        plots_error: str | None = None
-        if plots and ok:
-            first_seed: dict[str, TaskRecord] = {}
-            for rec in ok:  # the first seed that succeeded, per label
-                first_seed.setdefault(rec.label, rec)
-            series = {
-                label: read_timeseries(folder / str(rec.timeseries)) for label, rec in first_seed.items()
-            }
-            try:
-                from .factory import limit_lines
-                from .plots import write_scenario_plots
-
-                written = write_scenario_plots(series, table.frame, folder / "plots", title=scenario.name,
-                                               limits=limit_lines(scenario))
-                plot_files = [Path(p).relative_to(folder).as_posix() for p in written]
-            except Exception as exc:  # noqa: BLE001 - the results are worth more than the figures
-                plots_error = f"{type(exc).__name__}: {' '.join(str(exc).split())}"
-
-        manifest = {
-            "format": MANIFEST_FORMAT,
-            "scenario": scenario.name,
-            "source": scenario.source,
-            **provenance(),
-            **dict(run),
-            "seeds": list(scenario.seed_list),
-            "labels": list(scenario.labels),
-            "status": "ok" if all(r.ok for r in final_records) else "failed",
-            "tasks": [_manifest_task(r) for r in final_records],
-            "controllers": controller_summary(final_records),
-            "files": {
-                "config": "config.yaml",
-                "metrics": "metrics.csv",
-                **statistics,
-                "timeseries": files,
-                "plots": plot_files,
-            },
-            "plots_error": plots_error,
-        }
-        manifest.setdefault("finished", _now())
-        atomic_write_text(folder / "manifest.json", json.dumps(jsonable(manifest), indent=2) + "\n")
-
     def _swap(self, tmp: Path) -> None:
         if self.final.exists():
             aside = self.root / f".old-{self.name}-{secrets.token_hex(4)}"
@@ -419,6 +352,14 @@ class ScenarioStore:
             shutil.rmtree(aside, ignore_errors=True)
         else:
             os.replace(tmp, self.final)
+
+
+def write_run_tables(folder: Path, records: Sequence[TaskRecord], *, several_seeds: bool) -> dict[str, str]:
+    """The tables of a ``motorbench run`` folder: metrics.csv (one row per successful task, in task order) and,
+    with several seeds, the Monte Carlo statistics; returns the manifest's ``files`` entries."""
+    table = ResultsTable.from_records(r.record for r in records if r.ok)
+    table.write_csv(folder / "metrics.csv")
+    return {"metrics": "metrics.csv", **(write_seed_statistics(folder, table.frame) if several_seeds else {})}
 
 
 def write_seed_statistics(folder: Path, metrics: pd.DataFrame) -> dict[str, str]:
@@ -434,23 +375,6 @@ def write_seed_statistics(folder: Path, metrics: pd.DataFrame) -> dict[str, str]
             atomic_write_text(folder / "paired.csv", paired.to_csv(index=False, lineterminator="\n"))
             written["paired"] = "paired.csv"
     return written
-
-
-def _manifest_task(rec: TaskRecord) -> dict[str, Any]:
-    entry: dict[str, Any] = {
-        "key": rec.key,
-        "label": rec.label,
-        "type": rec.type,
-        "seed": rec.seed,
-        "status": rec.status,
-        "resumed": rec.resumed,
-    }
-    if not rec.ok:
-        entry["error"] = rec.error
-        entry["error_details"] = rec.error_details
-    entry["wall_time"] = rec.stats.get("wall_time")
-    entry["stats"] = rec.stats
-    return entry
 
 
 def controller_summary(records: Sequence[TaskRecord]) -> dict[str, dict[str, Any]]:

@@ -15,6 +15,7 @@ from typer.testing import CliRunner
 
 from motorbench import __version__, cli
 from motorbench.cli import app
+from motorbench.options import parse_grid, parse_overrides
 
 from .test_runner import default_controllers, manifest_of, plugin, write_config  # noqa: F401 - plugin fixture
 
@@ -82,7 +83,7 @@ def test_run_writes_the_documented_layout(tmp_path):
     ]
     assert list(metrics["label"]) == labels
     # the summary table on stdout
-    for word in ("scenario", "NRMSE", "ITAE", "status", *labels):
+    for word in ("folder", "task", "NRMSE", "ITAE", "status", *labels):
         assert word in result.stdout
     assert not [p for p in out.iterdir() if p.name.startswith(".")]  # no staging or temporary folders left
 
@@ -129,7 +130,7 @@ def test_dying_worker_via_the_cli(tmp_path, plugin):  # noqa: F811
     out = tmp_path / "results"
     result = invoke("run", config, "--out", out, "--no-plots", "--workers", "2")
     assert result.exit_code == 1
-    one_line_error(result, "worker process died (exit code -11", "while running Crash@seed0")
+    one_line_error(result, "worker process died (exit code -11", "while running tiny/Crash@seed0")
     tasks = {t["key"]: t["status"] for t in manifest_of(out / "tiny")["tasks"]}
     assert tasks == {"Crash@seed0": "failed", "PID@seed0": "ok"}
 
@@ -383,8 +384,64 @@ def test_console_script_exit_codes(tmp_path):
     assert not (tmp_path / "r").exists()
 
 
+@pytest.mark.parametrize("command", ["run", "validate", "sweep", "sweep-order", "report", "reproduce"])
+def test_every_help_shows_an_example(command):
+    result = invoke(command, "--help")
+    assert result.exit_code == 0
+    assert f"Example: motorbench {command}" in " ".join(result.output.split())
+
+
+@pytest.mark.parametrize("command", ["run", "sweep", "sweep-order"])
+def test_commands_that_write_results_share_their_options(command):
+    text = " ".join(invoke(command, "--help").output.split())
+    for option in ("--out", "--workers", "--executor", "--scheduler", "--seeds", "--set", "--force", "--plots",
+                   "--no-plots", "--progress", "--no-progress"):
+        assert option in text, (command, option)
+
+
+def test_run_and_validate_take_set(tmp_path):
+    config = write_config(tmp_path, controllers=[{"label": "LQI", "type": "lqi"}])
+    result = invoke("validate", config, "--set", "duration=1.0")
+    assert result.exit_code == 0 and "100 steps" in result.stdout
+    result = invoke("validate", config, "--set", "duration=-1")
+    assert result.exit_code == 2
+    one_line_error(result, "--set duration=-1:", "duration")
+    result = invoke("run", config, "--set", "duration=1,2", "--out", tmp_path / "r")
+    assert result.exit_code == 2
+    one_line_error(result, "--set duration: one value per key here", "motorbench sweep")
+    out = tmp_path / "r"
+    result = invoke("run", config, "--set", "duration=1.5", "--set", "name=short", "--out", out, "--no-plots")
+    assert result.exit_code == 0, result.output
+    assert len(pd.read_csv(out / "short" / "timeseries" / "LQI.csv")) == 150
+
+
+def test_report_prints_what_it_wrote(tmp_path):
+    out = tmp_path / "r"
+    invoke("run", write_config(tmp_path, controllers=[{"label": "LQI", "type": "lqi"}]), "--out", out, "--no-plots")
+    result = invoke("report", out, "--out", tmp_path / "rep.md")
+    assert result.exit_code == 0, result.output
+    assert result.stdout.strip() == f"wrote {tmp_path / 'rep.md'} (+ rep.csv, rep.tex) from 1 folder(s)"
+
+
+def test_sweep_order_resumes_takes_seeds_and_prints_its_table(tmp_path):
+    config = write_config(tmp_path, controllers=[{"label": "MPC_p", "type": "flat_mpc", "params": {"horizon": 5}}],
+                          duration=1.0, order_sweep={"orders": [0, 1]})
+    out = tmp_path / "r"
+    first = invoke("sweep-order", config, "--out", out, "--seeds", "2", "--no-plots", "--executor", "inline")
+    assert first.exit_code == 0, first.output
+    assert "estimate-p1@seed1" in first.stdout and "RMSE_tau" in first.stdout
+    table = pd.read_csv(out / "tiny-order-sweep" / "order_sweep.csv")
+    assert list(table.columns[:2]) == ["seed", "order"] and len(table) == 4
+    again = invoke("sweep-order", config, "--out", out, "--seeds", "2", "--executor", "inline")
+    assert again.exit_code == 0, again.output
+    assert again.stdout.count("(resumed)") == 8  # 2 orders x 2 seeds x (Table 1, closed loop)
+    assert (out / "tiny-order-sweep" / "plots" / "order_sweep.png").is_file()
+    assert (out / "tiny-order-sweep" / "order_sweep.csv").read_bytes() == table.to_csv(
+        index=False, lineterminator="\n").encode()
+
+
 def test_set_values_in_exponent_notation_are_numbers():
-    grid = cli.parse_grid(["controllers.MPC_p.params.qy=1e4,1.0e4,-2.5E-3", "seed=1,2"])
+    grid = parse_grid(["controllers.MPC_p.params.qy=1e4,1.0e4,-2.5E-3", "seed=1,2"])
     assert grid == {"controllers.MPC_p.params.qy": [1e4, 1e4, -2.5e-3], "seed": [1, 2]}
     assert all(type(v) is float for v in grid["controllers.MPC_p.params.qy"])
 
@@ -401,3 +458,7 @@ def test_schema_command_writes_a_json_schema(tmp_path):
     result = invoke("schema", "--out", tmp_path / "missing" / "s.json")
     assert result.exit_code == 1
     one_line_error(result, "cannot write the schema")
+
+
+def test_set_of_run_reads_exponent_notation_too():
+    assert parse_overrides(["controllers.MPC_p.params.qy=1e4"]) == {"controllers.MPC_p.params.qy": 1e4}

@@ -56,7 +56,8 @@ def test_dask_gives_bit_identical_results_to_the_process_pool(tmp_path, schedule
     for name in sorted(os.listdir(a / "timeseries")):
         pd.testing.assert_frame_equal(read_series(a / "timeseries" / name), read_series(b / "timeseries" / name))
     manifest = json.loads((b / "manifest.json").read_text())
-    assert manifest["executor"] == {"name": "dask", "workers": None}  # an existing cluster: its own workers
+    # an existing cluster: its own workers
+    assert manifest["executor"] == {"name": "dask", "workers": 2, "scheduler": scheduler}
     assert with_dask.executor == "dask" and with_dask.ok and with_dask.workers == 2
 
 
@@ -123,6 +124,13 @@ def test_a_dying_worker_is_reported_and_the_other_tasks_finish(scheduler):
     with DaskExecutor(address=scheduler) as ex:  # the cluster recovered: the nanny restarted the worker
         outcomes = sorted(ex.map_unordered(abs, [-1, -2, -3]), key=lambda o: o.index)
     assert [o.result for o in outcomes] == [1, 2, 3]
+
+
+def test_then_adds_items_on_the_cluster(scheduler):
+    with DaskExecutor(address=scheduler) as ex:
+        outcomes = list(ex.map_unordered(abs, [-1, -2], then=lambda o: [o.result * -10] if o.result < 10 else []))
+    assert sorted(o.result for o in outcomes) == [1, 2, 10, 20]
+    assert sorted(o.index for o in outcomes) == [0, 1, 2, 3]
 
 
 def test_closing_the_iterator_early_cancels_the_rest(scheduler):

@@ -176,3 +176,30 @@ def test_make_executor():
             make_executor("dask")
     with pytest.raises(ParameterError, match="workers"):
         ProcessExecutor(0)
+
+
+@pytest.mark.parametrize("name", ["inline", "process"])
+def test_then_adds_items_that_run_on_the_same_executor(tasks_module, name):
+    """Items returned by ``then`` join the queue: indices continue the input's, every item runs once."""
+    seen = []
+
+    def then(outcome):
+        seen.append(outcome.index)
+        return [outcome.item + 100] if outcome.item < 100 and outcome.item % 2 == 0 else []
+
+    with make_executor(name, workers=2) as ex:
+        outcomes = list(ex.map_unordered(tasks_module.square, [1, 2, 3, 4], then=then))
+    items = sorted(o.item for o in outcomes)
+    assert items == [1, 2, 3, 4, 102, 104]
+    assert sorted(o.index for o in outcomes) == list(range(6)) and sorted(seen) == list(range(6))
+    assert all(o.result == o.item ** 2 for o in outcomes)
+    assert {o.index for o in outcomes if o.item > 100} == {4, 5}
+
+
+def test_then_keeps_working_after_a_worker_died(tasks_module):
+    def then(outcome):
+        return [10] if outcome.item == 3 else []  # 3 kills its worker; its follow-up still runs
+
+    with ProcessExecutor(2) as ex:
+        outcomes = {o.item: o for o in ex.map_unordered(tasks_module.crashy, [1, 3, 4], then=then)}
+    assert not outcomes[3].ok and outcomes[10].ok and outcomes[10].result == 100

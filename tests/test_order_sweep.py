@@ -1,5 +1,7 @@
 """Algorithm 1: polynomial-order sensitivity of the disturbance estimate."""
 
+import json
+
 import numpy as np
 import pandas as pd
 import pytest
@@ -60,16 +62,16 @@ def test_run_order_sweep_gives_the_same_tables_on_worker_processes(tmp_path):
     from motorbench.order_sweep import run_order_sweep
 
     s = sweep_scenario().with_overrides({"duration": 3.0})
-    inline = run_order_sweep(scenario=s, orders=[0, 1], out=tmp_path / "inline", progress=False)
+    inline = run_order_sweep(scenario=s, orders=[0, 1], out=tmp_path / "inline", progress=False, executor="inline")
     with ProcessExecutor(2) as engine:
-        pooled = run_order_sweep(scenario=s, orders=[0, 1], out=tmp_path / "pool", progress=False, executor=engine)
+        pooled = run_order_sweep(scenario=s, orders=[0, 1], out=tmp_path / "pool", progress=False, engine=engine)
     for name in ("order_sweep.csv", "order_sweep_closed_loop.csv"):
         a, b = pd.read_csv(inline / name), pd.read_csv(pooled / name)
         timing = [c for c in a.columns if c.startswith("step_time")]
         pd.testing.assert_frame_equal(a.drop(columns=timing), b.drop(columns=timing))
 
 
-def test_a_failed_order_writes_nothing_and_names_the_order(tmp_path, monkeypatch):
+def test_a_failed_order_names_the_row_and_keeps_the_others(tmp_path, monkeypatch):
     import motorbench.order_sweep as sweep
 
     def broken(scenario, order, seed):
@@ -77,6 +79,11 @@ def test_a_failed_order_writes_nothing_and_names_the_order(tmp_path, monkeypatch
 
     monkeypatch.setattr(sweep, "closed_loop_row", broken)
     s = sweep_scenario().with_overrides({"duration": 1.0})
-    with pytest.raises(TaskFailed, match=r"sweep: order sweep failed, nothing written: p = 0 \(closed_loop\)"):
-        sweep.run_order_sweep(scenario=s, orders=[0], out=tmp_path, progress=False)
-    assert not (tmp_path / "sweep").exists()
+    with pytest.raises(TaskFailed, match=r"1 of 2 task\(s\) failed \(first: sweep-order-sweep/closed_loop-p0@seed1: "
+                                         r"RuntimeError: solver exploded\)"):
+        sweep.run_order_sweep(scenario=s, orders=[0], out=tmp_path, progress=False, executor="inline", summary=False)
+    folder = tmp_path / "sweep-order-sweep"
+    manifest = json.loads((folder / "manifest.json").read_text())
+    assert manifest["status"] == "failed" and [t["status"] for t in manifest["tasks"]] == ["failed", "ok"]
+    assert list(pd.read_csv(folder / "order_sweep.csv")["order"]) == [0]  # the row that ran is kept
+    assert not (folder / "order_sweep_closed_loop.csv").exists()  # its only row failed

@@ -115,34 +115,29 @@ def test_staging_records_are_complete_and_fingerprinted(tmp_path):
         ScenarioStore(tmp_path, ".staging")
 
 
-def test_assembly_replaces_the_old_folder_only_when_complete(tmp_path, monkeypatch):
-    scenario = parse_scenario(
-        scenario_dict("demo", controllers=[{"label": "LQI", "type": "lqi"}]), source="demo.yaml"
-    )
+def test_publish_replaces_the_old_folder_only_when_complete(tmp_path):
     store = ScenarioStore(tmp_path, "demo")
     store.save(_record(), _series())
-    folder = store.assemble(
-        scenario=scenario, records=[_record(timeseries="tasks/LQI@seed0.csv")], run={}, plots=False
-    )
-    assert folder == tmp_path / "demo"
-    before = {p.relative_to(folder): p.read_bytes() for p in folder.rglob("*") if p.is_file()}
-    assert not store.staging.exists()
+
+    def write(text):
+        def fill(folder):
+            (folder / "metrics.csv").write_text(text)
+        return fill
+
+    folder = store.publish(write("old"))
+    assert folder == tmp_path / "demo" and (folder / "metrics.csv").read_text() == "old"
 
     # a failure while the new folder is written leaves the old one untouched and no temporary folder behind
-    store.save(_record(), _series(7))
-
-    def boom(self, path):
+    def boom(folder):
+        (folder / "half.csv").write_text("half")
         raise OSError("disk full")
 
-    monkeypatch.setattr(ResultsTable, "write_csv", boom)
     with pytest.raises(OSError, match="disk full"):
-        store.assemble(
-            scenario=scenario, records=[_record(timeseries="tasks/LQI@seed0.csv")], run={}, plots=False
-        )
-    after = {p.relative_to(folder): p.read_bytes() for p in folder.rglob("*") if p.is_file()}
-    assert after == before
+        store.publish(boom)
+    assert sorted(p.name for p in folder.iterdir()) == ["metrics.csv"]
     assert sorted(p.name for p in tmp_path.iterdir()) == [".staging", "demo"]
     assert store.completed("LQI@seed0", "f") is not None  # the staged task survives for the next attempt
+    assert store.publish(write("new")) == folder and (folder / "metrics.csv").read_text() == "new"
 
 
 def test_recover_puts_back_a_folder_left_aside_by_a_crash(tmp_path):

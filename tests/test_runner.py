@@ -14,8 +14,9 @@ import pytest
 import yaml
 
 from motorbench.controllers import available_controllers
-from motorbench.errors import ConfigError, ControllerNotFound, ParameterError, TaskFailed
-from motorbench.runner import SeedSpec, load_configs, parse_int_list, parse_seeds, run_configs
+from motorbench.errors import ConfigError, ControllerNotFound, ParameterError, ResultsConflict, TaskFailed
+from motorbench.options import SeedSpec, parse_int_list, parse_seeds
+from motorbench.runner import load_configs, run_configs
 
 HAS_FLAT_MPC = "flat_mpc" in available_controllers()
 
@@ -292,7 +293,7 @@ def test_a_dying_worker_fails_only_its_task(tmp_path, plugin):
     assert tasks["LQI@seed0"]["status"] == "ok" and tasks["PID@seed0"]["status"] == "ok"
     assert tasks["Crash@seed0"]["status"] == "failed"
     assert tasks["Crash@seed0"]["error"].startswith("worker process died (exit code -11")
-    assert tasks["Crash@seed0"]["error"].endswith("while running Crash@seed0")
+    assert tasks["Crash@seed0"]["error"].endswith("while running tiny/Crash@seed0")
     assert list(pd.read_csv(out / "tiny" / "metrics.csv")["label"]) == ["LQI", "PID"]
 
 
@@ -328,13 +329,55 @@ def test_rerun_skips_complete_tasks_and_force_reruns(tmp_path):
     assert not (out / ".staging").exists()
 
 
-def test_changed_params_invalidate_only_that_controller(tmp_path):
+def test_a_changed_config_never_replaces_the_folder_silently(tmp_path):
     ctrls = [{"label": "LQI", "type": "lqi"}, {"label": "PID", "type": "pid"}]
     out = tmp_path / "out"
     quiet_run(configs=[write_config(tmp_path, controllers=ctrls)], out=out)
+    before = {p.relative_to(out): p.read_bytes() for p in (out / "tiny").rglob("*") if p.is_file()}
     retuned = [ctrls[0], {**ctrls[1], "params": {"kp": 6.0}}]
-    summary = quiet_run(configs=[write_config(tmp_path, controllers=retuned, description="renamed")], out=out)
-    assert {r.key: r.resumed for _, r in summary.records} == {"LQI@seed0": True, "PID@seed0": False}
+    config = write_config(tmp_path, controllers=retuned, description="renamed")
+    with pytest.raises(ResultsConflict, match=r"tiny: holds 1 finished task\(s\) of a different config .*"
+                                              r"\(first: PID@seed0\); use --force .*--out DIR"):
+        quiet_run(configs=[config], out=out)
+    assert {p.relative_to(out): p.read_bytes() for p in (out / "tiny").rglob("*") if p.is_file()} == before
+    assert not (out / ".staging").exists()
+    # another --out keeps both; --force replaces (and reruns everything)
+    elsewhere = quiet_run(configs=[config], out=tmp_path / "other")
+    assert elsewhere.counts["ran"] == 2
+    forced = quiet_run(configs=[config], out=out, force=True)
+    assert forced.counts == {"tasks": 2, "ran": 2, "resumed": 0, "failed": 0}
+    old = json.loads(before[Path("tiny/tasks/PID@seed0.json")])["fingerprint"]
+    assert manifest_of(out / "tiny")["tasks"][1]["fingerprint"] != old
+
+
+def test_a_metadata_change_or_more_seeds_keep_every_result_and_resume(tmp_path):
+    ctrls = [{"label": "LQI", "type": "lqi"}, {"label": "PID", "type": "pid"}]
+    out = tmp_path / "out"
+    quiet_run(configs=[write_config(tmp_path, controllers=ctrls)], out=out)
+    summary = quiet_run(configs=[write_config(tmp_path, controllers=ctrls, description="renamed")], out=out,
+                        seeds=[0, 1])
+    assert {r.key: r.resumed for _, r in summary.records} == {
+        "LQI@seed0": True, "LQI@seed1": False, "PID@seed0": True, "PID@seed1": False}
+
+
+def test_fewer_controllers_or_seeds_would_drop_results_and_are_refused(tmp_path):
+    out = tmp_path / "out"
+    config = write_config(tmp_path, controllers=[{"label": "LQI", "type": "lqi"}, {"label": "PID", "type": "pid"}])
+    quiet_run(configs=[config], out=out, seeds=[0, 1])
+    with pytest.raises(ResultsConflict, match=r"holds 2 finished task\(s\) .* \(first: PID@seed0\)"):
+        quiet_run(configs=[config], out=out, only=["LQI"], seeds=[0, 1])
+    with pytest.raises(ResultsConflict, match=r"\(first: LQI@seed1\)"):
+        quiet_run(configs=[config], out=out, seeds=[0])
+
+
+def test_a_folder_that_is_not_results_is_never_replaced(tmp_path):
+    out = tmp_path / "out"
+    (out / "tiny").mkdir(parents=True)
+    (out / "tiny" / "notes.txt").write_text("mine")
+    for force in (False, True):
+        with pytest.raises(ResultsConflict, match=r"tiny: exists and is not a motorbench results folder"):
+            quiet_run(configs=[write_config(tmp_path)], out=out, force=force)
+    assert (out / "tiny" / "notes.txt").read_text() == "mine"
 
 
 def test_interrupted_run_keeps_old_results_and_resumes(tmp_path, plugin, monkeypatch):

@@ -1,0 +1,600 @@
+"""The experiment pipeline behind ``run``, ``sweep`` and ``sweep-order`` (and ``reproduce``).
+
+A command only defines its folders (:class:`FolderPlan`: a name under ``OUT``, the scenario written as
+``config.yaml``, one :class:`PlannedTask` per unit of work with its fingerprint, a writer for its tables and,
+optionally, a plot job); :func:`execute` does the rest, the same way for every command:
+
+1. Safety (before anything is written): a folder ``OUT/<name>`` that exists is replaced only if it is a
+   results folder of the same kind whose every finished task is part of this run with the same fingerprint
+   (it is then resumed, so nothing it holds is lost). Otherwise :class:`ResultsConflict` (exit 2) says how to
+   proceed: ``--force`` (replace it), another ``--out``, or another scenario ``name``. A folder that is not a
+   motorbench results folder (no ``manifest.json``) is never replaced, not even with ``--force``.
+2. Resume: a task whose complete record (same fingerprint) is in the staging area or in the existing folder
+   is reused (``results.ScenarioStore.completed``) unless ``force``.
+3. Run the remaining tasks on the executor (inline, process pool, Dask), longest first; every finished task is
+   staged at once (``OUT/.staging/<name>/tasks/``), so Ctrl-C or a crash loses only the running tasks.
+4. When a folder's last task has finished, its plot job (if plots are on) is submitted to the same executor,
+   so the figures of one folder are drawn while the tasks of the others still run; a plot job renders into a
+   temporary folder of its worker and returns the PNGs' bytes (workers never write results). Then the folder
+   is assembled complete in a temporary sibling and swapped into place (``ScenarioStore.publish``).
+5. One summary table (one row per task), then: ``TaskFailed`` if a task failed (everything else written),
+   :class:`PlotsIncomplete` (exit 1) if a plot job failed: the results are written and the manifest lists the
+   figures that were drawn and ``plots_error``; a failure to write (disk full, permissions) stops the run with
+   :class:`WriteFailed` (exit 1, one line naming the file), keeping every task staged before.
+
+Results do not depend on the executor or the number of workers: tasks are independent and seeded, and every
+table is assembled in plan order, not completion order.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import tempfile
+import time
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from rich.console import Console
+from rich.markup import escape
+from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+from rich.table import Table
+
+from .atomic import atomic_write_text, current_umask
+from .closed_loop import TaskOutput
+from .errors import ConfigError, ParameterError, PlotsIncomplete, ResultsConflict, TaskFailed, WriteFailed
+from .executors import Executor, Outcome, TaskError, make_executor
+from .results import (
+    MANIFEST_FORMAT,
+    STAGING,
+    ScenarioStore,
+    TaskRecord,
+    command_line,
+    controller_summary,
+    jsonable,
+    now_iso,
+    provenance,
+    read_timeseries,
+)
+from .scenario import Scenario, dump_scenario
+
+__all__ = [
+    "FolderPlan",
+    "FolderResult",
+    "PipelineResult",
+    "PlannedTask",
+    "PlotJob",
+    "PlotOutput",
+    "execute",
+    "progress_bar",
+    "run_job",
+]
+
+#: The command that writes each kind of folder (for messages).
+COMMANDS = {"run": "motorbench run", "sweep": "motorbench sweep", "order_sweep": "motorbench sweep-order"}
+
+
+# ----------------------------------------------------------------------------------------------------------
+# Units of work
+# ----------------------------------------------------------------------------------------------------------
+
+
+def run_job(job: Any) -> Any:
+    """The executor entry point of every unit of work: ``job.run()`` (tasks and plot jobs alike)."""
+    return job.run()
+
+
+@dataclass(frozen=True)
+class PlotOutput:
+    """What a plot job drew: PNG name -> bytes, and the error that stopped it (None if every figure was drawn)."""
+
+    files: dict[str, bytes]
+    error: str | None = None
+
+
+@dataclass(frozen=True)
+class PlotJob:
+    """The figures of one folder: ``render(out_dir, **kwargs)`` (a top-level function) draws PNGs into a
+    temporary folder of the worker; their bytes come back to the parent, which writes them with the folder."""
+
+    render: Callable[..., Any]
+    kwargs: Mapping[str, Any] = field(default_factory=dict)
+    name: str = "plots"
+
+    def __str__(self) -> str:
+        return self.name
+
+    def run(self) -> PlotOutput:
+        with tempfile.TemporaryDirectory(prefix="motorbench-plots-") as tmp:
+            error = None
+            try:
+                self.render(Path(tmp), **self.kwargs)
+            except Exception as exc:  # noqa: BLE001 - the figures drawn so far are kept and the cause reported
+                error = f"{type(exc).__name__}: {' '.join(str(exc).split())}"
+            files = {p.name: p.read_bytes() for p in sorted(Path(tmp).glob("*.png"))}
+        return PlotOutput(files, error)
+
+
+@dataclass(frozen=True)
+class PlannedTask:
+    """One unit of work of a folder. ``job`` is picklable and ``job.run()`` returns a ``TaskOutput``.
+
+    ``key`` names the task in the manifest (``name``, default ``key``, in the summary); ``file`` is its record's
+    name in ``tasks/`` (``<file>.json``, and ``<file>.csv`` for its time series while staged; tasks of a folder
+    with the same file are the same work, run once); ``info`` adds
+    entries to its manifest entry (the grid point, the order, ...); ``cost`` orders the tasks (longest first).
+    """
+
+    key: str
+    file: str
+    label: str
+    type: str
+    seed: int
+    fingerprint: str
+    job: Any
+    cost: float = 1.0
+    info: Mapping[str, Any] = field(default_factory=dict)
+    name: str = ""  # in the summary and the progress messages (default: the key)
+
+    def __str__(self) -> str:
+        return self.name or self.key
+
+
+@dataclass
+class FolderPlan:
+    """What a command writes into ``OUT/<name>``.
+
+    ``write(folder, records)`` writes the folder's tables (records in plan order, ok or failed; a failed one has
+    an empty ``record``) and returns the manifest's ``files`` entries; ``series_name(record)`` names a successful
+    task's kept time series ``timeseries/<name>`` (None: the series are not kept); ``plots(records, series)``
+    returns the folder's :class:`PlotJob` (``series`` maps a task's file to its staged series: a path, or the
+    table itself where the workers cannot read the parent's files) or None.
+    """
+
+    name: str
+    kind: str
+    scenario: Scenario
+    tasks: list[PlannedTask]
+    write: Callable[[Path, Sequence[TaskRecord]], Mapping[str, Any]]
+    plots: Callable[[Sequence[TaskRecord], Mapping[str, Any]], PlotJob | None] | None = None
+    series_name: Callable[[TaskRecord], str] | None = None
+    manifest: Mapping[str, Any] = field(default_factory=dict)
+
+
+@dataclass
+class FolderResult:
+    """One folder a run wrote: its records in plan order and the figures drawn."""
+
+    name: str
+    kind: str
+    folder: Path
+    records: list[TaskRecord]
+    plot_files: list[str] = field(default_factory=list)
+    plots_error: str | None = None
+    names: list[str] = field(default_factory=list)  # each record's name in the summary (default: its key)
+
+    def __post_init__(self) -> None:
+        if not self.names:
+            self.names = [r.key for r in self.records]
+
+    @property
+    def failed(self) -> list[TaskRecord]:
+        return [r for r in self.records if not r.ok]
+
+
+@dataclass
+class PipelineResult:
+    """What :func:`execute` did."""
+
+    folders: list[FolderResult]
+    wall_time: float
+    executor: str = ""
+    workers: int = 1
+
+    @property
+    def scenarios(self) -> list[FolderResult]:  # the folders of ``motorbench run``, one per scenario
+        return self.folders
+
+    @property
+    def records(self) -> list[tuple[str, TaskRecord]]:
+        return [(f.name, r) for f in self.folders for r in f.records]
+
+    @property
+    def failed(self) -> list[tuple[str, TaskRecord]]:
+        return [(name, r) for name, r in self.records if not r.ok]
+
+    @property
+    def ok(self) -> bool:
+        return not self.failed and not any(f.plots_error for f in self.folders)
+
+    @property
+    def counts(self) -> dict[str, int]:
+        ran = sum(1 for _, r in self.records if r.ok and not r.resumed)
+        resumed = sum(1 for _, r in self.records if r.ok and r.resumed)
+        return {"tasks": len(self.records), "ran": ran, "resumed": resumed, "failed": len(self.failed)}
+
+
+# ----------------------------------------------------------------------------------------------------------
+# Safety: never replace results silently
+# ----------------------------------------------------------------------------------------------------------
+
+
+def check_replaceable(store: ScenarioStore, plan: FolderPlan, *, force: bool) -> None:
+    """Raise ResultsConflict unless ``OUT/<name>`` is absent or holds only results this run carries over."""
+    folder = store.final
+    if not folder.exists():
+        return
+    how = "use --force to replace it, --out DIR to write elsewhere, or give the scenario another name"
+    manifest_path = folder / "manifest.json"
+    if not folder.is_dir() or not manifest_path.is_file():
+        raise ResultsConflict(
+            "exists and is not a motorbench results folder (no manifest.json); it is never replaced: "
+            "use --out DIR to write elsewhere, or give the scenario another name", file=str(folder))
+    if force:
+        return
+    try:
+        manifest = json.loads(manifest_path.read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        raise ResultsConflict(f"unreadable manifest.json; {how}", file=str(folder)) from None
+    kind = manifest.get("kind") or "run"  # run folders before format 1's kinds had none
+    if kind != plan.kind:
+        raise ResultsConflict(
+            f"holds the results of `{COMMANDS.get(kind, kind)}`, not of `{COMMANDS[plan.kind]}`; {how}",
+            file=str(folder))
+    if "tasks" not in manifest:
+        raise ResultsConflict(f"holds results in an older layout that cannot be resumed; {how}", file=str(folder))
+    carried = {(t.file, t.fingerprint) for t in plan.tasks}
+    lost = []
+    for path in sorted((folder / "tasks").glob("*.json")):
+        try:
+            record = TaskRecord.from_json(path.read_text(encoding="utf-8"))
+        except (OSError, ValueError, TypeError):
+            continue
+        if record.ok and (path.stem, record.fingerprint) not in carried:
+            lost.append(record.key)
+    if lost:
+        raise ResultsConflict(
+            f"holds {len(lost)} finished task(s) of a different config or selection that this run would drop "
+            f"(first: {lost[0]}); {how}", file=str(folder))
+
+
+# ----------------------------------------------------------------------------------------------------------
+# The run
+# ----------------------------------------------------------------------------------------------------------
+
+
+def progress_bar(progress: bool = True) -> Progress:
+    """The progress bar of a run (on stderr, and only on a terminal: no bar in logs and captured output)."""
+    console = Console(stderr=True)
+    return Progress(
+        TextColumn("{task.description}"),
+        BarColumn(),
+        MofNCompleteColumn(),
+        TimeElapsedColumn(),
+        console=console,
+        disable=not (progress and console.is_terminal),
+        transient=False,
+    )
+
+
+def check_workers(workers: int | None) -> None:
+    if workers is not None and (isinstance(workers, bool) or not isinstance(workers, int) or workers < 1):
+        raise ParameterError(f"--workers: must be an integer >= 1, got {workers!r}")
+
+
+def _write_failed(exc: OSError, root: Path) -> WriteFailed:
+    where = f" {exc.filename}" if getattr(exc, "filename", None) else ""
+    reason = exc.strerror or type(exc).__name__
+    return WriteFailed(
+        f"cannot write{where}: {reason}; the tasks finished before are kept in {root / STAGING} and the "
+        "folders already written are complete: run the same command again to resume")
+
+
+@dataclass
+class _Folder:
+    plan: FolderPlan
+    store: ScenarioStore
+    records: dict[str, TaskRecord] = field(default_factory=dict)
+    result: FolderResult | None = None
+    plotting: bool = False
+
+    @property
+    def complete(self) -> bool:
+        return all(t.file in self.records for t in self.plan.tasks)
+
+    def ordered(self) -> list[TaskRecord]:
+        return [self.records[t.file] for t in self.plan.tasks]
+
+
+def _record(task: PlannedTask, outcome: Outcome[Any, Any]) -> TaskRecord:
+    if outcome.ok and isinstance(outcome.result, TaskOutput):
+        out = outcome.result
+        return TaskRecord(key=task.key, label=task.label, type=out.type, seed=task.seed, status="ok",
+                          record=out.record(), stats=dict(out.stats), fingerprint=task.fingerprint)
+    error = outcome.error if outcome.error is not None else TaskError(f"unexpected result {outcome.result!r}")
+    return TaskRecord(key=task.key, label=task.label, type=task.type, seed=task.seed, status="failed",
+                      error=str(error), error_details=error.details or None, fingerprint=task.fingerprint)
+
+
+def execute(
+    plans: Sequence[FolderPlan],
+    *,
+    out: str | Path,
+    executor: str = "process",
+    workers: int | None = None,
+    scheduler: str | None = None,
+    force: bool = False,
+    plots: bool = True,
+    progress: bool = True,
+    summary: bool = True,
+    title: str = "motorbench",
+    engine: Executor | None = None,
+) -> PipelineResult:
+    """Run every planned task and write every folder (module docstring); ``engine`` (an executor already made)
+    replaces ``executor``/``workers``/``scheduler``."""
+    t_start, date = time.perf_counter(), now_iso()
+    check_workers(workers)
+    root = Path(out)
+    if root.exists() and not root.is_dir():
+        raise ConfigError("--out: must be a folder, but a file of that name exists", file=str(root))
+    names = [p.name for p in plans]
+    duplicate = next((n for n in names if names.count(n) > 1), None)
+    if duplicate is not None:
+        raise ConfigError(f"two folders of this run are both named {duplicate!r}; each writes OUT/<name>")
+    owned = engine is None
+    engine = engine if engine is not None else make_executor(executor, workers=workers, scheduler=scheduler)
+    folders = [_Folder(plan, ScenarioStore(root, plan.name)) for plan in plans]
+    try:
+        for f in folders:
+            f.store.recover()
+            check_replaceable(f.store, f.plan, force=force)
+        for f in folders:
+            if force:
+                f.store.clear_staging()
+                continue
+            for task in f.plan.tasks:
+                found = f.store.completed(task.file, task.fingerprint)
+                if found is not None:
+                    found.resumed = True
+                    f.records[task.file] = found
+    except OSError as exc:
+        raise _write_failed(exc, root) from None
+
+    shares_files = getattr(engine, "local", True)  # a remote Dask cluster cannot read the staged series
+    run_info: dict[str, Any] = {"date": date, "command": command_line()}
+    # tasks of a folder with the same file are the same work (e.g. a controller that a grid point does not
+    # change): run once, one record for all of them
+    todo = list({(id(f), t.file): (f, t) for f in folders for t in f.plan.tasks if t.file not in f.records}.values())
+    todo.sort(key=lambda ft: -ft[1].cost)  # longest first: no long task starts last while the others idle
+    units: list[Any] = [t for _, t in todo]
+    owner: list[_Folder] = [f for f, _ in todo]
+    total = sum(len({t.file for t in f.plan.tasks}) for f in folders) + (len(folders) if plots else 0)
+
+    def assemble(f: _Folder, drawn: PlotOutput | None) -> None:
+        info = {**run_info, "wall_time": time.perf_counter() - t_start, "finished": now_iso()}
+        f.result = _assemble(f, info, drawn)
+
+    def after(f: _Folder) -> list[Any]:
+        """A folder whose tasks are all done: its plot job to submit, or the folder assembled now."""
+        job = None
+        if plots and any(r.ok for r in f.records.values()) and f.plan.plots is not None:
+            ordered = f.ordered()
+            series = {r.key: _series_ref(f.store, r, shares_files) for r in ordered if r.ok and r.timeseries}
+            job = f.plan.plots(ordered, series)
+        if job is None:
+            assemble(f, None)
+            if plots:
+                bar.advance(bar_id)
+            return []
+        f.plotting = True
+        units.append(job)
+        owner.append(f)
+        return [job]
+
+    def handle(outcome: Outcome[Any, Any]) -> list[Any]:
+        f = owner[outcome.index]
+        unit = units[outcome.index]
+        if isinstance(unit, PlotJob):
+            drawn = outcome.result if isinstance(outcome.result, PlotOutput) else PlotOutput(
+                {}, str(outcome.error) if outcome.error is not None else "the plot job returned nothing")
+            assemble(f, drawn)
+            bar.advance(bar_id)
+            return []
+        record = _record(unit, outcome)
+        if record.ok and isinstance(outcome.result, TaskOutput):
+            record = f.store.save(record, outcome.result.series, file=unit.file)
+        f.records[unit.file] = record
+        bar.advance(bar_id)
+        return after(f) if f.complete else []
+
+    bar = progress_bar(progress)
+    try:
+        with bar, (engine if owned else contextlib.nullcontext()):
+            # after entering the executor: a Dask cluster's number of workers is known once connected
+            run_info["executor"] = {"name": engine.name, "workers": getattr(engine, "workers", workers),
+                                    **({"scheduler": scheduler} if scheduler is not None else {})}
+            bar_id = bar.add_task(title, total=total, completed=total - len(todo) - (len(folders) if plots else 0))
+            for f in folders:
+                if f.complete:  # everything resumed: only its plot job (if any) is left to run
+                    after(f)
+            # ``then`` runs in this process as each outcome arrives; the plot jobs it returns join the queue
+            jobs = [u.job if isinstance(u, PlannedTask) else u for u in units]
+            described = {id(u.job): f"{f.plan.name}/{u}" for f, u in zip(owner, units, strict=True)
+                         if isinstance(u, PlannedTask)}
+            for _ in engine.map_unordered(run_job, jobs, describe=lambda job: described.get(id(job), str(job)),
+                                          then=handle):
+                pass
+    except OSError as exc:
+        raise _write_failed(exc, root) from None
+    except KeyboardInterrupt:
+        Console(stderr=True).print(
+            f"[yellow]interrupted[/yellow]: finished tasks are kept in {escape(str(root / STAGING))}; "
+            "run the same command again to resume")
+        raise
+    with contextlib.suppress(OSError):
+        (root / STAGING).rmdir()  # only if nothing else is staged
+
+    result = PipelineResult(
+        folders=[f.result for f in folders if f.result is not None],
+        wall_time=time.perf_counter() - t_start,
+        executor=engine.name,
+        workers=int(getattr(engine, "workers", workers or 1) or 1),
+    )
+    if summary:
+        print_summary(result, title=title)
+    _raise_failures(result)
+    return result
+
+
+def _series_ref(store: ScenarioStore, record: TaskRecord, shares_files: bool) -> Any:
+    path = store.staging / str(record.timeseries)
+    return str(path) if shares_files else read_timeseries(path)
+
+
+def _raise_failures(result: PipelineResult) -> None:
+    if result.failed:
+        n = len(result.failed)
+        folder, first, name = next((f, r, name) for f in result.folders
+                                   for r, name in zip(f.records, f.names, strict=True) if not r.ok)
+        manifests = ", ".join(str(f.folder / "manifest.json") for f in result.folders if f.failed)
+        raise TaskFailed(
+            f"{n} of {len(result.records)} task(s) failed (first: {folder.name}/{name}: {first.error}); "
+            f"the other results were written; see {manifests}")
+    partial = [f for f in result.folders if f.plots_error]
+    if partial:
+        f = partial[0]
+        raise PlotsIncomplete(
+            f"plots incomplete in {f.folder} ({len(f.plot_files)} figure(s) written; {f.plots_error}); the results "
+            "themselves were written; the manifest lists the figures; run the same command again to redraw them"
+            + (f" (and {len(partial) - 1} other folder(s))" if len(partial) > 1 else ""))
+
+
+# ----------------------------------------------------------------------------------------------------------
+# Assembly
+# ----------------------------------------------------------------------------------------------------------
+
+
+def _assemble(f: _Folder, run: Mapping[str, Any], drawn: PlotOutput | None) -> FolderResult:
+    plan, store = f.plan, f.store
+    records = f.ordered()
+    outcome: dict[str, Any] = {}
+
+    def write(folder: Path) -> None:
+        dump_scenario(plan.scenario, folder / "config.yaml")
+        (folder / "config.yaml").chmod(0o666 & ~current_umask())
+        (folder / "tasks").mkdir()
+        final: list[TaskRecord] = []
+        timeseries: dict[str, str] = {}
+        for task, rec in zip(plan.tasks, records, strict=True):
+            rec = TaskRecord.from_json(rec.to_json())
+            if rec.ok:
+                if rec.timeseries and plan.series_name is not None:
+                    (folder / "timeseries").mkdir(exist_ok=True)
+                    name = f"timeseries/{plan.series_name(rec)}"
+                    store.link(store.staging / rec.timeseries, folder / name)
+                    rec.timeseries = timeseries[rec.key] = name
+                else:
+                    rec.timeseries = None
+                atomic_write_text(folder / "tasks" / f"{task.file}.json", rec.to_json())
+            final.append(rec)
+        files = dict(plan.write(folder, final))
+        plot_files: list[str] = []
+        if drawn is not None and drawn.files:
+            (folder / "plots").mkdir()
+            for name, data in drawn.files.items():
+                (folder / "plots" / name).write_bytes(data)
+                plot_files.append(f"plots/{name}")
+        manifest = {
+            "format": MANIFEST_FORMAT,
+            "kind": plan.kind,
+            "scenario": plan.scenario.name,
+            "source": plan.scenario.source,
+            **provenance(),
+            **dict(run),
+            **dict(plan.manifest),
+            "seeds": list(plan.scenario.seed_list),
+            "labels": list(plan.scenario.labels),
+            "status": "ok" if all(r.ok for r in final) else "failed",
+            "tasks": [_manifest_task(t, r) for t, r in zip(plan.tasks, final, strict=True)],
+            "controllers": controller_summary(final),
+            "files": {"config": "config.yaml", **files,
+                      **({"timeseries": timeseries} if plan.series_name is not None else {}), "plots": plot_files},
+            "plots_error": drawn.error if drawn is not None else None,
+        }
+        atomic_write_text(folder / "manifest.json", json.dumps(jsonable(manifest), indent=2) + "\n")
+        outcome.update(records=final, plot_files=plot_files)
+
+    folder = store.publish(write)
+    store.clear_staging()
+    return FolderResult(plan.name, plan.kind, folder, outcome["records"], outcome["plot_files"],
+                        drawn.error if drawn is not None else None, [str(t) for t in plan.tasks])
+
+
+def _manifest_task(task: PlannedTask, rec: TaskRecord) -> dict[str, Any]:
+    entry: dict[str, Any] = {"key": rec.key, **dict(task.info), "label": rec.label, "type": rec.type,
+                             "seed": rec.seed, "status": rec.status, "resumed": rec.resumed,
+                             "fingerprint": rec.fingerprint}
+    if not rec.ok:
+        entry["error"] = rec.error
+        entry["error_details"] = rec.error_details
+    entry["wall_time"] = rec.stats.get("wall_time")
+    entry["stats"] = rec.stats
+    return entry
+
+
+# ----------------------------------------------------------------------------------------------------------
+# Summary table
+# ----------------------------------------------------------------------------------------------------------
+
+_SUMMARY_METRICS = (("nrmse", "NRMSE"), ("iae", "IAE"), ("itae", "ITAE"), ("u_l2", "||u||2"),
+                    ("du_l2", "||du||2"), ("rmse_tau", "RMSE_tau"))
+
+
+def _num(value: object) -> str:
+    if not isinstance(value, (int, float)) or isinstance(value, bool) or value != value:
+        return "-"
+    return f"{value:.4g}"
+
+
+def _micro(value: object) -> str:
+    if not isinstance(value, (int, float)) or isinstance(value, bool) or value != value:
+        return "-"
+    return f"{value * 1e6:.3g}"
+
+
+def print_summary(result: PipelineResult, *, title: str = "motorbench", console: Console | None = None) -> None:
+    """The one table of every command: one row per task (metrics, step times, status), then the failures and
+    the folders written."""
+    if console is None:
+        console = Console()
+        if not console.is_terminal:
+            console = Console(width=max(console.width, 160))
+    rows = [(f, r, name) for f in result.folders for r, name in zip(f.records, f.names, strict=True)]
+    shown = [(k, h) for k, h in _SUMMARY_METRICS if any(isinstance(r.record.get(k), (int, float))
+                                                        and r.record.get(k) == r.record.get(k) for _, r, _ in rows)]
+    table = Table(title=f"{title} ({result.counts['tasks']} tasks, {result.wall_time:.1f} s)", title_justify="left")
+    for name in ("folder", "task", "seed", *(h for _, h in shown), "step med (µs)", "step p99 (µs)", "status"):
+        if name in ("folder", "task"):  # names are kept whole (wrapped if they must), never cut
+            longest = max((len(f.name if name == "folder" else n) for f, _, n in rows), default=0)
+            table.add_column(name, justify="left", overflow="fold", min_width=min(longest, 48))
+        else:
+            table.add_column(name, justify="left" if name == "status" else "right", no_wrap=name == "status")
+    for f, rec, name in rows:
+        status = ("[green]ok[/green]" + (" (resumed)" if rec.resumed else "")) if rec.ok else "[red]FAILED[/red]"
+        table.add_row(escape(f.name), escape(name), str(rec.seed), *(_num(rec.record.get(k)) for k, _ in shown),
+                      *(_micro(rec.stats.get(k, rec.record.get(k))) for k in ("step_time_median", "step_time_p99")),
+                      status)
+    console.print(table)
+    for f, rec, name in rows:
+        if not rec.ok:
+            console.print(f"[red]failed[/red] {escape(f.name)}/{escape(name)}: {escape(str(rec.error))}",
+                          highlight=False)
+    for f in result.folders:
+        if f.plots_error:
+            console.print(f"[yellow]plots incomplete[/yellow] {escape(str(f.folder))}: {len(f.plot_files)} "
+                          f"figure(s) written; {escape(f.plots_error)}", highlight=False)
+        else:
+            console.print(f"wrote {escape(str(f.folder))}", highlight=False)
+

@@ -1,0 +1,58 @@
+"""Everything checked before any work starts: the one validation entry point of every command.
+
+``validate_scenario(scenario, labels)`` runs after the schema (``scenario.load_scenario`` /
+``Scenario.with_overrides``) has accepted the config: it builds each selected controller once with the
+scenario's context, which checks its type and its params (what only the controller class can check). Checks that
+concern a whole scenario (such as an estimate of the memory its matrices and series need) belong here too, so
+that ``run``, ``sweep``, ``sweep-order`` and ``validate`` all refuse the same inputs before writing anything.
+
+A ``Validator`` remembers what it has built: a controller whose type, params and context are the same as one
+already validated (the grid points of a sweep that do not change it, several configs sharing a controller) is
+not built again.
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Sequence
+
+from .controllers import build_controller
+from .errors import ControllerNotFound, ParameterError
+from .factory import build_context
+from .results import jsonable
+from .scenario import Scenario
+
+__all__ = ["Validator", "validate_scenario"]
+
+
+class Validator:
+    """Validates scenarios; each distinct (controller, context) is built once per ``Validator``."""
+
+    def __init__(self) -> None:
+        self._seen: set[str] = set()
+
+    def __call__(self, scenario: Scenario, labels: Sequence[str] | None = None) -> None:
+        """Build each controller of ``scenario`` (or only ``labels``) once: errors name the file and
+        ``controllers[i]`` (the index in the file)."""
+        context = build_context(scenario)
+        for index, spec in enumerate(scenario.controllers):
+            if labels is not None and spec.label not in labels:
+                continue
+            params = spec.params_dict()
+            # the context's repr names every field with exact float reprs (frozen dataclasses)
+            key = json.dumps(jsonable({"type": spec.type, "label": spec.label, "params": params,
+                                       "context": repr(context)}), sort_keys=True)
+            if key in self._seen:
+                continue
+            try:
+                build_controller(spec.type, context, label=spec.label, params=params)
+            except ControllerNotFound as exc:
+                raise ControllerNotFound(exc.detail, file=scenario.source, key=f"controllers[{index}].type") from None
+            except ParameterError as exc:
+                raise ParameterError(f"{scenario.source}: controllers[{index}].params: {exc}") from None
+            self._seen.add(key)
+
+
+def validate_scenario(scenario: Scenario, labels: Sequence[str] | None = None) -> None:
+    """Validate one scenario (``Validator`` without memory across calls)."""
+    Validator()(scenario, labels)

@@ -1,0 +1,231 @@
+"""pipeline.py: one code path for run, sweep and sweep-order; results that are never lost or replaced silently;
+write failures and partial plot sets reported as such; plots drawn in the worker pool."""
+
+from __future__ import annotations
+
+import errno
+import json
+import os
+from pathlib import Path
+
+import pandas as pd
+import pytest
+
+from motorbench import pipeline, results
+from motorbench.closed_loop import Task
+from motorbench.errors import PlotsIncomplete, ResultsConflict, WriteFailed
+from motorbench.pipeline import FolderPlan, PlannedTask, PlotJob, execute
+from motorbench.results import task_fingerprint
+from motorbench.scenario import load_scenario
+
+from .test_cli import invoke, one_line_error
+from .test_runner import write_config
+
+LQI_PID = [{"label": "LQI", "type": "lqi"}, {"label": "PID", "type": "pid"}]
+
+
+def _files(folder: Path) -> dict[str, bytes]:
+    return {p.relative_to(folder).as_posix(): p.read_bytes() for p in folder.rglob("*") if p.is_file()}
+
+
+# ----------------------------------------------------------------------------------------------------------
+# Commands never share a folder; a folder of other results is not replaced silently
+# ----------------------------------------------------------------------------------------------------------
+
+
+def test_run_and_sweep_order_on_the_same_config_keep_both(tmp_path):
+    config = write_config(tmp_path, controllers=[{"label": "MPC_p", "type": "flat_mpc", "params": {"horizon": 5}}],
+                          duration=1.0, order_sweep={"orders": [0, 1]})
+    out = tmp_path / "r"
+    assert invoke("sweep-order", config, "--out", out, "--no-plots", "--executor", "inline").exit_code == 0
+    assert invoke("run", config, "--out", out, "--no-plots", "--executor", "inline").exit_code == 0
+    assert (out / "tiny-order-sweep" / "order_sweep.csv").is_file()  # still there after the run
+    assert (out / "tiny" / "metrics.csv").is_file()
+    manifests = {p.name: json.loads((p / "manifest.json").read_text())["kind"] for p in out.iterdir()}
+    assert manifests == {"tiny": "run", "tiny-order-sweep": "order_sweep"}
+
+
+def test_a_folder_of_another_command_is_refused_with_exit_2(tmp_path):
+    config = write_config(tmp_path, controllers=LQI_PID)
+    out = tmp_path / "r"
+    invoke("sweep", config, "--set", "seed=1,2", "--out", out, "--no-plots", "--executor", "inline")
+    # a run whose scenario is called like the sweep's folder
+    other = write_config(tmp_path, "tiny-sweep", controllers=LQI_PID)
+    before = _files(out / "tiny-sweep")
+    result = invoke("run", other, "--out", out, "--no-plots", "--executor", "inline")
+    assert result.exit_code == 2
+    one_line_error(result, "tiny-sweep: holds the results of `motorbench sweep`, not of `motorbench run`",
+                   "--force", "--out DIR", "another name")
+    assert _files(out / "tiny-sweep") == before
+
+
+def test_a_second_sweep_on_a_changed_grid_does_not_replace_the_first(tmp_path):
+    config = write_config(tmp_path, controllers=LQI_PID)
+    out = tmp_path / "r"
+    first = invoke("sweep", config, "--set", "controllers.PID.params.kp=0.001,0.01", "--out", out, "--no-plots",
+                   "--executor", "inline")
+    assert first.exit_code == 0, first.output
+    before = _files(out / "tiny-sweep")
+    result = invoke("sweep", config, "--set", "controllers.PID.params.kp=0.05", "--out", out, "--no-plots",
+                    "--executor", "inline")
+    assert result.exit_code == 2
+    one_line_error(result, "tiny-sweep: holds 2 finished task(s) of a different config", "--force")  # both PIDs
+    assert _files(out / "tiny-sweep") == before
+    # a grown grid keeps every earlier task (they are resumed), so it is allowed
+    grown = invoke("sweep", config, "--set", "controllers.PID.params.kp=0.001,0.01,0.05", "--out", out,
+                   "--no-plots", "--executor", "inline")
+    assert grown.exit_code == 0, grown.output
+    assert len(pd.read_csv(out / "tiny-sweep" / "sweep.csv")) == 3 * 2
+
+
+def test_a_changed_run_config_is_refused_on_the_command_line(tmp_path):
+    out = tmp_path / "r"
+    assert invoke("run", write_config(tmp_path, controllers=LQI_PID), "--out", out, "--no-plots").exit_code == 0
+    changed = write_config(tmp_path, controllers=[LQI_PID[0], {**LQI_PID[1], "params": {"kp": 6.0}}])
+    result = invoke("run", changed, "--out", out, "--no-plots")
+    assert result.exit_code == 2
+    one_line_error(result, "holds 1 finished task(s) of a different config", "(first: PID@seed0)", "--force")
+    result = invoke("run", changed, "--out", out, "--no-plots", "--force")
+    assert result.exit_code == 0, result.output
+
+
+# ----------------------------------------------------------------------------------------------------------
+# Write failures
+# ----------------------------------------------------------------------------------------------------------
+
+
+def _disk_full_after(monkeypatch, module, calls: int):
+    """``module.atomic_write_text`` raises ENOSPC from call number ``calls + 1`` on."""
+    real = module.atomic_write_text
+    count = {"n": 0}
+
+    def write(path, text):
+        count["n"] += 1
+        if count["n"] > calls:
+            raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC), str(path))
+        real(path, text)
+
+    monkeypatch.setattr(module, "atomic_write_text", write)
+
+
+def test_a_full_disk_while_staging_is_one_line_and_keeps_the_finished_tasks(tmp_path, monkeypatch):
+    config = write_config(tmp_path, controllers=LQI_PID)
+    out = tmp_path / "r"
+    with monkeypatch.context() as m:
+        _disk_full_after(m, results, 2)  # LQI's series and record are written, PID's series is not
+        result = invoke("run", config, "--out", out, "--no-plots", "--executor", "inline")
+    assert result.exit_code == 1
+    line = one_line_error(result, "cannot write", "PID@seed0.csv: No space left on device", "run the same command "
+                          "again to resume")
+    assert "Traceback" not in line
+    assert not (out / "tiny").exists()
+    assert sorted(p.name for p in (out / ".staging" / "tiny" / "tasks").iterdir()) == ["LQI@seed0.csv",
+                                                                                       "LQI@seed0.json"]
+    again = invoke("run", config, "--out", out, "--no-plots", "--executor", "inline")
+    assert again.exit_code == 0, again.output
+    tasks = json.loads((out / "tiny" / "manifest.json").read_text())["tasks"]
+    assert [(t["key"], t["resumed"]) for t in tasks] == [("LQI@seed0", True), ("PID@seed0", False)]
+
+
+def test_a_full_disk_while_assembling_keeps_the_old_folder_and_the_staged_tasks(tmp_path, monkeypatch):
+    config = write_config(tmp_path, controllers=LQI_PID)
+    out = tmp_path / "r"
+    assert invoke("run", config, "--out", out, "--no-plots", "--executor", "inline").exit_code == 0
+    before = _files(out / "tiny")
+    with monkeypatch.context() as m:
+        _disk_full_after(m, pipeline, 0)  # the folder's task records and manifest
+        result = invoke("run", config, "--out", out, "--no-plots", "--executor", "inline", "--force")
+    assert result.exit_code == 1
+    one_line_error(result, "cannot write", "No space left on device")
+    assert _files(out / "tiny") == before
+    assert not [p for p in out.iterdir() if p.name.startswith((".tmp", ".old"))]
+    assert len(list((out / ".staging" / "tiny" / "tasks").glob("*.json"))) == 2
+
+
+def test_a_write_permission_error_is_one_line(tmp_path, monkeypatch):
+    config = write_config(tmp_path, controllers=LQI_PID)
+
+    def denied(self, record, series, *, file=None):
+        raise PermissionError(errno.EACCES, os.strerror(errno.EACCES), str(self.staging_tasks / f"{file}.json"))
+
+    monkeypatch.setattr(results.ScenarioStore, "save", denied)
+    result = invoke("run", config, "--out", tmp_path / "r", "--no-plots", "--executor", "inline")
+    assert result.exit_code == 1
+    one_line_error(result, "cannot write", "LQI@seed0.json: Permission denied")
+
+
+# ----------------------------------------------------------------------------------------------------------
+# Plots
+# ----------------------------------------------------------------------------------------------------------
+
+
+def test_a_partial_plot_set_is_reported_and_exits_1(tmp_path, monkeypatch):
+    import motorbench.plots as plots
+
+    def one_then_full(series, metrics, out_dir, **kwargs):
+        (Path(out_dir) / "responses.png").write_bytes(b"\x89PNG fake")
+        raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC), str(Path(out_dir) / "tracking.png"))
+
+    monkeypatch.setattr(plots, "write_scenario_plots", one_then_full)
+    out = tmp_path / "r"
+    result = invoke("run", write_config(tmp_path, controllers=LQI_PID), "--out", out, "--executor", "inline")
+    assert result.exit_code == 1
+    one_line_error(result, "plots incomplete in", "1 figure(s) written", "No space left on device",
+                   "the results themselves were written")
+    assert "wrote " not in result.stdout and "plots incomplete" in result.stdout
+    manifest = json.loads((out / "tiny" / "manifest.json").read_text())
+    assert manifest["files"]["plots"] == ["plots/responses.png"] and "No space left" in manifest["plots_error"]
+    assert manifest["status"] == "ok" and len(pd.read_csv(out / "tiny" / "metrics.csv")) == 2
+    assert sorted(p.name for p in (out / "tiny" / "plots").iterdir()) == ["responses.png"]
+
+
+def pid_plot(out_dir: Path, *, label: str) -> None:
+    """A plot job's render function: names its figure by the process that drew it."""
+    (out_dir / f"{label}-{os.getpid()}.png").write_bytes(b"png")
+
+
+def _plan(scenario, name: str) -> FolderPlan:
+    data = scenario.to_dict()
+    tasks = [PlannedTask(key=f"{label}@seed0", file=f"{label}@seed0", label=label, type="x", seed=0,
+                         fingerprint=task_fingerprint(data, label, 0),
+                         job=Task(scenario=data, source=scenario.source, label=label, seed=0))
+             for label in scenario.labels]
+    return FolderPlan(name=name, kind="run", scenario=scenario, tasks=tasks, write=lambda folder, records: {},
+                      plots=lambda records, series: PlotJob(pid_plot, {"label": name}, name=f"{name}: plots"))
+
+
+def test_plots_are_drawn_in_the_worker_pool_while_other_tasks_run(tmp_path):
+    scenario = load_scenario(write_config(tmp_path, controllers=LQI_PID))
+    plans = [_plan(scenario, "a"), _plan(scenario, "b")]
+    result = execute(plans, out=tmp_path / "r", executor="process", workers=2, progress=False, summary=False)
+    for folder in result.folders:
+        (png,) = folder.plot_files
+        assert int(Path(png).stem.split("-")[1]) != os.getpid()  # not drawn in this process
+    manifest = json.loads((tmp_path / "r" / "a" / "manifest.json").read_text())
+    assert manifest["plots_error"] is None and len(manifest["files"]["plots"]) == 1
+
+
+def test_resumed_folders_still_get_their_plots_from_the_pool(tmp_path):
+    scenario = load_scenario(write_config(tmp_path, controllers=LQI_PID))
+    execute([_plan(scenario, "a")], out=tmp_path / "r", executor="inline", progress=False, summary=False,
+            plots=False)
+    result = execute([_plan(scenario, "a")], out=tmp_path / "r", executor="process", workers=1, progress=False,
+                     summary=False)
+    assert result.counts["resumed"] == 2 and len(result.folders[0].plot_files) == 1
+
+
+def test_errors_raise_before_anything_is_written(tmp_path):
+    scenario = load_scenario(write_config(tmp_path, controllers=LQI_PID))
+    (tmp_path / "r" / "a").mkdir(parents=True)
+    with pytest.raises(ResultsConflict, match="not a motorbench results folder"):
+        execute([_plan(scenario, "b"), _plan(scenario, "a")], out=tmp_path / "r", executor="inline",
+                progress=False, summary=False)
+    assert sorted(p.name for p in (tmp_path / "r").iterdir()) == ["a"]
+
+
+def test_write_failed_and_plots_incomplete_are_motorbench_errors():
+    from motorbench.errors import ConfigError, MotorbenchError
+
+    assert issubclass(ResultsConflict, ConfigError)  # bad input: exit 2
+    assert issubclass(WriteFailed, MotorbenchError) and not issubclass(WriteFailed, ConfigError)
+    assert issubclass(PlotsIncomplete, MotorbenchError) and not issubclass(PlotsIncomplete, ConfigError)
