@@ -23,4 +23,4 @@ input_limits: {min: -22.0, max: 22.0}   # below the ~25 V the transition needs: 
 constraints:
   current_max: 7.5             # A: binds in the transition (23 A unconstrained) and after the load step
   input_rate_max: 300.0        # V/s = 0.3 V per 1 ms sample (the unconstrained MPC_p moves up to 4 V per sample)
-  current_soft: true           # exact penalty (constrained_qp); slack_weight 1e8 is ~7x the largest multiplier met
+  current_soft: true           # exact penalty; slack_weight 1e8 is ~11x the largest multiplier norm met

@@ -879,10 +879,9 @@ def plot_limits(
     handles, labels = axes[0].get_legend_handles_labels()
     handles.append(Line2D([], [], color=_LIMIT_COLOR, ls="-.", linewidth=1.0))
     labels.append("limit")
-    fig.legend(handles, labels, loc="lower center", bbox_to_anchor=(0.5, 1.0), ncols=min(7, len(labels)),
-               frameon=False)
+    fig.legend(handles, labels, loc="outside lower center", ncols=min(7, len(labels)), frameon=False)
     if title:
-        fig.suptitle(title, y=1.04)
+        fig.suptitle(title)
     return _save(fig, path)
 
 
