@@ -31,7 +31,8 @@ QP in z = [U; s] is ``min 1/2 z'H_z z + q'z s.t. G z <= h``. Contenders (ROW_CON
     PIQP dense (tight) / (default)  PIQP every step on (H_z, q, G, h), TrackingQP's / PIQP's default tolerances
     DAQP                 daqp.Model, rows and bounds updated, working set kept from the previous solve
     OSQP, ProxQP dense   as above, with the rows
-    quadprog             every row, factorized; also the reference
+    quadprog             every row, factorized (slacks scaled)
+Reference on these sequences: DAQP cold with primal_tol 1e-10 (quadprog is off by up to ~1e-3 V on them).
 """
 
 from __future__ import annotations
@@ -361,13 +362,18 @@ def record_rows(sc: Scenario, label: str) -> dict[str, Any]:
 
 
 def reference_rows(seq: dict[str, Any], idx: np.ndarray) -> np.ndarray:
-    import quadprog
+    """DAQP, cold and with primal_tol 1e-10, on every step: the reference for the sequences with rows. quadprog is
+    not one here: on these QPs its plans are off by up to ~1e-3 V (higher objective than DAQP's and the layer's,
+    which agree to ~1e-12 V and whose KKT certificate holds); it stays a contender."""
+    import daqp
 
-    Rinv = np.linalg.inv(np.linalg.cholesky(seq["Hz"]).T)
-    C = -seq["G"].T
+    H = np.ascontiguousarray(seq["Hz"])
+    G = np.ascontiguousarray(seq["G"])
+    low = np.full(G.shape[0], -1e30)
     out = np.empty((idx.size, seq["N"]))
     for j, k in enumerate(idx):
-        out[j] = quadprog.solve_qp(Rinv, -seq["Q"][k], C, -seq["Hs"][k], 0, factorized=True)[0][: seq["N"]]
+        x, _, flag, _ = daqp.solve(H, seq["Q"][k], G, seq["Hs"][k], low, primal_tol=1e-10)
+        out[j] = x[: seq["N"]] if flag >= 1 else np.nan
     return out
 
 
@@ -470,12 +476,16 @@ def r_proxqp(seq):
 
 
 def r_quadprog(seq):
+    """quadprog with every row, factorized; the slacks scaled by sqrt(rho) (unscaled, it reports most of these QPs
+    as inconsistent)."""
     import quadprog
 
-    Rinv = np.linalg.inv(np.linalg.cholesky(seq["Hz"]).T)
-    C = -seq["G"].T
-    Q, Hs, N = seq["Q"], seq["Hs"], seq["N"]
-    return lambda k: quadprog.solve_qp(Rinv, -Q[k], C, -Hs[k], 0, factorized=True)[0][:N]
+    N, ns = seq["N"], seq["ns"]
+    d = np.r_[np.ones(N), np.full(ns, np.sqrt(seq["cqp"].rho))]
+    Rinv = np.linalg.inv(np.linalg.cholesky(seq["Hz"] / np.outer(d, d)).T)
+    C = -(seq["G"] / d).T
+    Q, Hs = seq["Q"], seq["Hs"]
+    return lambda k: quadprog.solve_qp(Rinv, -Q[k] / d, C, -Hs[k], 0, factorized=True)[0][:N]
 
 
 ROW_CONTENDERS: dict[str, Callable] = {

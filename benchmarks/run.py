@@ -411,7 +411,9 @@ def render_qp_rows(rows: Any, w, targets: list[list[str]]) -> None:
         return
     w("The flat MPC's lean loop with the limits of the scenario, every `ConstrainedTrackingQP.solve_from_unconstrained"
       "(U_unc, x0, u_prev)` captured; each contender solves the same QPs in z = [U; s] (plan and slack) in sequence "
-      "order, the layer from U_unc, the peers from (H_z, q, G, h). Accuracy of u against quadprog with every row.")
+      "order, the layer from U_unc, the peers from (H_z, q, G, h). Accuracy of u against DAQP solved cold with "
+      "primal_tol 1e-10 (quadprog is off by up to ~1e-3 V on these QPs; DAQP and the layer agree to ~1e-12 V and "
+      "the layer's KKT certificate holds).")
     w("")
     w(table(["contender", "how it is called / warm start"],
             [[k, bench_qp.WARM.get(k, "")] for k in bench_qp.ROW_CONTENDERS]))
@@ -430,7 +432,7 @@ def render_qp_rows(rows: Any, w, targets: list[list[str]]) -> None:
             for name in ("QP layer (active set)", "QP layer (PIQP)"):
                 v = full.get(name, {}).get("all")
                 if v:
-                    targets.append([f"{s['title']}: {name} plans within 1e-8 V of quadprog", sci(v["dU"]),
+                    targets.append([f"{s['title']}: {name} plans within 1e-8 V of DAQP (cold, tight)", sci(v["dU"]),
                                     verdict(v["dU"] <= 1e-8)])
 
 

@@ -25,7 +25,8 @@ Solution paths, each counted in ``stats()``:
 
     fast_path       the unconstrained plan satisfies every row: it is the optimum (all multipliers zero)
     shifted_set     ``solver="piqp"``: the previous step's working set shifted by one sample, solved once (the dual
-                    solve below) and KKT-certified: the exact optimum without PIQP (a second fast path)
+                    solve below) and KKT-certified, each multiplier >= -LAMBDA_PLAN_TOL / max|(H_z^-1 G')_:i|
+                    (a wrong sign may stand for at most 1e-10 V of plan): the exact optimum without PIQP
     active_set      ``solver="active_set"``: the dual active-set solve below, started from the previous step's
                     working set shifted by one sample, KKT-certified
     piqp_polished   PIQP (dense, with the rows), then the active set its multipliers identify solved exactly
@@ -59,6 +60,8 @@ from .qp import TrackingQP, condense
 __all__ = ["KKT_EXACT", "KKT_PIQP", "ConstrainedSolution", "ConstrainedTrackingQP", "current_row"]
 
 SOLVERS = ("piqp", "active_set")
+#: Largest plan move [V] a wrong-signed multiplier of an exact (active-set) solve may stand for (see _lam_tol).
+LAMBDA_PLAN_TOL = 1e-10
 PATHS = ("fast_path", "shifted_set", "active_set", "piqp_polished", "piqp", "last_resort")
 
 
@@ -239,6 +242,9 @@ class ConstrainedTrackingQP:
         Hinv[:N, :N] = scipy.linalg.cho_solve(scipy.linalg.cho_factor(H, lower=True), np.eye(N))
         Hinv[N:, N:] = np.eye(self.ns) / self.rho
         self._W = np.ascontiguousarray(Hinv @ self.G.T)  # H_z^-1 G'
+        # A wrong-signed multiplier lambda_i < 0 of an exact solve moves the plan by about |lambda_i| max|W_:i|
+        # (releasing row i); the exact paths accept it only down to LAMBDA_PLAN_TOL volts of such a move.
+        self._lam_tol = LAMBDA_PLAN_TOL / np.maximum(np.max(np.abs(self._W), axis=0), 1e-300)
         M = self.G @ self._W
         self._M = np.ascontiguousarray(0.5 * (M + M.T))
         self._lam_min = float(min(np.linalg.eigvalsh(H)[0], self.rho))
@@ -445,6 +451,8 @@ class ConstrainedTrackingQP:
                     return None
 
     def _certify(self, z, lam, q, h, status, iterations, tol) -> ConstrainedSolution | None:
+        if tol is KKT_EXACT and np.any(lam < -self._lam_tol):
+            return None
         rep = check_kkt(self.Hz, q, self.G, h, z, lam, tol)
         if not rep.ok:
             return None

@@ -113,22 +113,29 @@ def test_polyhedral_hard_matches_quadprog_with_kkt_certificate(solver):
     assert checked >= 10
 
 
-def test_active_set_warm_start_along_a_closed_loop():
-    """The warm-started exact active set on a receding-horizon sequence of the motor model (current + rate rows)
-    agrees with quadprog on every step and mostly settles without PIQP."""
+@pytest.mark.parametrize("solver", ["active_set", "piqp"])
+@pytest.mark.parametrize("soft", [False, True])
+def test_warm_started_paths_along_a_closed_loop(solver, soft):
+    """Along a receding-horizon sequence of the motor model (current + rate rows, a load-like disturbance ramp in
+    the chain), every plan - warm-started active set, or the shifted working set tried before PIQP - agrees with
+    quadprog's hard optimum (soft rows: exact penalty, no slack used) on every step."""
     A, B, C = motor_model(Ts=0.001, p=4)
     c_i = current_row(MotorParameters(), A.shape[0])
     qp = ConstrainedTrackingQP(A, B, C, horizon=60, qy=1e5, qu=1.0, u_min=-20.0, u_max=20.0, rate_max=0.5,
-                               current=(c_i, 3.0), current_soft=False, solver="active_set")
+                               current=(c_i, 3.0), current_soft=soft, solver=solver)
     x, u_prev = np.zeros(A.shape[0]), 0.0
-    for _ in range(40):
+    for k in range(60):
+        if k == 30:  # a disturbance trend appears in the chain's estimate: the current rows move
+            x[2:5] = [-2e3, -50.0, -1.0]
         U = qp.base.unconstrained(x, np.full(60, 2.0), 0.0, u_prev)
         sol = qp.solve_from_unconstrained(U, x, u_prev)
         ref, _ = reference(qp, (A, B, C), x, U, u_prev, du=0.5, cur=(c_i, -3.0, 3.0))
-        assert np.max(np.abs(sol.u - ref)) < TOL
+        assert np.max(np.abs(sol.u - ref)) < TOL, (k, sol.status)
+        assert sol.s.size == 0 or sol.s.max() < 1e-12
         u_prev = float(sol.u[0])
         x = A @ x + B * u_prev
-    assert qp.counts["active_set"] >= 30 and qp.counts["last_resort"] <= 2
+    warm = qp.counts["active_set" if solver == "active_set" else "shifted_set"]
+    assert warm >= 20 and qp.counts["last_resort"] <= 2
 
 
 def test_kkt_check_rejects_a_wrong_solution():

@@ -68,3 +68,14 @@ def test_shipped_current_limit_scenario_holds_the_limit():
     pid = run_scenario_controller(sc, "PID", sc.seed)
     assert pid.metrics["i_peak"] > 2.5 * limits.current_max and pid.metrics["u_at_bound"] > 0
     assert np.isfinite(pid.metrics["i_over_integral"]) and pid.metrics["i_over_time"] > 0
+
+
+def test_default_and_active_set_solvers_apply_the_same_inputs_in_the_shipped_scenario():
+    """Through the transition of configs/limits-case3.yaml the default path (shifted working set, else PIQP
+    polished) and the exact dual active set apply the same inputs to 1e-8 V: a working set accepted with a
+    slightly wrong-signed multiplier would drift by up to ~0.1 V here (the plan tolerance of constrained_qp)."""
+    sc = load_scenario(CONFIGS / "limits-case3.yaml").with_overrides({"duration": 1.3})
+    runs = [run_scenario_controller(sc.with_overrides({"controllers.MPC_p.params.qp_solver": solver}), "MPC_p",
+                                    sc.seed) for solver in ("piqp", "active_set")]
+    assert runs[0].stats["qp_shifted_set"] > 50 and runs[1].stats["qp_active_set"] > 50
+    np.testing.assert_allclose(runs[0].series.u, runs[1].series.u, rtol=0, atol=1e-8)
