@@ -298,7 +298,6 @@ class _Folder:
     store: ScenarioStore
     records: dict[str, TaskRecord] = field(default_factory=dict)
     result: FolderResult | None = None
-    plotting: bool = False
 
     @property
     def complete(self) -> bool:
@@ -388,7 +387,6 @@ def execute(
             if plots:
                 bar.advance(bar_id)
             return []
-        f.plotting = True
         units.append(job)
         owner.append(f)
         return [job]

@@ -462,3 +462,23 @@ def test_schema_command_writes_a_json_schema(tmp_path):
 
 def test_set_of_run_reads_exponent_notation_too():
     assert parse_overrides(["controllers.MPC_p.params.qy=1e4"]) == {"controllers.MPC_p.params.qy": 1e4}
+
+
+def test_sweep_order_set_and_sweep_only(tmp_path):
+    config = write_config(tmp_path, controllers=[{"label": "MPC_p", "type": "flat_mpc", "params": {"horizon": 5}},
+                                                 {"label": "LQI", "type": "lqi"}],
+                          duration=1.0, order_sweep={"orders": [0, 1]})
+    out = tmp_path / "r"
+    result = invoke("sweep-order", config, "--out", out, "--set", "order_sweep.closed_loop=false", "--no-plots",
+                    "--executor", "inline")
+    assert result.exit_code == 0, result.output
+    manifest = json.loads((out / "tiny-order-sweep" / "manifest.json").read_text())
+    assert [t["table"] for t in manifest["tasks"]] == ["estimate", "estimate"]
+    assert not (out / "tiny-order-sweep" / "order_sweep_closed_loop.csv").exists()
+    result = invoke("sweep", config, "--set", "seed=1,2", "--only", "LQI", "--out", out, "--no-plots",
+                    "--no-progress", "--executor", "inline")
+    assert result.exit_code == 0, result.output
+    assert set(pd.read_csv(out / "tiny-sweep" / "sweep.csv")["label"]) == {"LQI"}
+    result = invoke("sweep", config, "--set", "seed=1,2", "--only", "nope", "--out", out)
+    assert result.exit_code == 2
+    one_line_error(result, "--only: unknown controller label 'nope'")
