@@ -242,6 +242,7 @@ class ConstrainedTrackingQP:
         Hinv[:N, :N] = scipy.linalg.cho_solve(scipy.linalg.cho_factor(H, lower=True), np.eye(N))
         Hinv[N:, N:] = np.eye(self.ns) / self.rho
         self._W = np.ascontiguousarray(Hinv @ self.G.T)  # H_z^-1 G'
+        self._WT = np.ascontiguousarray(self._W.T)  # row gathers (a working set's rows) are the cheap ones
         # A wrong-signed multiplier lambda_i < 0 of an exact solve moves the plan by about |lambda_i| max|W_:i|
         # (releasing row i); the exact paths accept it only down to LAMBDA_PLAN_TOL volts of such a move.
         self._lam_tol = LAMBDA_PLAN_TOL / np.maximum(np.max(np.abs(self._W), axis=0), 1e-300)
@@ -387,7 +388,7 @@ class ConstrainedTrackingQP:
                 return None
         lamA = scipy.linalg.cho_solve(c, rhs, check_finite=False)
         lam[A] = lamA
-        z = z_unc - self._W[:, A] @ lamA
+        z = z_unc - lamA @ self._WT[A]
         return z, lam
 
     def _pdas(self, z_unc, h, q, a, status: str, tries: int = 0) -> ConstrainedSolution | None:
@@ -415,14 +416,14 @@ class ConstrainedTrackingQP:
         # phase 2: add the most violated row, keep the multipliers non-negative
         while True:
             idx = np.asarray(fac.idx, dtype=np.intp)
-            viol = b - (self._M[:, idx] @ lamF if idx.size else 0.0)  # G z - h with z = z_unc - W_F lambda_F
+            viol = b - (lamF @ self._M[idx] if idx.size else 0.0)  # G z - h, z = z_unc - W_F lambda_F (M symmetric)
             viol /= row_scale
             viol[idx] = -np.inf
             j = int(np.argmax(viol))
             if viol[j] <= tol:
                 lam = np.zeros(self.m)
                 lam[idx] = lamF
-                z = z_unc - self._W[:, idx] @ lamF if idx.size else z_unc.copy()
+                z = z_unc - lamF @ self._WT[idx] if idx.size else z_unc.copy()
                 sol = self._certify(z, lam, q, h, status, tries + solves, KKT_EXACT)
                 if sol is not None:
                     self._active[:] = False
