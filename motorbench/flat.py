@@ -12,9 +12,9 @@ from dataclasses import dataclass
 from typing import Literal
 
 import numpy as np
-from scipy.signal import lfilter, lfilter_zi
 
 from .errors import ParameterError
+from .filters import first_order_lfilter, first_order_lfilter_zi
 from .plant import ContinuousModel, DiscreteModel, MotorParameters, discretise, physical_model
 
 
@@ -119,7 +119,7 @@ class TorqueReconstructor:
         if self.mode == "static" or xi.size == 0 or not np.all(np.isfinite(xi)):
             return self.static_gain * xi
         # Start at rest at the first value (no transient from an implied zero history).
-        return lfilter(self.b, self.a, xi, zi=lfilter_zi(self.b, self.a) * xi[0])[0]
+        return first_order_lfilter(self.b, self.a, xi, zi=first_order_lfilter_zi(self.b, self.a) * xi[0])
 
 
 def _pulse_numerator(model: DiscreteModel) -> np.ndarray:

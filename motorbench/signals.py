@@ -14,9 +14,9 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.signal import lfilter
 
 from .errors import ParameterError
+from .filters import first_order_lfilter
 from .plant import check_nonnegative, check_positive
 
 # --- Reference (76)-(77) -------------------------------------------------------------------------------------------
@@ -135,7 +135,7 @@ def ar1_sequence(n: int, *, alpha: float, sigma: float, rng: np.random.Generator
         raise ParameterError(f"load_torque.ar1.alpha must be in [0, 1), got {alpha!r}")
     check_nonnegative("load_torque.ar1.sigma", sigma, unit="N m")
     beta = sigma * np.sqrt(1.0 - alpha**2)
-    return lfilter([beta], [1.0, -alpha], rng.standard_normal(n))
+    return first_order_lfilter([beta], [1.0, -alpha], rng.standard_normal(n))
 
 
 # --- Randomness ----------------------------------------------------------------------------------------------------
