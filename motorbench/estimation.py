@@ -8,7 +8,8 @@ Equations
 - (56)-(58): integrator disturbance model, the p = 0 case of the chain below.
 - (62)-(64): polynomial disturbance chain ``d(k+1) = Gamma_xi d(k)``, :func:`polynomial_chain`.
 - (65)-(68): augmented flat model ``x_fA = [x_f; d]``, :func:`augmented_flat_model`.
-- (69)-(72): Kalman filter, :class:`KalmanFilter`.
+- (69)-(72): Kalman filter, :class:`KalmanFilter`; its data-independent gains K(0), K(1), ... in closed form,
+  :func:`kalman_gain_schedule`.
 - (73): disturbance read-out ``xi_hat = C_xi d_hat(k|k)``, :func:`disturbance_selector`.
 - (74)-(75): the paper's covariances, generalised to any order p, :func:`scaled_covariances`.
 
@@ -46,6 +47,7 @@ __all__ = [
     "KalmanFilter",
     "augmented_flat_model",
     "disturbance_selector",
+    "kalman_gain_schedule",
     "polynomial_chain",
     "scaled_covariances",
     "steady_state_kalman",
@@ -338,6 +340,180 @@ def steady_state_kalman(
     return K, P
 
 
+#: Samples in the first block of the closed-form gain schedule; each further block is twice as long, up to the
+#: largest (which bounds the working memory: a few (block, n, n) arrays).
+_SCHEDULE_FIRST_BLOCK = 256
+_SCHEDULE_MAX_BLOCK = 4096
+#: Largest scaled residual of the Riccati difference equation accepted from the closed form (else the recursion).
+_SCHEDULE_RTOL = 1e-8
+
+
+def kalman_gain_schedule(
+    A: np.ndarray,
+    C: np.ndarray,
+    Qw: np.ndarray,
+    Rv: float,
+    P0: np.ndarray,
+    n: int,
+    *,
+    freeze_tol: float | None = None,
+) -> tuple[np.ndarray, int | None]:
+    """The gains K(0), K(1), ... of the time-varying filter (69)-(72) from ``P(0|-1) = P0``, without the recursion.
+
+    The gains do not depend on the data. With ``P`` the stabilising solution of the Riccati equation, ``S = C P C' +
+    Rv`` and the closed-loop matrix ``Ab = A (I - K C)``, the a-priori covariance of the Riccati difference equation
+    is, exactly (the difference ``P(k|k-1) - P`` obeys a Riccati equation without forcing term, whose inverse
+    is a Stein recursion),
+
+        P(k|k-1) = P + Ab^k D0 (I + O_k D0)^-1 Ab'^k,   D0 = P0 - P,   O_k = sum_{j<k} Ab'^j C' C Ab^j / S,
+
+    so ``K(k) = P(k|k-1) C' / (C P(k|k-1) C' + Rv)`` for every k at once: batched products, a cumulative sum and
+    batched solves in blocks of samples (``Ab^k`` by doubling). The states are scaled by ``sqrt(diag P0)`` first
+    (the tuning spans 18 orders of magnitude) and ``P`` is refined by Newton steps on the Riccati equation, so the
+    gains agree with an extended-precision recursion to a few 1e-13 relative, as the float64 recursion does to
+    ~1e-13 (``tests/test_estimation.py``).
+
+    Stops after the gain that freezes (``freeze_tol``, the rule of :class:`KalmanFilter`: the first k >= 1 with
+    ``|K_i(k) - K_i(k-1)| <= freeze_tol |K_i(k)|`` for every i) or after n gains; returns (gains (m, n_x),
+    frozen_at or None), as :meth:`KalmanFilter.gain_sequence` does. Soundness: the closed form's covariances are
+    checked against the difference equation itself on every 16th sample of each block and its last (scaled
+    residual <= 1e-8); when that fails, or the Riccati equation has no stabilising solution, the gains come from
+    the recursion (:meth:`KalmanFilter.gain_sequence`).
+    """
+    m_max = int(n)
+    if m_max < 1:
+        raise ParameterError(f"kalman_gain_schedule needs n >= 1, got {n!r}")
+    A_ = _as_square(A, "A", "")
+    nx = A_.shape[0]
+    c = _as_vector(C, "C", "", nx, what="a single-output row")
+    Q = _as_covariance(Qw, "Qw", "", nx, definite=False)
+    r = _as_rv(Rv, "")
+    P0_ = _as_covariance(P0, "P0", "", nx, definite=True)
+    d = np.sqrt(np.diag(P0_))  # x = diag(d) x_s: the filter of x_s has K = diag(d) K_s
+    try:
+        scaled = _closed_form_gains(A_ * d[None, :] / d[:, None], c * d, Q / np.outer(d, d), r,
+                                    P0_ / np.outer(d, d), m_max, freeze_tol)
+    except (SolverError, np.linalg.LinAlgError):
+        scaled = None
+    if scaled is None:
+        twin = KalmanFilter(A_, np.zeros(nx), c, Q, r, P0_, freeze_tol=freeze_tol)
+        return twin.gain_sequence(m_max)
+    gains, frozen_at = scaled
+    return gains * d[None, :], frozen_at
+
+
+def _matrix_powers(M: np.ndarray, count: int) -> np.ndarray:
+    """M^0, M^1, ..., M^(count-1) as a (count, n, n) array, by doubling (log2(count) batched products)."""
+    n = M.shape[0]
+    out = np.empty((count, n, n))
+    out[0] = np.eye(n)
+    have = 1
+    while have < count:
+        take = min(have, count - have)
+        np.matmul(out[have - 1] @ M, out[:take], out=out[have : have + take])  # M^have M^i
+        have += take
+    return out
+
+
+def _riccati_map(A: np.ndarray, c: np.ndarray, Q: np.ndarray, r: float, P: np.ndarray) -> np.ndarray:
+    """One step of the Riccati difference equation, P(k|k-1) -> P(k+1|k), for a batch (..., n, n) of P."""
+    AP = A @ P
+    Ah = AP @ c
+    s = P @ c @ c + r
+    return AP @ A.T - Ah[..., :, None] * Ah[..., None, :] / s[..., None, None] + Q
+
+
+def _refined_riccati(A: np.ndarray, c: np.ndarray, Q: np.ndarray, r: float) -> np.ndarray:
+    """The stabilising Riccati solution: scipy's, then Newton steps ``P += X``, ``X - Ab X Ab' = Ric(P) - P`` (the
+    Stein equation by Smith's doubling), kept while they reduce the residual."""
+    _, P = steady_state_kalman(A, c, Q, r)
+    best = float(np.max(np.abs(_riccati_map(A, c, Q, r, P) - P)))
+    for _ in range(3):
+        R = _riccati_map(A, c, Q, r, P) - P
+        K = P @ c / (float(c @ P @ c) + r)
+        Ak = A - np.outer(A @ K, c)
+        X = R.copy()
+        for _ in range(64):  # X = sum_j Ab^j R Ab'^j: after i doublings 2^i terms
+            step = Ak @ X @ Ak.T
+            X += step
+            if not np.max(np.abs(step)) > 1e-17 * np.max(np.abs(X)):
+                break
+            Ak = Ak @ Ak
+        candidate = P + 0.5 * (X + X.T)
+        resid = float(np.max(np.abs(_riccati_map(A, c, Q, r, candidate) - candidate)))
+        if not resid < best:
+            break
+        P, best = candidate, resid
+    return P
+
+
+def _closed_form_gains(
+    A: np.ndarray, c: np.ndarray, Q: np.ndarray, r: float, P0: np.ndarray, m_max: int, freeze_tol: float | None
+) -> tuple[np.ndarray, int | None] | None:
+    """The closed form of :func:`kalman_gain_schedule` on (already scaled) matrices; None if it fails its check."""
+    nx = A.shape[0]
+    P = _refined_riccati(A, c, Q, r)
+    Pc = P @ c
+    cPc = float(c @ Pc)
+    S = cPc + r
+    Ab = A - np.outer(A @ (Pc / S), c)
+    D0 = P0 - P
+    eye = np.eye(nx)
+    powers = _matrix_powers(Ab, min(_SCHEDULE_FIRST_BLOCK, m_max))  # Ab^i within a block
+    lead = eye  # Ab^start
+    gram_start = np.zeros((nx, nx))  # gram at the first sample of the block
+    out = np.empty((m_max, nx))
+    K_prev: np.ndarray | None = None
+    start, block = 0, _SCHEDULE_FIRST_BLOCK
+    while start < m_max:
+        m = min(block, m_max - start)
+        if powers.shape[0] < m:
+            powers = _matrix_powers(Ab, m)
+        Abk = lead @ powers[:m]  # Ab^k, k = start .. start + m - 1
+        v = c @ Abk  # rows C Ab^k
+        terms = v[:, :, None] * v[:, None, :] / S
+        gram = np.cumsum(terms, axis=0)
+        gram -= terms  # O_k = sum_{j<k}, so subtract the k-th term again
+        gram += gram_start
+        M = eye + gram @ D0
+        y = np.linalg.solve(M, v[:, :, None])[:, :, 0]  # (I + O_k D0)^-1 Ab'^k C'
+        dh = np.einsum("kij,kj->ki", Abk, y @ D0)  # Ab^k D0 (I + O_k D0)^-1 Ab'^k C' = (P(k|k-1) - P) C'
+        K = (Pc + dh) / (cPc + dh @ c + r)[:, None]
+        if not np.all(np.isfinite(K)):
+            return None
+        if m >= 2:  # soundness: the covariances satisfy the Riccati difference equation
+            idx = np.unique(np.r_[np.arange(0, m - 1, 16), m - 2])
+            P_k = P + _closed_form_delta(Abk[idx], D0, M[idx])
+            P_next = P + _closed_form_delta(Abk[idx + 1], D0, M[idx + 1])
+            d = np.sqrt(np.abs(np.diagonal(P_next, axis1=1, axis2=2)))
+            scaled = np.abs(_riccati_map(A, c, Q, r, P_k) - P_next) / (d[:, :, None] * d[:, None, :])
+            if not np.max(scaled) <= _SCHEDULE_RTOL:
+                return None
+        out[start : start + m] = K
+        if freeze_tol is not None:
+            # KalmanFilter's rule: the first k >= 1 with |K(k) - K(k-1)| <= tol |K(k)| in every component
+            first = 1 if K_prev is None else 0
+            prev = K[:-1] if K_prev is None else np.concatenate([K_prev[None, :], K[:-1]])
+            ok = np.all(np.abs(K[first:] - prev) <= freeze_tol * np.abs(K[first:]), axis=1)
+            hit = np.flatnonzero(ok)
+            if hit.size:
+                k = start + first + int(hit[0])
+                return out[: k + 1].copy(), k
+        K_prev = K[-1]
+        gram_start = gram[-1] + terms[-1]
+        lead = Abk[-1] @ Ab
+        start += m
+        block = min(2 * block, _SCHEDULE_MAX_BLOCK)
+    return out, None
+
+
+def _closed_form_delta(Abk: np.ndarray, D0: np.ndarray, M: np.ndarray) -> np.ndarray:
+    """P(k|k-1) - P = Ab^k D0 (I + O_k D0)^-1 Ab'^k for a batch of k (symmetrised)."""
+    X = np.linalg.solve(np.swapaxes(M, 1, 2), np.swapaxes(Abk @ D0, 1, 2))  # (Ab^k D0 M^-1)'
+    D = np.swapaxes(X, 1, 2) @ np.swapaxes(Abk, 1, 2)
+    return 0.5 * (D + np.swapaxes(D, 1, 2))
+
+
 class KalmanFilter:
     """Discrete Kalman filter (69)-(72) for ``x(k+1) = A x + B u + w``, ``y = C x + v`` (one input/output).
 
@@ -520,6 +696,14 @@ class KalmanFilter:
             if twin._frozen_at is not None:
                 return gains[: k + 1].copy(), twin._frozen_at
         return gains, None
+
+    def gain_schedule(self, n: int) -> tuple[np.ndarray, int | None]:
+        """The gains of :meth:`gain_sequence` from the closed form of :func:`kalman_gain_schedule` (no recursion;
+        equal to the recursion's gains to rounding, about 1e-12 relative), with the same freezing rule and return
+        value. With ``steady_state`` the Riccati gain once."""
+        if self._steady:
+            return self.gain_sequence(n)
+        return kalman_gain_schedule(self._A, self._c, self._Q, self._r, self._P0, n, freeze_tol=self._freeze_tol)
 
     # -- accessors (copies) ----------------------------------------------------------------------------------
     @property

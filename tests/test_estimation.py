@@ -20,6 +20,7 @@ from motorbench.estimation import (
     KalmanFilter,
     augmented_flat_model,
     disturbance_selector,
+    kalman_gain_schedule,
     polynomial_chain,
     scaled_covariances,
     steady_state_kalman,
@@ -253,6 +254,92 @@ def test_steady_state_kalman_raises_solver_error_when_undetectable():
     # unstable mode (eigenvalue 2) invisible in the output: no stabilising solution
     with pytest.raises(SolverError, match="Riccati"):
         steady_state_kalman(np.diag([2.0, 0.5]), [0.0, 1.0], np.eye(2), 1.0)
+
+
+# ----------------------------------------------------------------------------------------------------
+# the closed-form gain schedule
+# ----------------------------------------------------------------------------------------------------
+def _extended_precision_gains(A, c, Qw, Rv, P0, n):
+    """K(0..n-1) of the Riccati difference equation in numpy's extended precision (80-bit on x86-64)."""
+    ld = np.longdouble
+    A, c, Q, P = (np.asarray(M, dtype=ld) for M in (A, c, Qw, P0))
+    r = ld(Rv)
+    out = np.empty((n, A.shape[0]), dtype=ld)
+    for k in range(n):
+        h = P @ c
+        s = c @ h + r
+        out[k] = h / s
+        P = A @ (P - np.outer(h, h) / s) @ A.T + Q
+        P = (P + P.T) / 2
+    return out
+
+
+# (Ts, p, Qw scale, P0 scale): the print (74)-(75) and a calibrated-like scaling at both sampling times
+SCHEDULE_CASES = [(0.01, 4, 1.0, 1.0), (0.001, 4, 1.0, 1.0), (0.001, 4, 7e-10, 1e-5), (0.001, 0, 7e-10, 1e-5),
+                  (0.01, 2, 1e-8, 1e-4)]
+
+
+@pytest.mark.parametrize("Ts, p, q_scale, p_scale", SCHEDULE_CASES)
+def test_gain_schedule_matches_the_recursion_and_an_extended_precision_recursion(Ts, p, q_scale, p_scale):
+    """The closed form around the Riccati solution against the filter's own recursion (same freezing sample, gains
+    within 1e-11 of each component's scale) and both against the recursion in extended precision: the closed form
+    is as accurate as the float64 recursion (a few 1e-13 relative at worst)."""
+    Af, Bf, Ef, Cf = flat_model(Ts)
+    A, B, C = augmented_flat_model(Af, Bf, Ef, Cf, p)
+    Qw, P0 = scaled_covariances(p)
+    Qw, P0 = q_scale * Qw, p_scale * P0
+    n = 6000
+    kf = KalmanFilter(A, B, C, Qw, RV, P0, freeze_tol=1e-13)
+    rec, rec_frozen = kf.gain_sequence(n)
+    cf, cf_frozen = kf.gain_schedule(n)
+    assert cf_frozen == rec_frozen
+    assert cf.shape == rec.shape
+    scale = np.max(np.abs(rec), axis=0)
+    assert np.max(np.abs(cf - rec) / scale) < 1e-11
+    if np.finfo(np.longdouble).eps < np.finfo(float).eps:
+        m = min(cf.shape[0], 3000)
+        exact = _extended_precision_gains(A, C[0], Qw, RV, P0, m)
+        err_cf = float(np.max(np.abs(cf[:m] - exact) / scale))
+        err_rec = float(np.max(np.abs(rec[:m] - exact) / scale))
+        assert err_cf < max(10 * err_rec, 1e-14) and err_cf < 1e-12, (err_cf, err_rec)
+    # without freezing: n gains, the same numbers
+    full, frozen = kalman_gain_schedule(A, C, Qw, RV, P0, 700)
+    assert frozen is None and full.shape == (700, A.shape[0])
+    ref = KalmanFilter(A, B, C, Qw, RV, P0).gain_sequence(700)[0]
+    assert np.max(np.abs(full - ref) / np.max(np.abs(ref), axis=0)) < 1e-11
+
+
+def test_gain_schedule_falls_back_to_the_recursion(monkeypatch):
+    """No stabilising Riccati solution (an unstable mode the output does not see): the recursion's gains, bit for
+    bit. And the soundness check can say no: with a zero residual tolerance it rejects the closed form."""
+    A, C = np.diag([2.0, 0.5]), np.array([0.0, 1.0])
+    kf = KalmanFilter(A, np.zeros(2), C, np.eye(2), 1.0, np.eye(2), freeze_tol=1e-13)
+    gains, frozen = kf.gain_schedule(50)
+    ref, ref_frozen = kf.gain_sequence(50)
+    np.testing.assert_array_equal(gains, ref)
+    assert frozen == ref_frozen
+    Af, Bf, Ef, Cf = flat_model(0.01)
+    A, B, C = augmented_flat_model(Af, Bf, Ef, Cf, 1)
+    Qw, P0 = scaled_covariances(1)
+    kf = KalmanFilter(A, B, C, Qw, RV, P0)
+    import motorbench.estimation as estimation
+
+    monkeypatch.setattr(estimation, "_SCHEDULE_RTOL", 0.0)
+    np.testing.assert_array_equal(kf.gain_schedule(300)[0], kf.gain_sequence(300)[0])
+    monkeypatch.undo()
+    assert not np.array_equal(kf.gain_schedule(300)[0], kf.gain_sequence(300)[0])  # the closed form again
+
+
+def test_gain_schedule_steady_state_and_bad_length():
+    Af, Bf, Ef, Cf = flat_model(0.01)
+    A, B, C = augmented_flat_model(Af, Bf, Ef, Cf, 1)
+    Qw, P0 = scaled_covariances(1)
+    kf = KalmanFilter(A, B, C, Qw, RV, P0, steady_state=True)
+    gains, frozen = kf.gain_schedule(100)
+    assert frozen == 0 and gains.shape == (1, A.shape[0])
+    np.testing.assert_array_equal(gains[0], kf.gain)
+    with pytest.raises(ParameterError, match="n >= 1"):
+        kalman_gain_schedule(A, C, Qw, RV, P0, 0)
 
 
 # ----------------------------------------------------------------------------------------------------

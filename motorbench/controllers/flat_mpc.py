@@ -25,8 +25,9 @@ tests/test_performance_equivalence.py):
   fused with the plan into one mat-vec: ``[x(k|k); U - w(k)] = M [x(k-1|k-1); u(k-1); y(k)]`` with
   ``x(k|k) = (I - K C)(A x(k-1|k-1) + B u(k-1)) + K y(k)``. The time-varying gains do not depend on the data:
   ``reset()`` (which ``simulate`` calls before a run) loads them as a schedule of ``G_k`` with
-  ``x(k|k) = G_k [x(k-1|k-1); u(k-1); y(k)]`` (``KalmanFilter.gain_sequence``, bit for bit the filter's gains;
-  computed once per process and filter, so further seeds reuse it), and the time-varying phase costs two small
+  ``x(k|k) = G_k [x(k-1|k-1); u(k-1); y(k)]`` (``KalmanFilter.gain_schedule``: the filter's gains in closed form,
+  equal to its recursion's to rounding, ~1e-13 relative; computed once per process and filter, so further seeds
+  reuse it), and the time-varying phase costs two small
   mat-vecs per sample instead of the covariance recursion. After sample 0 ``FlatMPC.kalman`` is then not advanced
   (read the estimate from ``state_estimate``); without ``reset()`` the time-varying phase runs on the filter
   object (the same numbers up to rounding).
@@ -246,8 +247,8 @@ class FlatMPC(Controller):
     def _load_schedule(self) -> None:
         """The time-varying filter's gains are data-independent: ``G_k = [(I - K_k C) A, (I - K_k C) B, K_k]`` maps
         ``[x(k-1|k-1); u(k-1); y(k)]`` to ``x(k|k)`` for k = 1 .. frozen_at. Computed before the first sample (what a
-        real-time implementation would store as a gain schedule) and kept per process for the next runs with the
-        same filter (other seeds)."""
+        real-time implementation would store as a gain schedule; ``estimation.kalman_gain_schedule``, no recursion)
+        and kept per process for the next runs with the same filter (other seeds)."""
         kf = self.kalman
         if kf.steady_state:
             self._tv = None
@@ -255,7 +256,7 @@ class FlatMPC(Controller):
         key = kf.fingerprint + str(self.context.n_steps).encode()
         entry = _SCHEDULES.get(key)
         if entry is None:
-            gains, frozen_at = kf.gain_sequence(self.context.n_steps)
+            gains, frozen_at = kf.gain_schedule(self.context.n_steps)
             A, b, c = kf.model
             n = A.shape[0]
             IKc = np.eye(n)[None, :, :] - gains[:, :, None] * c[None, None, :]
