@@ -34,7 +34,9 @@ Layout of a run folder (``OUT`` is ``--out``, ``results`` by default)::
 Folders whose name starts with a dot are internal; scenario names cannot start with a dot.
 
 Numbers are written at full precision (pandas' shortest round-trip representation), so reading a CSV back
-gives the identical float64 values; a 50 000-row time series is about 8-10 MB. ``metrics.csv`` and the time
+gives the identical float64 values; a 50 000-row time series is about 8-10 MB. The time series are written by
+``timeseries.write_timeseries_csv`` (the bytes ``DataFrame.to_csv`` would write, about 2.5x faster) and read by
+``timeseries.read_timeseries_csv``. ``metrics.csv`` and the time
 series are deterministic: the same config and seeds give byte-identical files whatever the executor or the
 number of workers, except the ``compute_time`` column (measured wall time). Timing statistics live in the
 manifest and in ``tasks/*.json``, never in ``metrics.csv``.
@@ -98,6 +100,7 @@ from .errors import ConfigError
 from .paper import REFERENCE
 from .statistics import paired_comparison, seed_statistics
 from .step_response import STEP_METRICS
+from .timeseries import read_timeseries_csv, write_timeseries_csv
 
 __all__ = [
     "MANIFEST_FORMAT",
@@ -283,7 +286,7 @@ class ScenarioStore:
         self.staging_tasks.mkdir(parents=True, exist_ok=True)
         if series is not None:
             csv = self.staging_tasks / f"{file}.csv"
-            atomic_write_text(csv, series.to_csv(index=False, lineterminator="\n"))
+            write_timeseries_csv(series, csv)
             record.timeseries = f"tasks/{csv.name}"
         atomic_write_text(self.staging_tasks / f"{file}.json", record.to_json())
         return record
@@ -518,7 +521,7 @@ class LoadedResults(NamedTuple):
 
 
 def read_timeseries(path: str | os.PathLike[str]) -> pd.DataFrame:
-    return pd.read_csv(path)
+    return read_timeseries_csv(path)
 
 
 def load_results(folder: str | os.PathLike[str], *, series: bool = True) -> LoadedResults:
