@@ -166,7 +166,9 @@ loop (`FlatMPC(lean=True)`, the default; `lean=False` keeps the straightforward 
   is `U = Kxd x + w(k) (+ Kp u_prev)`; `w(k) = Kr r(k) + Ku u_ff(k)` is one precomputed vector per stretch of
   constant preview windows (two mat-vecs only while the reference moves).
 * **Kalman filter.** Its time-varying gains do not depend on the data: `reset()` loads them as a schedule
-  (`KalmanFilter.gain_sequence`, bit for bit the filter's own gains, computed once per process and filter) and
+  (`KalmanFilter.gain_schedule`: every gain at once from the closed form of the Riccati difference equation around
+  its limit, `estimation.kalman_gain_schedule`, equal to the recursion's gains to ~1e-13 relative; computed once per
+  process and filter) and
   each sample is `x(k|k) = G_k [x(k-1|k-1); u(k-1); y(k)]`. Once no gain component changes by more than 1e-13
   relative between samples (`GAIN_FREEZE_TOL`), the gain is frozen and fused with the plan: one (7+N) x 9
   mat-vec gives `x(k|k)` and `U - w(k)`.
@@ -194,8 +196,9 @@ NOTES = """## Notes and limits
   bang-bang paper-literal Case III it still stops up to ~1e-4 V short of a bound the exact optimum sits on.
 * Step times include Python's call overhead and the `perf_counter` pair around `step` (~0.1 us); on this shared
   2-core machine, the p99 and max of short scenarios are dominated by preemption by other processes.
-* The time-varying gain schedule is computed in `reset()` before the loop: for a single run the whole-task wall
-  time is about what the online recursion cost; a batch of seeds in one process pays it once."""
+* The time-varying gain schedule is computed in `reset()` before the loop, in closed form (no recursion): in
+  Case III 0.06 s (MPC_o, 50 000 gains) and 0.08 s (MPC_p, 17 561 gains) of CPU, where the recursion took 1.3 s
+  and 0.5 s; a batch of seeds in one process pays it once."""
 
 
 def render_steps(d: dict[str, Any], w, targets: list[list[str]]) -> None:
