@@ -699,11 +699,24 @@ class KalmanFilter:
 
     def gain_schedule(self, n: int) -> tuple[np.ndarray, int | None]:
         """The gains of :meth:`gain_sequence` from the closed form of :func:`kalman_gain_schedule` (no recursion;
-        equal to the recursion's gains to rounding, about 1e-12 relative), with the same freezing rule and return
-        value. With ``steady_state`` the Riccati gain once."""
+        equal to the recursion's gains to rounding, about 1e-13 relative), with the same freezing rule and return
+        value (``first_update=False``: gain 0 at k = 0, then the schedule from P(1|0)). With ``steady_state`` the
+        Riccati gain once."""
         if self._steady:
             return self.gain_sequence(n)
-        return kalman_gain_schedule(self._A, self._c, self._Q, self._r, self._P0, n, freeze_tol=self._freeze_tol)
+        if self._first_update:
+            return kalman_gain_schedule(self._A, self._c, self._Q, self._r, self._P0, n, freeze_tol=self._freeze_tol)
+        # the paper's start: gain 0 at k = 0, then the schedule from P(1|0) = A P0 A' + Q, one sample later
+        m_max = int(n)
+        if m_max < 1:
+            raise ParameterError(f"{_prefix(self.label)}gain_schedule needs n >= 1, got {n!r}")
+        first = np.zeros((1, self._n))
+        if m_max == 1:
+            return first, None
+        P1 = self._A @ self._P0 @ self._AT + self._Q
+        later, frozen_at = kalman_gain_schedule(self._A, self._c, self._Q, self._r, 0.5 * (P1 + P1.T), m_max - 1,
+                                                freeze_tol=self._freeze_tol)
+        return np.concatenate([first, later]), None if frozen_at is None else frozen_at + 1
 
     # -- accessors (copies) ----------------------------------------------------------------------------------
     @property

@@ -309,6 +309,19 @@ def test_gain_schedule_matches_the_recursion_and_an_extended_precision_recursion
     assert np.max(np.abs(full - ref) / np.max(np.abs(ref), axis=0)) < 1e-11
 
 
+def test_gain_schedule_with_the_papers_start_is_the_recursions():
+    """first_update=False: gain 0 at k = 0 and the closed form from P(1|0), the same freezing sample."""
+    Af, Bf, Ef, Cf = flat_model(0.001)
+    A, B, C = augmented_flat_model(Af, Bf, Ef, Cf, 4)
+    Qw, P0 = scaled_covariances(4)
+    kf = KalmanFilter(A, B, C, 7e-10 * Qw, RV, 1e-5 * P0, freeze_tol=1e-13, first_update=False)
+    rec, rec_frozen = kf.gain_sequence(4000)
+    cf, cf_frozen = kf.gain_schedule(4000)
+    assert cf_frozen == rec_frozen and cf.shape == rec.shape and not cf[0].any()
+    assert np.max(np.abs(cf - rec) / np.max(np.abs(rec), axis=0)) < 1e-11
+    assert kf.gain_schedule(1)[0].shape == (1, A.shape[0])
+
+
 def test_gain_schedule_falls_back_to_the_recursion(monkeypatch):
     """No stabilising Riccati solution (an unstable mode the output does not see): the recursion's gains, bit for
     bit. And the soundness check can say no: with a zero residual tolerance it rejects the closed form."""
