@@ -11,16 +11,19 @@ comes back identical (pandas parses with round-trip precision), ``tests/test_tim
 from __future__ import annotations
 
 import os
+from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
 
-from .atomic import atomic_write_text
+from .atomic import atomic_write_chunks
 from .errors import ParameterError
 
-__all__ = ["format_csv", "read_timeseries_csv", "write_timeseries_csv"]
+__all__ = ["csv_chunks", "format_csv", "read_timeseries_csv", "write_timeseries_csv"]
 
+#: Lines per piece of the CSV (bounds the writer's memory: ~1 KB of Python strings per line while formatted).
+CHUNK_ROWS = 20_000
 #: A column with at most this fraction of distinct values is formatted once per distinct value.
 _FEW_DISTINCT = 0.25
 
@@ -47,25 +50,33 @@ def _column_text(values: np.ndarray) -> list[str]:
     return list(map(repr, arr.tolist()))
 
 
-def format_csv(frame: pd.DataFrame) -> str:
-    """``frame.to_csv(index=False, lineterminator="\\n")`` for a frame of numeric columns (the time series)."""
+def csv_chunks(frame: pd.DataFrame, rows: int = CHUNK_ROWS) -> Iterator[str]:
+    """``frame.to_csv(index=False, lineterminator="\n")`` for a frame of numeric columns (the time series), in
+    pieces of at most ``rows`` lines (the header first), so memory stays bounded for long series."""
     columns = [str(c) for c in frame.columns]
     for name in columns:
         if any(ch in name for ch in ',"\n\r'):
             raise ParameterError(f"time-series column names must not need CSV quoting, got {name!r}")
-    fields = [_column_text(frame[c].to_numpy()) for c in frame.columns]
-    lines = [",".join(columns)]
-    if len(columns) == 1:
-        lines.extend(fields[0])
-    else:
-        lines.extend(map(",".join, zip(*fields, strict=True)))
-    return "\n".join(lines) + "\n"
+    arrays = [frame[c].to_numpy() for c in frame.columns]
+    for a in arrays:  # refuse before the first piece is written
+        if a.dtype.kind not in "iubf":
+            raise ParameterError(f"time-series columns must be numeric, got dtype {a.dtype}")
+    yield ",".join(columns) + "\n"
+    for start in range(0, len(frame), rows):
+        fields = [_column_text(a[start : start + rows]) for a in arrays]
+        lines = fields[0] if len(fields) == 1 else list(map(",".join, zip(*fields, strict=True)))
+        yield "\n".join(lines) + "\n"
+
+
+def format_csv(frame: pd.DataFrame) -> str:
+    """``frame.to_csv(index=False, lineterminator="\n")`` for a frame of numeric columns, as one string."""
+    return "".join(csv_chunks(frame))
 
 
 def write_timeseries_csv(frame: pd.DataFrame, path: str | os.PathLike[str]) -> Path:
-    """Write the time series to ``path`` as CSV, atomically (complete or absent)."""
+    """Write the time series to ``path`` as CSV, atomically (complete or absent), piece by piece."""
     out = Path(path)
-    atomic_write_text(out, format_csv(frame))
+    atomic_write_chunks(out, csv_chunks(frame))
     return out
 
 

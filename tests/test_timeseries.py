@@ -8,7 +8,7 @@ from motorbench.closed_loop import run_scenario_controller
 from motorbench.errors import ParameterError
 from motorbench.scenario import parse_scenario
 from motorbench.simulate import SERIES_COLUMNS
-from motorbench.timeseries import format_csv, read_timeseries_csv, write_timeseries_csv
+from motorbench.timeseries import csv_chunks, format_csv, read_timeseries_csv, write_timeseries_csv
 
 
 def pandas_csv(frame: pd.DataFrame) -> str:
@@ -49,6 +49,8 @@ def test_format_csv_is_pandas_to_csv_byte_for_byte():
     for n in (0, 1, 63, 64, 3000):
         frame = awkward_frame(rng, n)
         assert format_csv(frame) == pandas_csv(frame), n
+        pieces = list(csv_chunks(frame, rows=700))  # written piece by piece: header, then <= 700 lines each
+        assert len(pieces) == 1 + -(-n // 700) and "".join(pieces) == pandas_csv(frame)
 
 
 def test_written_series_read_back_to_identical_floats(tmp_path):
