@@ -8,7 +8,9 @@ only: no pyplot, no global figure registry, and style settings apply inside a ``
 Conventions (Sec. 5 of the paper): dashed lines are references (``y_ref``, the true load torque against its
 estimate), solid lines are system variables; each controller label keeps one colour in every figure
 (:func:`controller_colors`). Long series are decimated with a min/max-per-bucket scheme
-(:func:`minmax_decimate`) that keeps every spike visible while drawing a few thousand points per line.
+(:func:`minmax_decimate`): the envelope of each pixel column of a panel (its min and max sample), which draws
+the same picture as every sample with about two points per pixel column; zoomed insets draw every sample of
+their window.
 """
 
 from __future__ import annotations
@@ -41,6 +43,7 @@ __all__ = [
     "controller_colors",
     "display_label",
     "minmax_decimate",
+    "pixel_columns",
     "normalise_metrics",
     "plot_disturbance_estimates",
     "plot_inputs",
@@ -61,7 +64,8 @@ DPI = 150
 DEFAULT_METRICS: tuple[str, ...] = ("nrmse", "iae", "itae", "u_l2", "du_l2")
 #: Disturbance-estimation metrics of Sec. 4.6 (Fig. 3, Table 1).
 ESTIMATION_METRICS: tuple[str, ...] = ("rmse_tau", "mae_tau", "emax_tau", "std_tau")
-#: Points per decimated line (two per bucket): about twice the pixel width of a wide panel.
+#: Default points per decimated line of :func:`minmax_decimate` (two per column); the figures pass twice the
+#: pixel width of the panel instead.
 MAX_POINTS = 2400
 
 # Fixed colours of the paper's four controllers, keyed by the label reduced to lower-case alphanumerics.
@@ -187,14 +191,19 @@ def _metric_label(col: str, *, unit: bool = True) -> str:
 # data helpers
 
 
-def minmax_decimate(t: Any, y: Any, max_points: int = MAX_POINTS) -> tuple[np.ndarray, np.ndarray]:
-    """Thin a line to at most about ``max_points`` points without hiding anything a plot would show.
+def minmax_decimate(
+    t: Any, y: Any, max_points: int = MAX_POINTS, *, span: tuple[float, float] | None = None
+) -> tuple[np.ndarray, np.ndarray]:
+    """Thin a line to at most about ``max_points`` points without changing what a plot of it shows.
 
-    The samples are cut into ``max_points // 2`` consecutive buckets; of each bucket the samples holding the
-    minimum and the maximum are kept, in time order (plus the first and the last sample). The drawn envelope,
-    every spike and the global min/max are therefore preserved. NaN samples are ignored when choosing, and a
-    bucket that is all NaN keeps a NaN, so gaps stay gaps. Series shorter than ``max_points`` are returned
-    unchanged (as float arrays).
+    The time span (``span``, default the data's own, i.e. the x-range of a panel showing the series) is cut into
+    ``max_points // 2`` equal columns: pass twice the pixel width of the axes and each column is one pixel column
+    (:func:`pixel_columns`). Of each column the first sample holding its minimum and the first holding its
+    maximum are kept, in time order, plus the first and the last sample. A line through the kept points covers in
+    every pixel column the vertical range of all samples in it (the envelope contains every sample and its
+    extremes are attained), so spikes and the global min/max are preserved. NaN samples are ignored when
+    choosing, and a column that is all NaN keeps a NaN, so gaps stay gaps. Series of at most ``max_points``
+    samples are returned unchanged (as float arrays); so are the samples if t is not non-decreasing.
     """
     t_arr = np.asarray(t, dtype=float)
     y_arr = np.asarray(y, dtype=float)
@@ -207,21 +216,36 @@ def minmax_decimate(t: Any, y: Any, max_points: int = MAX_POINTS) -> tuple[np.nd
         raise ParameterError(f"max_points must be >= 4, got {max_points}")
     if n <= max_points:
         return t_arr, y_arr
-    n_buckets = max_points // 2
-    size = math.ceil(n / n_buckets)
-    n_full = n // size
-    head = y_arr[: n_full * size].reshape(n_full, size)
-    offsets = np.arange(n_full) * size
-    low = np.where(np.isnan(head), np.inf, head).argmin(axis=1) + offsets
-    high = np.where(np.isnan(head), -np.inf, head).argmax(axis=1) + offsets
-    parts = [low, high, np.array([0, n - 1])]
-    if n_full * size < n:
-        tail = y_arr[n_full * size :]
-        base = n_full * size
-        parts.append(np.array([base + np.where(np.isnan(tail), np.inf, tail).argmin()]))
-        parts.append(np.array([base + np.where(np.isnan(tail), -np.inf, tail).argmax()]))
-    idx = np.unique(np.concatenate(parts))
+    columns = max_points // 2
+    lo, hi = (float(t_arr[0]), float(t_arr[-1])) if span is None else (float(span[0]), float(span[1]))
+    if not (np.isfinite(lo) and np.isfinite(hi) and hi > lo) or not np.all(np.diff(t_arr) >= 0.0):
+        return t_arr, y_arr
+    col = np.clip(np.floor((t_arr - lo) * (columns / (hi - lo))), -1, columns).astype(np.int64)
+    starts = np.flatnonzero(np.r_[True, col[1:] != col[:-1]])  # t sorted: each column is one run of samples
+    run = np.cumsum(np.r_[True, col[1:] != col[:-1]]) - 1  # run index of every sample
+    with np.errstate(invalid="ignore"):
+        low = np.fmin.reduceat(y_arr, starts)
+        high = np.fmax.reduceat(y_arr, starts)
+    keep = [starts[np.isnan(low)], np.array([0, n - 1])]  # all-NaN runs keep their (NaN) first sample
+    for extreme in (low, high):
+        hit = np.flatnonzero(y_arr == extreme[run])
+        keep.append(hit[np.unique(run[hit], return_index=True)[1]])  # the first hit of each run
+    idx = np.unique(np.concatenate(keep))
     return t_arr[idx], y_arr[idx]
+
+
+def pixel_columns(ax: Axes) -> int:
+    """The width of ``ax`` in pixels of the saved figure (from its current position; at least 1)."""
+    fig = ax.get_figure(root=True)
+    if not isinstance(fig, Figure):
+        raise ParameterError("pixel_columns needs axes that belong to a figure")
+    width = ax.get_position().width * fig.get_figwidth() * DPI
+    return max(1, math.ceil(width))
+
+
+def _envelope(ax: Axes, t: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """y over t as drawn in the main panel ax: the min/max envelope per pixel column."""
+    return minmax_decimate(t, y, max(4, 2 * pixel_columns(ax)))
 
 
 def _col(df: pd.DataFrame, name: str) -> np.ndarray | None:
@@ -272,16 +296,15 @@ def _line(
     t: np.ndarray,
     y: np.ndarray | None,
     window: tuple[float, float] | None = None,
-    max_points: int = MAX_POINTS,
     **kwargs: Any,
 ) -> np.ndarray | None:
-    """Plot (decimated) y over t, restricted to a window; returns the plotted y values (for limits)."""
+    """Plot y over t, every sample of the window (a zoomed inset shows the samples themselves); returns the plotted
+    y values (for limits)."""
     if y is None:
         return None
     sl = _window_slice(t, window)
-    td, yd = minmax_decimate(t[sl], y[sl], max_points)
-    ax.plot(td, yd, **kwargs)
-    return yd
+    ax.plot(t[sl], y[sl], **kwargs)
+    return y[sl]
 
 
 def _finite_range(values: Iterable[np.ndarray | None]) -> tuple[float, float] | None:
@@ -665,7 +688,7 @@ def plot_responses(
         pts_u: list[tuple[np.ndarray, np.ndarray]] = []
         ym = _measured_differs(df)
         if ym is not None:
-            td, yd = minmax_decimate(t, ym, MAX_POINTS)
+            td, yd = _envelope(ax_y, t, ym)
             ax_y.plot(td, yd, linestyle="none", marker=".", markersize=1.5, color=color, alpha=0.25, zorder=1)
         for name, style in (
             ("y", {"color": color, "zorder": 2}),
@@ -673,11 +696,11 @@ def plot_responses(
         ):
             arr = _col(df, name)
             if arr is not None:
-                pts_y.append(minmax_decimate(t, arr, MAX_POINTS))
+                pts_y.append(_envelope(ax_y, t, arr))
                 ax_y.plot(*pts_y[-1], linewidth=1.2 if name == "y_ref" else 1.4, **style)
         u = _col(df, "u")
         if u is not None:
-            pts_u.append(minmax_decimate(t, u, MAX_POINTS))
+            pts_u.append(_envelope(ax_u, t, u))
             ax_u.plot(*pts_u[-1], color=color, linewidth=1.1)
         ax_y.set_ylabel(r"$\omega_1$ [rad/s]")
         ax_u.set_ylabel(r"$u$ [V]")
@@ -697,14 +720,14 @@ def plot_responses(
             ax: Axes, w: tuple[float, float], t: np.ndarray = t, df: pd.DataFrame = df, c: str = color
         ):
             return [
-                _line(ax, t, _col(df, "y"), w, 600, color=c, linewidth=1.2),
-                _line(ax, t, _col(df, "y_ref"), w, 600, color=_REF_COLOR, ls="--", linewidth=1.0),
+                _line(ax, t, _col(df, "y"), w, color=c, linewidth=1.2),
+                _line(ax, t, _col(df, "y_ref"), w, color=_REF_COLOR, ls="--", linewidth=1.0),
             ]
 
         def draw_u(
             ax: Axes, w: tuple[float, float], t: np.ndarray = t, df: pd.DataFrame = df, c: str = color
         ):
-            return [_line(ax, t, _col(df, "u"), w, 600, color=c, linewidth=1.0)]
+            return [_line(ax, t, _col(df, "u"), w, color=c, linewidth=1.0)]
 
         _add_insets(axes[row, 0], windows, draw_y, panel_points[row][0])
         _add_insets(axes[row, 1], windows, draw_u, panel_points[row][1])
@@ -749,7 +772,7 @@ def plot_tracking(
         t = _time(df, label)
         y, ref = _col(df, "y"), _col(df, "y_ref")
         if ref is not None and (not one_ref or not ref_drawn):
-            points.append(minmax_decimate(t, ref))
+            points.append(_envelope(ax, t, ref))
             ax.plot(
                 *points[-1],
                 ls="--",
@@ -760,7 +783,7 @@ def plot_tracking(
             )
             ref_drawn = True
         if y is not None:
-            points.append(minmax_decimate(t, y))
+            points.append(_envelope(ax, t, y))
             ax.plot(*points[-1], color=colors[label], label=display_label(label), linewidth=1.3)
 
     def draw(inset: Axes, w: tuple[float, float]) -> list[np.ndarray | None]:
@@ -775,7 +798,6 @@ def plot_tracking(
                         t,
                         _col(df, "y_ref"),
                         w,
-                        800,
                         ls="--",
                         linewidth=1.0,
                         color=_REF_COLOR if one_ref else colors[label],
@@ -783,7 +805,7 @@ def plot_tracking(
                     )
                 )
                 drawn = True
-            vals.append(_line(inset, t, _col(df, "y"), w, 800, color=colors[label], linewidth=1.1))
+            vals.append(_line(inset, t, _col(df, "y"), w, color=colors[label], linewidth=1.1))
         return vals
 
     return _finish_overlay(fig, ax, series, windows, draw, points, ylabel=r"speed $\omega_1$ [rad/s]", title=title,
@@ -808,12 +830,12 @@ def plot_inputs(
     for label, df in series.items():
         u = _col(df, "u")
         if u is not None:
-            points.append(minmax_decimate(_time(df, label), u))
+            points.append(_envelope(ax, _time(df, label), u))
             ax.plot(*points[-1], color=colors[label], label=display_label(label), linewidth=1.1, alpha=0.9)
 
     def draw(inset: Axes, w: tuple[float, float]) -> list[np.ndarray | None]:
         return [
-            _line(inset, _time(df, label), _col(df, "u"), w, 800, color=colors[label], linewidth=1.0)
+            _line(inset, _time(df, label), _col(df, "u"), w, color=colors[label], linewidth=1.0)
             for label, df in series.items()
         ]
 
@@ -929,10 +951,10 @@ def plot_disturbance_estimates(
         tau, tau_hat = _col(df, "tau_load"), _col(df, "tau_hat")
         points = []
         if tau is not None:
-            points.append(minmax_decimate(t, tau))
+            points.append(_envelope(ax, t, tau))
             ax.plot(*points[-1], color=_REF_COLOR, ls="--", linewidth=0.9, alpha=0.85, zorder=2)
         if tau_hat is not None:
-            points.append(minmax_decimate(t, tau_hat))
+            points.append(_envelope(ax, t, tau_hat))
             ax.plot(*points[-1], color=colors[label], linewidth=1.6, zorder=3)
         ax.set_ylabel(r"$\tau_L$ [N m]")
         ax.set_title(
@@ -957,9 +979,9 @@ def plot_disturbance_estimates(
         ) -> list[np.ndarray | None]:
             return [
                 _line(
-                    inset, t, _col(df, "tau_load"), w, 800, color=_REF_COLOR, ls="--", linewidth=0.8, zorder=2
+                    inset, t, _col(df, "tau_load"), w, color=_REF_COLOR, ls="--", linewidth=0.8, zorder=2
                 ),
-                _line(inset, t, _col(df, "tau_hat"), w, 800, color=c, linewidth=1.3, zorder=3),
+                _line(inset, t, _col(df, "tau_hat"), w, color=c, linewidth=1.3, zorder=3),
             ]
 
         ax.autoscale_view()

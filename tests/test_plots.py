@@ -179,6 +179,61 @@ def test_decimation_preserves_min_max_of_spiky_signal() -> None:
     assert td[0] == t[0] and td[-1] == t[-1]
 
 
+@pytest.mark.parametrize("seed", range(6))
+def test_decimated_envelope_contains_every_sample_and_attains_the_extremes(seed: int) -> None:
+    """Per pixel column (equal time columns over the span): every sample's value lies within the kept points'
+    [min, max] of its column, both are attained by kept samples, kept points are original samples in time order,
+    and an all-NaN column keeps a NaN. Uneven sampling and spans wider than the data included."""
+    rng = np.random.default_rng(seed)
+    n = int(rng.integers(3_000, 60_000))
+    t = np.cumsum(rng.uniform(0.2, 1.8, n)) * 1e-3  # uneven sampling
+    y = np.cumsum(rng.standard_normal(n)) + rng.standard_normal(n) * (rng.random(n) < 0.001) * 50.0  # spikes
+    y[rng.integers(0, n, 20)] = np.nan
+    gap = int(rng.integers(0, n - 500))
+    y[gap : gap + 400] = np.nan
+    columns = int(rng.integers(50, 1200))
+    span = (t[0], t[-1]) if seed % 2 else (t[0] - 1.0, t[-1] + 2.0)
+    td, yd = plots.minmax_decimate(t, y, 2 * columns, span=span)
+    assert td.size <= 2 * columns + 2 + 2 * columns  # two per column, the ends, a NaN per gap column at most
+    assert np.all(np.diff(td) > 0) and td[0] == t[0] and td[-1] == t[-1]
+    idx = np.searchsorted(t, td)
+    np.testing.assert_array_equal(t[idx], td)  # kept points are samples
+    assert np.array_equal(y[idx], yd, equal_nan=True)
+    col = np.floor((t - span[0]) * (columns / (span[1] - span[0]))).astype(int)
+    kept_col = col[idx]
+    for c in np.unique(col):
+        mine, kept = y[col == c], yd[kept_col == c]
+        finite = mine[np.isfinite(mine)]
+        if finite.size == 0:
+            assert np.isnan(kept).any()  # the gap stays a gap
+            continue
+        assert np.nanmin(kept) == finite.min() and np.nanmax(kept) == finite.max()  # attained
+        assert np.all((finite >= np.nanmin(kept)) & (finite <= np.nanmax(kept)))  # contained
+
+
+def test_figures_draw_an_envelope_per_pixel_column_and_every_sample_in_insets(tmp_path: Path, monkeypatch) -> None:
+    """plot_responses of a 50 000-sample run: main-panel lines have at most two points per pixel column (plus the
+    ends), insets hold every sample of their window."""
+    series = _series(n=50_000, ts=1e-3, noise=0.015, load_step=8.0)
+    seen = []
+    save = plots._save
+    monkeypatch.setattr(plots, "_save", lambda fig, path: (seen.append([
+        (ax, [line.get_xdata() for line in ax.get_lines()]) for ax in fig.axes
+        for ax in [ax, *ax.child_axes]]), save(fig, path))[1])
+    plots.plot_responses(series, tmp_path / "long.png", insets=[(20.0, 27.5)])
+    (axes,) = seen
+    t = series["LQI"]["t"].to_numpy()
+    in_window = int(((t >= 20.0) & (t <= 27.5)).sum())
+    insets = [lines for ax, lines in axes if ax.get_xlim() == (20.0, 27.5)]
+    mains = [(ax, lines) for ax, lines in axes if ax.get_xlim() != (20.0, 27.5)]
+    assert len(insets) == 8 and len(mains) == 8
+    for lines in insets:
+        assert lines and all(in_window <= x.size <= in_window + 2 for x in lines)  # plus one sample either side
+    for ax, lines in mains:
+        assert lines and all(x.size <= 2 * plots.pixel_columns(ax) + 2 for x in lines)
+        assert max(x.size for x in lines) > 0.5 * plots.pixel_columns(ax)  # not thinner than the pixels
+
+
 def test_decimation_keeps_short_series_and_nan_gaps() -> None:
     t = np.arange(10.0)
     y = np.arange(10.0) ** 2
