@@ -15,7 +15,6 @@ from collections.abc import Sequence
 
 import numpy as np
 import pandas as pd
-from scipy import stats
 
 from .paper import ALL_METRICS, REFERENCE
 
@@ -69,6 +68,8 @@ def _t_test(values: np.ndarray, other: np.ndarray | None = None) -> tuple[float,
     """
     if values.size < 2:
         return math.nan, math.nan, math.nan
+    from scipy import stats  # deferred: scipy.stats costs ~1 s to import, and only multi-seed runs need it
+
     with warnings.catch_warnings():
         warnings.filterwarnings("ignore", message="Precision loss occurred", category=RuntimeWarning)
         result = stats.ttest_1samp(values, 0.0) if other is None else stats.ttest_rel(values, other)
