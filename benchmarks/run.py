@@ -40,7 +40,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--render", type=Path, default=None, metavar="JSON",
                     help="only write the report from the raw numbers of an earlier --json run")
     ap.add_argument("--skip", action="append", default=[],
-                    choices=["steps", "qp", "parallel", "reproduction"], help="leave a section out (repeatable)")
+                    choices=["steps", "qp", "parallel", "reproduction", "end_to_end"],
+                    help="leave a section out (repeatable)")
     args = ap.parse_args(argv)
     if args.render:
         args.out.write_text(render(json.loads(args.render.read_text())))
@@ -49,6 +50,7 @@ def main(argv: list[str] | None = None) -> int:
     repeats = args.repeats or (1 if args.quick else 3)
     skip = set(args.skip) | ({"reproduction"} if args.quick else set())
 
+    import bench_end_to_end
     import bench_parallel
     import bench_qp
     import bench_reproduction
@@ -56,6 +58,9 @@ def main(argv: list[str] | None = None) -> int:
 
     t_start = time.perf_counter()
     data: dict[str, Any] = {"machine": machine(), "quick": args.quick, "repeats": repeats}
+    if "end_to_end" not in skip:  # first: the whole commands on the quietest machine of the run
+        print("end-to-end commands ...", flush=True)
+        data["end_to_end"] = bench_end_to_end.bench_end_to_end(args.quick, repeats)
     if "steps" not in skip:
         print("per-step controller times ...", flush=True)
         data["steps"] = bench_steps.bench_steps(args.quick, repeats)
@@ -140,6 +145,10 @@ def render(d: dict[str, Any]) -> str:
     w("")
     w(LEAN_SUMMARY)
     w("")
+    if "end_to_end" in d:
+        from bench_end_to_end import render_end_to_end
+
+        render_end_to_end(d, w, targets)
     if "steps" in d:
         render_steps(d, w, targets)
     if "qp" in d:

@@ -1,0 +1,178 @@
+"""End-to-end wall times of whole commands (issue 14): what a user waits for, start-up and imports included.
+
+Every row is a fresh process of the installed console script ``motorbench`` (``python -m motorbench.cli`` if the
+script is not beside the interpreter) with ``PYTHONPATH`` set to this checkout, timed from the parent
+(``time.perf_counter`` around ``subprocess.run``), into a new temporary results folder each time:
+
+* ``motorbench --help``
+* ``motorbench validate configs/case3.yaml``
+* ``motorbench run configs/case3.yaml``: four controllers x 50 000 steps, default workers (all cores), plots on
+* marginal cost per simulated step of MPC_p in Case III, plots on: ``motorbench run X --only MPC_p`` of
+  configs/case3.yaml with ``duration`` 50 s (the config) and 10 s (a variant file extending it),
+  (median long - median short) / (50 000 - 10 000 steps): the whole process's cost of one more step (closed loop,
+  time series, CSV, figures) without its fixed cost
+* ``motorbench reproduce`` (every shipped case and order-sweep config, the held-out check, the report; not with
+  ``--quick``)
+
+Standalone: ``python benchmarks/bench_end_to_end.py [--repeats N] [--quick]`` prints the table; ``python
+benchmarks/run.py`` puts it into docs/performance.md.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import shutil
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+HERE = Path(__file__).resolve().parent
+if str(HERE) not in sys.path:
+    sys.path.insert(0, str(HERE))
+
+from bench_common import ROOT, load, table  # noqa: E402
+
+#: (row key, target in seconds) of issue 14.
+TARGETS = {
+    "help": 0.5,
+    "validate": 1.0,
+    "run": 4.0,
+    "marginal": 15e-6,
+    "reproduce": 30.0,
+}
+LONG_S, SHORT_S = 50.0, 10.0
+STEPS_PER_S = 1000  # Case III: Ts = 1 ms
+
+
+def command() -> list[str]:
+    script = Path(sys.executable).with_name("motorbench")
+    return [str(script)] if script.is_file() else [sys.executable, "-m", "motorbench.cli"]
+
+
+def _env() -> dict[str, str]:
+    env = dict(os.environ)
+    env["PYTHONPATH"] = str(ROOT) + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
+    return env
+
+
+def timed(args: list[str], cwd: Path) -> dict[str, Any]:
+    """One fresh process: wall time, exit code, the 1-min load average just before it."""
+    before = load()[0]
+    t0 = time.perf_counter()
+    r = subprocess.run([*command(), *args], cwd=cwd, env=_env(), capture_output=True, text=True)
+    wall = time.perf_counter() - t0
+    tail = (r.stderr or r.stdout).strip().splitlines()[-2:]
+    return {"wall": wall, "rc": r.returncode, "load_before": before, "tail": tail}
+
+
+def _repeat(args_for: Any, repeats: int, cwd: Path) -> list[dict[str, Any]]:
+    return [timed(args_for(i), cwd) for i in range(repeats)]
+
+
+def bench_end_to_end(quick: bool, repeats: int) -> dict[str, Any]:
+    tmp = Path(tempfile.mkdtemp(prefix="motorbench-e2e-"))
+    case3 = str(ROOT / "configs" / "case3.yaml")
+    short = tmp / "case3-short.yaml"
+    short.write_text(f"extends: {case3}\nname: case3-short\nduration: {SHORT_S}\n")
+    out: dict[str, Any] = {"command": " ".join(command()), "repeats": repeats}
+    try:
+        many = max(repeats, 3 if quick else 5)  # the short commands get a few more repeats
+        out["help"] = _repeat(lambda i: ["--help"], many, tmp)
+        out["validate"] = _repeat(lambda i: ["validate", case3], many, tmp)
+        out["run"] = _repeat(lambda i: ["run", case3, "--out", str(tmp / f"run{i}"), "--no-progress"], repeats, tmp)
+        out["long"] = _repeat(lambda i: ["run", case3, "--only", "MPC_p", "--out", str(tmp / f"long{i}"),
+                                         "--no-progress"], repeats, tmp)
+        out["short"] = _repeat(lambda i: ["run", str(short), "--only", "MPC_p", "--out", str(tmp / f"short{i}"),
+                                          "--no-progress"], repeats, tmp)
+        if not quick:
+            out["reproduce"] = _repeat(lambda i: ["reproduce", "--out", str(tmp / f"repro{i}"), "--report",
+                                                  str(tmp / f"repro{i}" / "report.md")], 1, tmp)
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+    return out
+
+
+def _median(runs: list[dict[str, Any]]) -> float:
+    return statistics.median(r["wall"] for r in runs)
+
+
+def _walls(runs: list[dict[str, Any]]) -> str:
+    return ", ".join(f"{r['wall']:.2f}" for r in runs)
+
+
+def _ok(runs: list[dict[str, Any]]) -> bool:
+    return all(r["rc"] == 0 for r in runs)
+
+
+def rows(d: dict[str, Any]) -> list[tuple[str, str, float | None, float, bool]]:
+    """(label, per-repeat walls, median, target, all exit codes 0) for each measured row."""
+    labels = {
+        "help": "`motorbench --help`",
+        "validate": "`motorbench validate configs/case3.yaml`",
+        "run": "`motorbench run configs/case3.yaml` (plots, all cores)",
+        "reproduce": "`motorbench reproduce`",
+    }
+    out = []
+    for key, label in labels.items():
+        if key in d:
+            out.append((label, _walls(d[key]), _median(d[key]), TARGETS[key], _ok(d[key])))
+        if key == "run" and "long" in d and "short" in d:
+            steps = (LONG_S - SHORT_S) * STEPS_PER_S
+            marginal = (_median(d["long"]) - _median(d["short"])) / steps
+            walls = f"{LONG_S:g} s: {_walls(d['long'])}; {SHORT_S:g} s: {_walls(d['short'])}"
+            out.append(("marginal cost per simulated step, MPC_p Case III with plots (`run --only MPC_p`, "
+                        f"{LONG_S:g} s minus {SHORT_S:g} s)", walls, marginal, TARGETS["marginal"],
+                        _ok(d["long"]) and _ok(d["short"])))
+    return out
+
+
+def _fmt(value: float, target: float) -> str:
+    return f"{value * 1e6:.1f} us" if target < 1e-3 else f"{value:.2f} s"
+
+
+def render_end_to_end(d: dict[str, Any], w: Any, targets: list[list[str]]) -> None:
+    e = d["end_to_end"]
+    w("## End-to-end commands")
+    w("")
+    w(f"Fresh processes of `{e['command']}` with this checkout on PYTHONPATH, wall time from the parent, a new "
+      "temporary results folder each time (nothing resumed); `benchmarks/bench_end_to_end.py` says exactly what "
+      "each row runs. The marginal cost per step is the difference of the medians of a 50 s and a 10 s Case III run "
+      "of MPC_p alone (both with plots) over the 40 000 steps between them.")
+    w("")
+    body = []
+    for label, walls, median, target, ok in rows(e):
+        met = median is not None and median <= target and ok
+        verdict = ("**met**" if met else "**missed**") + ("" if ok else " (exit != 0)")
+        body.append([label, walls, _fmt(median, target) if median is not None else "n/a",
+                     f"<= {_fmt(target, target)}", verdict])
+        targets.append([f"{label} <= {_fmt(target, target)}", _fmt(median, target) if median is not None else "n/a",
+                        "**met**" if met else "**missed**"])
+    w(table(["command", "wall per repeat [s]", "median", "target", "verdict"], body))
+    w("")
+    keys = ("help", "validate", "run", "long", "short", "reproduce")
+    loads = [r["load_before"] for key in keys for r in e.get(key, [])]
+    if loads:
+        w(f"1-min load average before the commands: {min(loads):.2f} .. {max(loads):.2f}.")
+        w("")
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--quick", action="store_true", help="one repeat of the runs, no reproduce")
+    ap.add_argument("--repeats", type=int, default=None, help="repeats of each run (default 3, quick 1)")
+    args = ap.parse_args(argv)
+    repeats = args.repeats or (1 if args.quick else 3)
+    data = {"end_to_end": bench_end_to_end(args.quick, repeats)}
+    lines: list[str] = []
+    render_end_to_end(data, lines.append, [])
+    print("\n".join(lines))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
