@@ -526,6 +526,16 @@ def _padded(lo: float, hi: float, frac: float = 0.08) -> tuple[float, float]:
     return lo - pad, hi + pad
 
 
+class _ValuesOnly:
+    """Stands in for an inset's axes while the content's value range is computed: plotting does nothing."""
+
+    def plot(self, *args: Any, **kwargs: Any) -> list:
+        return []
+
+
+_NO_AXES = _ValuesOnly()
+
+
 def _add_insets(
     ax: Axes,
     windows: Sequence[tuple[float, float]],
@@ -548,8 +558,7 @@ def _add_insets(
     min_span = min_span_frac * abs(y1 - y0)
     prepared = []
     for window in windows:
-        probe = Figure()
-        values = draw(probe.add_subplot(), window)
+        values = draw(cast(Axes, _NO_AXES), window)  # the values only: nothing drawn, no axes built
         yr = _finite_range(values)
         if yr is None:
             continue
@@ -562,6 +571,7 @@ def _add_insets(
     insets = []
     for (window, ylim), rect in zip(prepared, rects, strict=True):
         inset = ax.inset_axes(rect)
+        inset.set_in_layout(False)  # inside the panel: the layout engine need not measure its tick labels
         draw(inset, window)
         inset.set_xlim(*window)
         inset.set_ylim(*ylim)
@@ -574,7 +584,8 @@ def _add_insets(
         for spine in inset.spines.values():
             spine.set_edgecolor("0.35")
             spine.set_linewidth(0.8)
-        ax.indicate_inset_zoom(inset, edgecolor="0.35", alpha=0.8, linewidth=0.7)
+        zoom = ax.indicate_inset_zoom(inset, edgecolor="0.35", alpha=0.8, linewidth=0.7)
+        zoom.set_in_layout(False)
         insets.append(inset)
     return insets
 
@@ -594,6 +605,12 @@ def _save(fig: Figure, path: str | os.PathLike[str]) -> Path:
     out = Path(path)
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp = out.with_name(f".{out.name}.{os.getpid()}.tmp")
+    engine = fig.get_layout_engine()
+    if engine is not None:
+        # lay the figure out once, then draw it once: savefig with a layout engine set draws the whole figure an
+        # extra time (without rendering) only to run the layout
+        engine.execute(fig)
+        fig.set_layout_engine(None)
     try:
         fig.savefig(tmp, format="png", dpi=DPI)
         os.replace(tmp, out)
