@@ -718,6 +718,39 @@ class KalmanFilter:
                                                 freeze_tol=self._freeze_tol)
         return np.concatenate([first, later]), None if frozen_at is None else frozen_at + 1
 
+    def filter_record(self, u: ArrayLike, y: ArrayLike) -> np.ndarray:
+        """x(k|k) for k = 0 .. n-1 of the filter run from its reset state over a whole record: what ``update(y[k])``
+        then ``predict(u[k])`` return and do for each k, without touching this filter's state.
+
+        The gains come from :meth:`gain_schedule` (the same rule for freezing; after the last scheduled gain it is
+        kept), so a sample costs one small mat-vec instead of the covariance recursion; the estimates equal the
+        recursion's to rounding (``tests/test_estimation.py``). Returns an (n, n_x) array."""
+        u_arr = np.asarray(u, dtype=float).reshape(-1)
+        y_arr = np.asarray(y, dtype=float).reshape(-1)
+        if u_arr.shape != y_arr.shape:
+            raise ParameterError(f"{_prefix(self.label)}u and y must have the same length, got {u_arr.size} and "
+                                 f"{y_arr.size}")
+        n = y_arr.size
+        out = np.empty((n, self._n))
+        if n == 0:
+            return out
+        gains, _ = self.gain_schedule(n)
+        m = gains.shape[0]
+        IKc = np.eye(self._n)[None, :, :] - gains[:, :, None] * self._c[None, None, :]
+        F = IKc @ self._A  # x(k|k) = F_k x(k-1|k-1) + g_k, k >= 1
+        fb = IKc @ self._b
+        last = m - 1
+        # g_k = (I - K_k C) B u(k-1) + K_k y(k), every k at once (the last gain repeated beyond the schedule)
+        k_idx = np.minimum(np.arange(n), last)
+        g = fb[k_idx] * np.r_[0.0, u_arr[:-1]][:, None] + gains[k_idx] * y_arr[:, None]
+        x = IKc[0] @ self._x0 + gains[0] * y_arr[0]
+        out[0] = x
+        F_last = F[last]
+        for k in range(1, n):
+            x = (F[k] if k < m else F_last) @ x + g[k]
+            out[k] = x
+        return out
+
     # -- accessors (copies) ----------------------------------------------------------------------------------
     @property
     def n(self) -> int:

@@ -80,11 +80,7 @@ def estimate_disturbance(scenario: Scenario, order: int, u: np.ndarray, y_meas: 
     spec = scenario.sweep_controller()
     params = parse_params(FlatMPCParams, spec.params_dict(), label=spec.label)
     kf = flat_kalman_filter(build_context(scenario), params, order=order, label=spec.label)
-    xi = np.empty(u.size)
-    for k, (uk, yk) in enumerate(zip(u.tolist(), y_meas.tolist(), strict=True)):
-        xi[k] = kf.update(yk)[2]
-        kf.predict(uk)
-    return xi
+    return kf.filter_record(u, y_meas)[:, 2].copy()  # update(y(k)), predict(u(k)) for every k, from the schedule
 
 
 def estimation_row(scenario: Scenario, order: int, u: np.ndarray, y_meas: np.ndarray,

@@ -322,6 +322,38 @@ def test_gain_schedule_with_the_papers_start_is_the_recursions():
     assert kf.gain_schedule(1)[0].shape == (1, A.shape[0])
 
 
+@pytest.mark.parametrize("kwargs", [{}, {"freeze_tol": 1e-13}, {"steady_state": True}, {"first_update": False},
+                                    {"first_update": False, "freeze_tol": 1e-13}])
+def test_filter_record_is_update_then_predict_over_the_record(kwargs):
+    """x(k|k) of filter_record against the filter stepped by hand (update y(k), predict u(k)) from a nonzero x0, on
+    data from the model with noise: equal to rounding; the filter itself is left at its reset state."""
+    Af, Bf, Ef, Cf = flat_model(0.001)
+    A, B, C = augmented_flat_model(Af, Bf, Ef, Cf, 2)
+    Qw, P0 = scaled_covariances(2)
+    x0 = np.array([0.5, -2.0, 100.0, 0.0, 0.0])
+    kf = KalmanFilter(A, B, C, 7e-10 * Qw, RV, 1e-5 * P0, x0=x0, **kwargs)
+    rng = np.random.default_rng(4)
+    n = 3000
+    u = 20.0 + rng.normal(0.0, 1.0, n)
+    x = np.zeros(A.shape[0])
+    x[2] = -4000.0
+    y = np.empty(n)
+    for k in range(n):
+        y[k] = float(C[0] @ x) + rng.normal(0.0, 0.015)
+        x = A @ x + B[:, 0] * u[k]
+    got = kf.filter_record(u, y)
+    assert not kf.frozen and np.array_equal(kf.x_filtered, x0)  # untouched
+    ref = np.empty_like(got)
+    for k in range(n):
+        ref[k] = kf.update(y[k])
+        kf.predict(u[k])
+    scale = np.max(np.abs(ref), axis=0)
+    assert np.max(np.abs(got - ref) / scale) < 1e-10
+    assert kf.filter_record([], []).shape == (0, A.shape[0])
+    with pytest.raises(ParameterError, match="same length"):
+        kf.filter_record([1.0, 2.0], [1.0])
+
+
 def test_gain_schedule_falls_back_to_the_recursion(monkeypatch):
     """No stabilising Riccati solution (an unstable mode the output does not see): the recursion's gains, bit for
     bit. And the soundness check can say no: with a zero residual tolerance it rejects the closed form."""
