@@ -11,7 +11,7 @@ from pathlib import Path
 import pandas as pd
 import pytest
 
-from motorbench import pipeline, results
+from motorbench import pipeline, results, timeseries
 from motorbench.closed_loop import Task
 from motorbench.errors import PlotsIncomplete, ResultsConflict, WriteFailed
 from motorbench.pipeline import FolderPlan, PlannedTask, PlotJob, execute
@@ -94,25 +94,28 @@ def test_a_changed_run_config_is_refused_on_the_command_line(tmp_path):
 # ----------------------------------------------------------------------------------------------------------
 
 
-def _disk_full_after(monkeypatch, module, calls: int):
-    """``module.atomic_write_text`` raises ENOSPC from call number ``calls + 1`` on."""
-    real = module.atomic_write_text
+def _disk_full_after(monkeypatch, module, calls: int, *, series: bool = False):
+    """``module.atomic_write_text`` (with ``series``, also the time-series writer's ``atomic_write_chunks``) raises
+    ENOSPC from file number ``calls + 1`` on."""
+    real, real_chunks = module.atomic_write_text, timeseries.atomic_write_chunks
     count = {"n": 0}
 
-    def write(path, text):
+    def write(path, text, *, chunked=False):
         count["n"] += 1
         if count["n"] > calls:
             raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC), str(path))
-        real(path, text)
+        (real_chunks if chunked else real)(path, text)
 
     monkeypatch.setattr(module, "atomic_write_text", write)
+    if series:
+        monkeypatch.setattr(timeseries, "atomic_write_chunks", lambda path, chunks: write(path, chunks, chunked=True))
 
 
 def test_a_full_disk_while_staging_is_one_line_and_keeps_the_finished_tasks(tmp_path, monkeypatch):
     config = write_config(tmp_path, controllers=LQI_PID)
     out = tmp_path / "r"
     with monkeypatch.context() as m:
-        _disk_full_after(m, results, 2)  # LQI's series and record are written, PID's series is not
+        _disk_full_after(m, results, 2, series=True)  # LQI's series and record are written, PID's series is not
         result = invoke("run", config, "--out", out, "--no-plots", "--executor", "inline")
     assert result.exit_code == 1
     line = one_line_error(result, "cannot write", "PID@seed0.csv: No space left on device", "run the same command "
