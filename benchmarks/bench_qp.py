@@ -52,6 +52,8 @@ from motorbench.qp import TrackingQP
 from motorbench.scenario import Scenario, load_scenario, parse_scenario
 from motorbench.simulate import simulate
 
+#: A contender whose median solve takes longer than this [s] in the first pass is not repeated.
+SLOW_SOLVE = 5e-3
 FAST_SOLVERS = ("lean layer (active set)", "lean layer (PIQP)", "fast path + PIQP", "DAQP", "QP layer (active set)",
                 "QP layer (PIQP)")
 
@@ -509,7 +511,9 @@ def run_contender(name: str, seq: dict[str, Any], idx: np.ndarray, repeats: int,
                   contenders: dict[str, Callable] | None = None) -> dict[str, Any]:
     times = []
     plans = None
-    for _ in range(repeats):
+    for rep in range(repeats):
+        if rep and np.median(times[0]) > SLOW_SOLVE:  # a slow peer: one pass (the table's figures are per solve)
+            break
         solve = (contenders or CONTENDERS)[name](seq)
         t = np.empty(idx.size)
         P = np.empty((idx.size, seq["N"]))

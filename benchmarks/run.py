@@ -4,7 +4,7 @@ Sections: per-step controller time of every controller of every shipped config; 
 straightforward loop (``lean=False``) for comparison and where the time of a step goes; the QP layer against
 peer solvers on recorded closed-loop QP sequences; whole-scenario wall times; 1 vs 2 worker processes on 16
 seeds; the full reproduction with the CLI. ``--quick`` shortens every scenario to its first 10 s, runs each
-measurement once and skips the CLI reproduction (about 2-3 minutes); the full run takes about 10-15 minutes.
+measurement once and skips the CLI reproduction (about 2-3 minutes); the full run takes about 15-25 minutes.
 
 Not part of the test suite (pytest collects only tests/); no file here is named test_*.py.
 """
@@ -73,7 +73,7 @@ def main(argv: list[str] | None = None) -> int:
         data["qp"] = bench_qp.bench_qp(args.quick, repeats, 600 if args.quick else 3000)
         print("QP layer with rate and current rows vs peers ...", flush=True)
         try:
-            data["qp_rows"] = bench_qp.bench_qp_rows(args.quick, repeats, 600 if args.quick else 3000)
+            data["qp_rows"] = bench_qp.bench_qp_rows(args.quick, repeats, 600)  # peers take ms per QP here
         except Exception as exc:  # e.g. the shipped limits config missing: report it, keep the other sections
             data["qp_rows"] = {"error": f"{type(exc).__name__}: {exc}"}
     if "parallel" not in skip:
