@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import argparse
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -139,6 +139,27 @@ class FitResult:
     evaluations: int
 
 
+def minimise(cost: Callable[[dict[str, float]], float], *, free: Sequence[FreeParameter], start: dict[str, float],
+             max_evaluations: int = 150) -> tuple[dict[str, float], float, int]:
+    """The fitting core: Nelder-Mead on ``cost(values)`` over the free keys, each searched in its
+    ``FreeParameter`` space (log for a positive box) and clipped to its box. ``start`` holds the initial value of
+    every free key; its other keys are passed to ``cost`` unchanged. Returns (best values, best cost, evaluations).
+    """
+    fixed = {k: v for k, v in start.items() if k not in {p.key for p in free}}
+    count = 0
+
+    def unit_cost(u: np.ndarray) -> float:
+        nonlocal count
+        count += 1
+        return cost({**fixed, **{p.key: p.from_unit(x) for p, x in zip(free, u, strict=True)}})
+
+    u0 = np.array([p.to_unit(start[p.key]) for p in free])
+    res = minimize(unit_cost, u0, method="Nelder-Mead",
+                   options={"maxfev": max_evaluations, "xatol": 1e-3, "fatol": 1e-5, "initial_simplex": None})
+    values = {**fixed, **{p.key: p.from_unit(x) for p, x in zip(free, res.x, strict=True)}}
+    return values, float(res.fun), count
+
+
 def fit(scenarios: Sequence[Scenario], *, label: str, free: Sequence[FreeParameter], start: dict[str, float],
         metrics: Sequence[str] = TRACKING_TARGETS, weights: dict[str, float] | None = None,
         sweep: Scenario | None = None, max_evaluations: int = 150) -> FitResult:
@@ -147,23 +168,15 @@ def fit(scenarios: Sequence[Scenario], *, label: str, free: Sequence[FreeParamet
     ``start`` holds the initial value of every free key; its other keys are applied as fixed values.
     """
     weights = weights or {}
-    fixed = {k: v for k, v in start.items() if k not in {p.key for p in free}}
-    count = 0
 
-    def cost(u: np.ndarray) -> float:
-        nonlocal count
-        count += 1
-        values = {**fixed, **{p.key: p.from_unit(x) for p, x in zip(free, u, strict=True)}}
+    def cost(values: dict[str, float]) -> float:
         table = evaluate(scenarios, label, values, metrics, sweep=sweep)
         w = np.array([weights.get(m, 1.0) for m in table.metric])
         r = np.log(np.maximum(table.ratio.to_numpy(), 1e-12))
         return float(np.sum(w * r**2))
 
-    u0 = np.array([p.to_unit(start[p.key]) for p in free])
-    res = minimize(cost, u0, method="Nelder-Mead",
-                   options={"maxfev": max_evaluations, "xatol": 1e-3, "fatol": 1e-5, "initial_simplex": None})
-    values = {**fixed, **{p.key: p.from_unit(x) for p, x in zip(free, res.x, strict=True)}}
-    return FitResult(values, float(res.fun), evaluate(scenarios, label, values, metrics, sweep=sweep), count)
+    values, best, count = minimise(cost, free=free, start=start, max_evaluations=max_evaluations)
+    return FitResult(values, best, evaluate(scenarios, label, values, metrics, sweep=sweep), count)
 
 
 def main(argv: Sequence[str] | None = None) -> None:

@@ -529,6 +529,46 @@ def analyze(
     typer.echo(f"analysis: {folder}")
 
 
+@app.command(epilog="Example: motorbench tune configs/case2.yaml --label PID --free controllers.PID.params.kp=0.001:1 "
+                     "--free controllers.PID.params.ki=0.1:10 --objective 'iae + 0.1*du_l2' --seeds 1,2")
+def tune(
+    configs: ConfigsArg,
+    label: Annotated[str, typer.Option("--label", help="The controller to tune (its label in every config).")],
+    free: Annotated[
+        list[str], typer.Option("--free", metavar="KEY=LOW:HIGH", help="A dotted config key and its bounds "
+                                                                       "(repeatable; log search when LOW > 0).")
+    ],
+    objective: Annotated[
+        str, typer.Option("--objective", metavar="TERMS", help="Weighted sum of metrics, e.g. 'iae + 0.1*du_l2', "
+                                                                "'nrmse^2*1e4 + u_l2^2'.")
+    ] = "iae",
+    seeds: Annotated[
+        str | None, typer.Option("--seeds", metavar="SPEC", help="Seeds of every config, as for run (a "
+                                                                 "count starts at the first config's seed; default: "
+                                                                 "each config's).")
+    ] = None,
+    max_evaluations: Annotated[int, typer.Option("--max-evaluations", min=1, help="Closed-loop evaluations at most "
+                                                                                  "(each runs every config and seed).")
+                               ] = 60,
+    out: Annotated[Path, typer.Option("--out", help="Results root: writes <out>/<first config>-tune/.")] = RESULTS,
+    force: Annotated[bool, typer.Option("--force", help="Replace an earlier tuning folder.")] = False,
+) -> None:
+    """Minimise an objective over named parameters with bounds (Nelder-Mead, calibration.py's core); writes the
+    best values as a YAML variant, the search history as CSV and a plot (docs/tuning.md)."""
+    from .runner import parse_seeds
+    from .scenario import load_scenario
+
+    with _errors():
+        scenarios = [load_scenario(c) for c in configs]
+        seed_list = list(parse_seeds(seeds).resolve(scenarios[0])) if seeds is not None else None
+        run_tune = _lazy("motorbench.tune", "run_tune", "tune")
+        folder, result = run_tune(scenarios=scenarios, label=label, free=free, objective=objective, out=out,
+                                  seeds=seed_list, max_evaluations=max_evaluations, force=force, progress=True)
+    for key, value in result.values.items():
+        typer.echo(f"{key} = {value:.6g}")
+    typer.echo(f"objective {result.objective:.6g} after {result.evaluations} evaluations; wrote {folder}")
+
+
 def cli_main() -> None:  # pragma: no cover - ``python -m motorbench.cli``
     app(prog_name="motorbench")
 
