@@ -1,3 +1,4 @@
+# yaml-language-server: $schema=scenario.schema.json
 # A motor that is not the paper's: a small 24 V permanent-magnet DC motor with a 14:1 gearhead driving a light
 # load. ILLUSTRATIVE parameters in the range of a 20 W, 24 V precious-metal-brush motor (terminal resistance, inductance,
 # torque constant, rotor inertia and friction of that class), not one datasheet. The controllers run on their
