@@ -255,9 +255,11 @@ def _broken_at_speed(plant: control.StateSpace, controller: control.StateSpace) 
     return control.ss(A, B, C, np.zeros((1, 1)), plant.dt)
 
 
-def loop_model(scenario: Scenario, label: str, *, delay: int = 0) -> LoopModel:
+def loop_model(scenario: Scenario, label: str, *, delay: int | None = None) -> LoopModel:
     """The LTI loop of one controller of a scenario: designed on the design parameters, closed around the true
-    plant (``plant.mismatch`` applied)."""
+    plant (``plant.mismatch`` applied), with ``delay`` samples of computation delay (None: ``plant.delay``)."""
+    if delay is None:
+        delay = scenario.plant.delay
     spec = next((c for c in scenario.controllers if c.label == label), None)
     if spec is None:
         raise ParameterError(f"no controller labelled {label!r}; the scenario has "
@@ -385,7 +387,7 @@ def bandwidth(omega: np.ndarray, magnitude: np.ndarray) -> float:
 
 
 def analyse_scenario(scenario: Scenario, *, labels: Sequence[str] | None = None,
-                     delay: int = 0) -> list[tuple[LoopModel, LoopAnalysis]]:
+                     delay: int | None = None) -> list[tuple[LoopModel, LoopAnalysis]]:
     """Every analysable controller of a scenario (or the named ones); other types are skipped when not named."""
     if labels is None:
         chosen = [c.label for c in scenario.controllers if c.type in ANALYSED_TYPES]
@@ -399,7 +401,7 @@ def analyse_scenario(scenario: Scenario, *, labels: Sequence[str] | None = None,
 
 
 def analyse_grid(scenario: Scenario, grid: Mapping[str, Sequence[Any]], *, labels: Sequence[str] | None = None,
-                 delay: int = 0) -> pd.DataFrame:
+                 delay: int | None = None) -> pd.DataFrame:
     """The same numbers on every point of a grid of scenario overrides (e.g. ``plant.mismatch.J_e``): one row per
     (point, controller), the swept keys as leading columns."""
     rows = []

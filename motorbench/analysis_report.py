@@ -156,7 +156,7 @@ def write_analysis(folder: str | os.PathLike[str], models: Sequence[LoopModel], 
 
 
 def run_analysis(*, scenario: Scenario, out: str | os.PathLike[str], labels: Sequence[str] | None = None,
-                 grid: Mapping[str, Sequence[Any]] | None = None, delay: int = 0,
+                 grid: Mapping[str, Sequence[Any]] | None = None, delay: int | None = None,
                  formats: Sequence[str] = ("png",), force: bool = False) -> Path:
     """``motorbench analyze``: the analysis of every analysable controller of ``scenario`` (or ``labels``), and
     with ``grid`` the same numbers on every grid point, into ``<out>/<scenario name>-analysis/``.

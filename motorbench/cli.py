@@ -508,8 +508,9 @@ def analyze(
         list[str] | None,
         typer.Option("--set", metavar="KEY=V1,V2", help="Also analyse every point of this grid (e.g. a mismatch)."),
     ] = None,
-    delay: Annotated[int, typer.Option("--delay", min=0, help="Computation delay in samples between controller "
-                                                              "and plant.")] = 0,
+    delay: Annotated[int | None, typer.Option("--delay", min=0, help="Computation delay in samples between "
+                                                                     "controller and plant (default: the config's "
+                                                                     "plant.delay).")] = None,
     formats: Annotated[
         list[str] | None, typer.Option("--format", metavar="png|pdf|svg", help="Figure format (repeatable).")
     ] = None,

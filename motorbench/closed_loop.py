@@ -14,7 +14,15 @@ import numpy as np
 import pandas as pd
 
 from .controllers import build_controller
-from .factory import build_constraints, build_context, build_plant, build_reference, build_signals, initial_state
+from .factory import (
+    build_constraints,
+    build_context,
+    build_plant,
+    build_reference,
+    build_signals,
+    initial_input,
+    initial_state,
+)
 from .flat import TorqueReconstructor
 from .metrics import estimation_metrics, limit_metrics, tracking_metrics
 from .scenario import Scenario, parse_scenario
@@ -91,7 +99,9 @@ def run_scenario_controller(scenario: Scenario, label: str, seed: int) -> TaskOu
     reconstruct = TorqueReconstructor(context.params, scenario.sampling_time, scenario.metrics.tau_hat)
     t0 = time.perf_counter()
     series = simulate(controller, plant, signals, initial_state=initial_state(scenario, plant, signals),
-                      tau_hat=reconstruct)
+                      tau_hat=reconstruct, delay=scenario.plant.delay,
+                      initial_input=initial_input(scenario, plant, signals),
+                      encoder_counts=scenario.measurement_noise.encoder_counts)
     wall = time.perf_counter() - t0
     stats = {"wall_time": wall, **step_time_stats(series["compute_time"].to_numpy(), scenario.sampling_time),
              **controller.stats()}

@@ -8,14 +8,31 @@ every controller).
 
 from __future__ import annotations
 
+import math
+from collections.abc import Sequence
+
 import numpy as np
 
 from .constraints import Constraints, steady_state_current
 from .controllers.base import ControlContext
 from .errors import ConfigError, ParameterError
 from .plant import DiscretePlant, MotorParameters
-from .scenario import Scenario
-from .signals import Reference, ScenarioSignals, Transition, composite_load, make_signals, step_load
+from .scenario import Scenario, SignalComponent
+from .signals import (
+    Chirp,
+    Ramp,
+    Reference,
+    ScenarioSignals,
+    Sine,
+    Steps,
+    Transition,
+    composite_load,
+    evaluate_components,
+    make_signals,
+    read_signal_csv,
+    step_load,
+)
+from .signals import SignalComponent as SignalComponent_
 
 __all__ = [
     "build_context",
@@ -24,7 +41,9 @@ __all__ = [
     "build_signals",
     "design_parameters",
     "deterministic_load",
+    "initial_input",
     "initial_state",
+    "signal_components",
     "true_parameters",
 ]
 
@@ -40,23 +59,54 @@ def true_parameters(scenario: Scenario) -> MotorParameters:
 
 
 def build_reference(scenario: Scenario) -> Reference:
+    """The Bezier transitions (76) with the further signals of ``reference.add`` added onto them."""
     ref = scenario.reference
-    return Reference(float(ref.initial), tuple(Transition(t.start, t.end, t.to) for t in ref.transitions))
+    return Reference(float(ref.initial), tuple(Transition(t.start, t.end, t.to) for t in ref.transitions),
+                     components=signal_components(ref.add, key="reference.add", source=scenario.source))
+
+
+def signal_components(items: Sequence[SignalComponent], *, key: str, source: str = "") -> tuple[SignalComponent_, ...]:
+    """The signals.py objects of ``reference.add`` / ``load_torque.add`` (a file is read here; a bad file is one
+    ConfigError naming the file and the key)."""
+    out: list[SignalComponent_] = []
+    for i, c in enumerate(items):
+        where = f"{key}[{i}]"
+        start = 0.0 if c.start is None else float(c.start)
+        end = math.inf if c.end is None else float(c.end)
+        if c.kind == "ramp":
+            out.append(Ramp(float(c.slope or 0.0), start=start, end=end))
+        elif c.kind == "sine":
+            out.append(Sine(float(c.amplitude or 0.0), float(c.frequency or 0.0), phase=float(c.phase or 0.0),
+                            start=start, end=end))
+        elif c.kind == "chirp":
+            out.append(Chirp(float(c.amplitude or 0.0), float(c.f0 or 0.0), float(c.f1 or 0.0), start=start, end=end))
+        elif c.kind == "steps":
+            out.append(Steps(tuple(c.times or ()), tuple(c.values or ())))
+        else:
+            out.append(read_signal_csv(str(c.path), time_column=c.time_column or "t",
+                                       value_column=c.value_column or "value",
+                                       interpolation=c.interpolation or "linear", key=f"{where}.path"))
+    return tuple(out)
 
 
 def deterministic_load(scenario: Scenario) -> np.ndarray:
-    """tau(k Ts) of the configured profile (a step, or (85)-(86)), before the AR(1) part and the scale."""
+    """tau(k Ts) of the configured profile (a step, or (85)-(86)) plus ``load_torque.add``, before the AR(1) part
+    and the scale."""
     cfg = scenario.load_torque
     t = np.arange(scenario.n_steps) * scenario.sampling_time
     if cfg.kind == "none":
-        return np.zeros_like(t)
-    if cfg.kind == "step":
-        return step_load(t, time=load_step_time(scenario), magnitude=_given(cfg.magnitude),
-                         initial=_given(cfg.initial))
-    c_tau = None if cfg.c_tau == "auto" else _given(cfg.c_tau)
-    return composite_load(t, tau0=_given(cfg.tau0), alpha1=_given(cfg.alpha1), alpha2=_given(cfg.alpha2),
-                          amplitude=_given(cfg.amplitude), omega=_given(cfg.omega), t_switch=_given(cfg.t_switch),
-                          tau_c=_given(cfg.tau_c), c_tau=c_tau)
+        tau = np.zeros_like(t)
+    elif cfg.kind == "step":
+        tau = step_load(t, time=load_step_time(scenario), magnitude=_given(cfg.magnitude),
+                        initial=_given(cfg.initial))
+    else:
+        c_tau = None if cfg.c_tau == "auto" else _given(cfg.c_tau)
+        tau = composite_load(t, tau0=_given(cfg.tau0), alpha1=_given(cfg.alpha1), alpha2=_given(cfg.alpha2),
+                             amplitude=_given(cfg.amplitude), omega=_given(cfg.omega),
+                             t_switch=_given(cfg.t_switch), tau_c=_given(cfg.tau_c), c_tau=c_tau)
+    if cfg.add:
+        tau = tau + evaluate_components(signal_components(cfg.add, key="load_torque.add"), t)[0]
+    return tau
 
 
 def load_step_time(scenario: Scenario) -> float:
@@ -149,3 +199,11 @@ def initial_state(scenario: Scenario, plant: DiscretePlant, signals: ScenarioSig
         return 0.0, 0.0
     omega, current, _ = plant.equilibrium(float(signals.y_ref[0]), float(signals.tau_load[0]))
     return omega, current
+
+
+def initial_input(scenario: Scenario, plant: DiscretePlant, signals: ScenarioSignals) -> float:
+    """The input that held the plant in its initial state (what a computation delay applies first): 0 at rest,
+    the equilibrium input when 'steady'."""
+    if scenario.plant.initial_state == "rest":
+        return 0.0
+    return float(plant.equilibrium(float(signals.y_ref[0]), float(signals.tau_load[0]))[2])

@@ -173,6 +173,8 @@ class PlantConfig(Config):
     backlash: Annotated[float, Number(ge=0, unit="rad")] = 0.0
     # J_m / J_e of the backlash model's motor side
     motor_inertia_fraction: Annotated[float, Number(gt=0, lt=1)] = MOTOR_INERTIA_FRACTION
+    # computation delay: the input computed at sample k is applied from sample k + delay (simulate.py)
+    delay: Annotated[int, Integer(ge=0, unit="samples")] = 0
 
 
 class Transition(Config):
@@ -191,11 +193,77 @@ class Transition(Config):
         return self
 
 
+#: Keys of each further signal kind (``reference.add``, ``load_torque.add``): (required, optional).
+SIGNAL_KIND_KEYS: dict[str, tuple[tuple[str, ...], tuple[str, ...]]] = {
+    "ramp": (("slope",), ("start", "end")),
+    "sine": (("amplitude", "frequency"), ("phase", "start", "end")),
+    "chirp": (("amplitude", "f0", "f1", "start", "end"), ()),
+    "steps": (("times", "values"), ()),
+    "file": (("path",), ("time_column", "value_column", "interpolation")),
+}
+
+
+class SignalComponent(Config):
+    """A further signal added onto the reference or the load (signals.py): a ramp, sine, chirp, steps or a CSV
+    file; each kind takes its own keys (``SIGNAL_KIND_KEYS``). Values in the signal's unit (rad/s or N m)."""
+
+    what: ClassVar[str] = "a mapping {kind, ...} with kind ramp, sine, chirp, steps or file"
+
+    kind: Annotated[str, Choice(tuple(SIGNAL_KIND_KEYS))]
+    slope: Annotated[float | None, Nullable(Number(unit="per s"))] = None
+    amplitude: Annotated[float | None, Nullable(Number())] = None
+    frequency: Annotated[float | None, Nullable(Number(gt=0, unit="Hz"))] = None
+    phase: Annotated[float | None, Nullable(Number(unit="rad"))] = None
+    f0: Annotated[float | None, Nullable(Number(ge=0, unit="Hz"))] = None
+    f1: Annotated[float | None, Nullable(Number(ge=0, unit="Hz"))] = None
+    start: Annotated[float | None, Nullable(Number(ge=0, unit=_S))] = None
+    end: Annotated[float | None, Nullable(Number(ge=0, unit=_S))] = None
+    times: Annotated[tuple[float, ...] | None, Nullable(ListOf(Number(ge=0, unit=_S), nonempty=True))] = None
+    values: Annotated[tuple[float, ...] | None, Nullable(ListOf(Number(), nonempty=True))] = None
+    # a CSV file with a header row; a relative path is relative to the config file that names it
+    path: Annotated[str | None, Nullable(Text())] = None
+    time_column: Annotated[str | None, Nullable(Text())] = None
+    value_column: Annotated[str | None, Nullable(Text())] = None
+    interpolation: Annotated[str | None, Nullable(Choice(("linear", "previous")))] = None
+
+    @model_validator(mode="after")
+    def _kind_keys(self) -> SignalComponent:
+        required, optional = SIGNAL_KIND_KEYS[self.kind]
+        for name in type(self).model_fields:
+            if name == "kind":
+                continue
+            value = getattr(self, name)
+            if name in required and value is None:
+                raise custom_error(f"is required for kind {self.kind!r}", name)
+            if name not in required and name not in optional and value is not None:
+                kinds = [k for k, (r, o) in SIGNAL_KIND_KEYS.items() if name in r or name in o]
+                raise custom_error(f"only allowed when kind is {' or '.join(map(repr, kinds))}", name)
+        if self.kind == "chirp" and self.end is not None and self.start is not None and not self.end > self.start:
+            raise custom_error(f"must be > start ({self.start!r} seconds), got {self.end!r}", "end")
+        if self.kind in ("ramp", "sine") and self.end is not None and self.end < (self.start or 0.0):
+            raise custom_error(f"must be >= start, got {self.end!r}", "end")
+        if self.kind == "steps" and self.times is not None and self.values is not None:
+            if len(self.times) != len(self.values):
+                raise custom_error(f"must have as many entries as times ({len(self.times)}), got "
+                                   f"{len(self.values)}", "values")
+            if any(b <= a for a, b in zip(self.times, self.times[1:], strict=False)):
+                raise custom_error(f"must be strictly increasing, got {list(self.times)!r}", "times")
+        return self
+
+    def to_dict(self) -> dict[str, Any]:
+        return {name: _plain(getattr(self, name)) for name in type(self).model_fields
+                if name == "kind" or getattr(self, name) is not None}
+
+
+_ADD = Annotated[tuple[SignalComponent, ...], ListOf(section(SignalComponent))]
+
+
 class ReferenceConfig(Config):
     """The speed reference y*: ``initial`` then the transitions in order."""
 
     initial: Annotated[float, Number(unit="rad/s")] = 0.0
     transitions: Annotated[tuple[Transition, ...], ListOf(section(Transition))] = ()
+    add: _ADD = ()  # further signals added onto the transitions (SignalComponent)
 
     @model_validator(mode="after")
     def _in_order(self) -> ReferenceConfig:
@@ -226,7 +294,8 @@ class AR1Config(Config):
         return self.sigma * math.sqrt(1.0 - self.alpha**2)
 
 
-# Every load kind ends with these two keys (the AR(1) noise (87) and the scale of (88)).
+# Every load kind ends with these keys (further signals added onto the profile, the AR(1) noise (87) and the scale
+# of (88)).
 _AR1 = Annotated[AR1Config | None, Nullable(section(AR1Config))]
 _SCALE = Annotated[float, Number(gt=0)]
 
@@ -248,6 +317,7 @@ class NoLoad(_Load):
     """No load profile (only the AR(1) noise, if any)."""
 
     kind: Literal["none"] = "none"
+    add: _ADD = ()
     ar1: _AR1 = None
     scale: _SCALE = 1.0
 
@@ -262,6 +332,7 @@ class StepLoad(_Load):
     time_from: Annotated[str, Choice(("run_start", "motion_start"))] = "run_start"
     magnitude: Annotated[float, Number(unit="N m")]
     initial: Annotated[float, Number(unit="N m")] = 0.0
+    add: _ADD = ()
     ar1: _AR1 = None
     scale: _SCALE = 1.0
 
@@ -278,6 +349,7 @@ class CompositeLoad(_Load):
     t_switch: Annotated[float, Number(ge=0, unit=_S)] = 25.75
     tau_c: Annotated[float, Number(unit="N m")] = 5.0
     c_tau: Annotated[Literal["auto"] | float, OneOf((Choice(("auto",)), Number(unit="N m")))] = "auto"
+    add: _ADD = ()
     ar1: _AR1 = None
     scale: _SCALE = 1.0
 
@@ -332,6 +404,8 @@ class NoiseConfig(Config):
 
     speed_std: Annotated[float, Number(ge=0, unit="rad/s")] = 0.0
     current_std: Annotated[float, Number(ge=0, unit="A")] = 0.0
+    # the speed measured by an encoder of this many counts per output-shaft revolution (simulate.py); None = exact
+    encoder_counts: Annotated[int | None, Nullable(Integer(ge=1))] = None
 
 
 class InputLimits(Config):
@@ -748,9 +822,26 @@ def load_scenario(path: str | Path, *, _chain: tuple[str, ...] = ()) -> Scenario
             "duration, controllers",
             file=source,
         )
+    if isinstance(data, dict):
+        _resolve_signal_paths(data, Path(path).parent)
     if isinstance(data, dict) and "extends" in data:
         return _load_variant(Path(path), data, _chain=_chain)
     return parse_scenario(data, source=source)
+
+
+def _resolve_signal_paths(data: dict, folder: Path) -> None:
+    """Relative ``path`` of the file signals in ``reference.add`` / ``load_torque.add`` -> absolute, relative to
+    the config file's folder (so that the resolved config.yaml of a run still finds the file)."""
+    for section_name in ("reference", "load_torque"):
+        block = data.get(section_name)
+        items = block.get("add") if isinstance(block, dict) else None
+        if not isinstance(items, list):
+            continue
+        for item in items:
+            if isinstance(item, dict) and isinstance(item.get("path"), str) and item["path"]:
+                p = Path(item["path"])
+                if not p.is_absolute():
+                    item["path"] = str((folder / p).resolve())
 
 
 def _load_variant(path: Path, data: dict, *, _chain: tuple[str, ...]) -> Scenario:

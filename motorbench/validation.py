@@ -18,7 +18,7 @@ from collections.abc import Sequence
 
 from .controllers import build_controller
 from .errors import ControllerNotFound, ParameterError
-from .factory import build_context
+from .factory import build_context, deterministic_load
 from .memory import check_memory
 from .results import jsonable
 from .scenario import Scenario
@@ -35,9 +35,11 @@ class Validator:
     def __call__(self, scenario: Scenario, labels: Sequence[str] | None = None) -> None:
         """Build each controller of ``scenario`` (or only ``labels``) once: errors name the file and
         ``controllers[i]`` (the index in the file). First, before anything is built, a task whose matrices or
-        series would not fit in memory is refused (``memory.check_memory``)."""
+        series would not fit in memory is refused (``memory.check_memory``). The signal files of
+        ``reference.add`` / ``load_torque.add`` are read here too (a bad file is one line naming it and the key)."""
         check_memory(scenario, labels)
         context = build_context(scenario)
+        deterministic_load(scenario)
         for index, spec in enumerate(scenario.controllers):
             if labels is not None and spec.label not in labels:
                 continue

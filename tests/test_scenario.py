@@ -315,7 +315,7 @@ def test_load_torque_kind_specific_keys(tmp_path: Path, load: dict[str, Any], pa
 
 def test_unknown_key_lists_allowed_keys_of_the_kind(tmp_path: Path) -> None:
     path = write(tmp_path, {**MINIMAL, "load_torque": {"kind": "step", "time": 1, "magnitude": 1, "x": 1}})
-    with pytest.raises(ConfigError, match=r"allowed: kind, time, time_from, magnitude, initial, ar1, scale$"):
+    with pytest.raises(ConfigError, match=r"allowed: kind, time, time_from, magnitude, initial, add, ar1, scale$"):
         load_scenario(path)
 
 
@@ -435,8 +435,8 @@ def test_step_defaults() -> None:
     assert s.load_torque == StepLoad(kind="step", time=8.0, magnitude=3.5, initial=0.0, ar1=None, scale=1.0)
     assert s.load_torque.resolved_c_tau() is None
     assert s.to_dict()["load_torque"] == {
-        "kind": "step", "time": 8.0, "time_from": "run_start", "magnitude": 3.5, "initial": 0.0, "ar1": None,
-        "scale": 1.0,
+        "kind": "step", "time": 8.0, "time_from": "run_start", "magnitude": 3.5, "initial": 0.0, "add": [],
+        "ar1": None, "scale": 1.0,
     }  # fmt: skip
 
 
