@@ -9,6 +9,8 @@ name: case2
 description: "Case II, time-varying + AR(1) load, noise, Ts = 10 ms (calibrated variant)"
 paper_table: Table 4
 variant: calibrated
+controller_defaults: paper     # params a controller does not give keep the built-in values (not the plant-derived
+                               #   'auto' rules of docs/controllers.md); every variant extending this file inherits it
 seed: 1
 sampling_time: 0.01            # printed (Sec. 5.2)
 duration: 50.0                 # INFERRED: MPC_p's ITAE ~ IAE * T / 2 and its IAE sits on the noise floor 0.012 T

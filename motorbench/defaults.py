@@ -1,5 +1,9 @@
 """Controller defaults that follow from the plant, the sampling time and the noise (the ``auto`` preset).
 
+A scenario's ``controller_defaults: auto`` (the default of a config) fills every controller parameter the config
+does not give by the rules below (``auto_params``); ``controller_defaults: paper`` keeps the built-in values of
+each ``Params`` (the paper's, or motorbench's where the paper prints none), which the shipped paper configs use.
+
 The paper tunes its controllers for its plant only; these rules give every controller a starting point for any
 motor (docs/controllers.md states them with their reasons). Notation: the flat model (18)
 ``y'' + a1 y' + a0 y = b u + xi`` with the mechanical (slow) and electrical (fast) poles ``-p_m``, ``-p_e``
@@ -23,27 +27,29 @@ motor (docs/controllers.md states them with their reasons). Notation: the flat m
   d_j is a random walk whose per-sample increment is the next order's size, ``Qw`` of d_j =
   ``(xi_max (w_L Ts)^(j+1))^2``. This holds for any p and Ts (it is a per-sample discretisation of the same
   continuous model). Defaults: ``tau_max`` 10 % of the stall torque at the output shaft
-  (``eta k_m U / R``), ``w_L = p_m``. Flat-state entries: ``Qw = (1e-8, 1e-8)``, ``P(0) = (Y^2, (p_m Y)^2)``.
+  (``eta k_m U / R``), ``w_L = w / 40`` (LOAD_BANDWIDTH_DIVISOR). Flat-state entries: ``Qw = (1e-8, 1e-8)``,
+  ``P(0) = (Y^2, (p_m Y)^2)``. The auto preset uses them when the config gives none of the covariance keys.
 """
 
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass
 
 import numpy as np
 
-from .controllers.flat_mpc import FlatMPCParams
 from .errors import ParameterError
-from .factory import design_parameters
 from .flat import FlatCoefficients
 from .plant import MotorParameters
-from .scenario import Scenario
 
 #: The floor of rv when the scenario has no measurement noise, as a fraction of the reference span.
 RV_FLOOR_FRACTION = 1e-4
 #: Default expected load, as a fraction of the stall torque at the output shaft.
 LOAD_FRACTION_OF_STALL = 0.1
+#: The expected load varies this many times slower than the target bandwidth (chosen on configs/small-24v.yaml:
+#: 4x faster gives the flat MPC's input 1.5x the ||du||2, 40x slower no lower IAE; docs/controllers.md).
+LOAD_BANDWIDTH_DIVISOR = 40.0
 #: Largest w Ts of the target bandwidth.
 MAX_BANDWIDTH_TS = 0.2
 
@@ -108,6 +114,11 @@ def rv_default(speed_std: float, *, reference_span: float) -> float:
     return float(speed_std) ** 2 if speed_std > 0 else (RV_FLOOR_FRACTION * float(reference_span)) ** 2
 
 
+def load_bandwidth_default(p: MotorParameters, sampling_time: float) -> float:
+    """w_L = w / LOAD_BANDWIDTH_DIVISOR [rad/s], w the target bandwidth."""
+    return target_bandwidth(p, sampling_time) / LOAD_BANDWIDTH_DIVISOR
+
+
 def stall_torque(p: MotorParameters, u_limit: float) -> float:
     """eta k_m U / R [N m]: the output-shaft torque at standstill with the full input."""
     return p.eta * p.k_m * float(u_limit) / p.R
@@ -161,15 +172,24 @@ def design_warnings(p: MotorParameters, sampling_time: float, n_steps: int, *, s
     return out
 
 
-def scenario_warnings(scenario: Scenario) -> list[str]:
-    """``design_warnings`` of a scenario: its design plant, sampling, noise and flat-MPC horizons and rv."""
-    horizons: dict[str, int] = {}
-    rvs: dict[str, float] = {}
-    for spec in scenario.controllers:
-        if spec.type == "flat_mpc":
-            params = dict(spec.params)
-            defaults = FlatMPCParams.model_fields
-            horizons[spec.label] = int(params.get("horizon", defaults["horizon"].default))
-            rvs[spec.label] = float(params.get("rv", defaults["rv"].default))
-    return design_warnings(design_parameters(scenario), scenario.sampling_time, scenario.n_steps,
-                           speed_std=scenario.measurement_noise.speed_std, horizons=horizons, rvs=rvs)
+#: Flat-MPC keys that set the disturbance covariances; when a config gives none of them, ``auto`` gives the
+#: physical terms ``load_torque`` and ``load_bandwidth``.
+COVARIANCE_KEYS = ("qw", "p0", "q_lead", "p0_lead", "cov_step", "qw_steps", "qw_flat", "p0_flat", "qw_scale",
+                   "p0_scale", "reference_sampling_time", "load_torque", "load_bandwidth")
+
+
+def auto_params(type_name: str, p: MotorParameters, sampling_time: float, *, reference_span: float,
+                u_limit: float, speed_std: float, given: Mapping[str, object]) -> dict[str, object]:
+    """The ``auto`` preset: values for the keys of ``given`` that are missing (module docstring); {} for a type
+    without rules. The caller puts ``given`` on top."""
+    out: dict[str, object] = {}
+    if type_name == "pid":
+        out.update(pid_gains(p, sampling_time))
+    elif type_name == "lqi":
+        out.update(lqi_weights(p, sampling_time, reference_span=reference_span, u_limit=u_limit))
+    elif type_name == "flat_mpc":
+        out["rv"] = rv_default(speed_std, reference_span=reference_span)
+        if not any(k in given for k in COVARIANCE_KEYS):
+            out["load_torque"] = LOAD_FRACTION_OF_STALL * stall_torque(p, u_limit)
+            out["load_bandwidth"] = load_bandwidth_default(p, sampling_time)
+    return {k: v for k, v in out.items() if k not in given}

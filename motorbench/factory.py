@@ -190,6 +190,7 @@ def build_context(scenario: Scenario) -> ControlContext:
         params=design_parameters(scenario), sampling_time=scenario.sampling_time,
         u_min=scenario.input_limits.min, u_max=scenario.input_limits.max,
         reference=build_reference(scenario), n_steps=scenario.n_steps, constraints=build_constraints(scenario),
+        speed_std=scenario.measurement_noise.speed_std, defaults=scenario.controller_defaults,
     )
 
 

@@ -18,13 +18,13 @@ from rich.console import Console
 from rich.markup import escape
 
 from .closed_loop import Task, estimated_cost
-from .defaults import scenario_warnings
 from .errors import ConfigError
 from .executors import Executor
 from .factory import limit_lines
 from .options import SeedSpec, apply_overrides, seed_spec
 from .pipeline import FolderPlan, PipelineResult, PlannedTask, PlotJob, check_workers, execute
 from .results import ResultsTable, TaskRecord, read_timeseries, task_fingerprint, timeseries_name, write_run_tables
+from .sanity import scenario_warnings
 from .scenario import Scenario, load_scenario
 from .validation import Validator
 

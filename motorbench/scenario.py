@@ -504,6 +504,9 @@ class Scenario(Config):
     controllers: Annotated[tuple[ControllerSpec, ...], ListOf(section(ControllerSpec), nonempty=True)]
     order_sweep: OrderSweepConfig = Field(default_factory=OrderSweepConfig)
     seeds: Annotated[tuple[int, ...] | None, Nullable(ListOf(Integer(ge=0), nonempty=True, unique=True))] = None
+    # controller params a config does not give: 'auto' from the plant, sampling and noise (defaults.py), 'paper'
+    # the built-in values of each Params (the shipped paper configs)
+    controller_defaults: Annotated[str, Choice(("auto", "paper"))] = "auto"
 
     _source: str = PrivateAttr("<config>")  # where it was read from; not a config key, not compared
 

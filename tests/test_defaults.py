@@ -102,8 +102,70 @@ def test_run_prints_the_warnings_once_and_records_them_in_the_manifest(tmp_path,
 def test_the_shipped_configs_raise_no_warning():
     from pathlib import Path
 
-    from motorbench.defaults import scenario_warnings
+    from motorbench.sanity import scenario_warnings
     from motorbench.scenario import load_scenario
 
     for path in sorted((Path(__file__).resolve().parents[1] / "configs").glob("*.yaml")):
         assert scenario_warnings(load_scenario(path)) == [], path.name
+
+
+def test_the_auto_preset_fills_only_what_the_config_does_not_give():
+    from dataclasses import replace
+
+    from motorbench.controllers import build_controller
+    from motorbench.defaults import COVARIANCE_KEYS, auto_params, span
+
+    from .conftest import make_context
+
+    ctx = replace(make_context(Ts=1e-3, T=1.0, params=SMALL, u_limits=(-24.0, 24.0)), speed_std=0.05,
+                  defaults="auto")
+    pid = build_controller("pid", ctx, label="PID", params={"ki": 7.0})
+    rule = pid_gains(SMALL, 1e-3)
+    assert (pid.params.kp, pid.params.ki, pid.params.kd) == (pytest.approx(rule["kp"]), 7.0, pytest.approx(rule["kd"]))
+    lqi = build_controller("lqi", ctx, label="LQI", params={})
+    assert lqi.params.feedforward == "flat" and lqi.params.r == pytest.approx(1 / 24**2)
+    mpc = build_controller("flat_mpc", ctx, label="MPC", params={})
+    assert mpc.params.rv == pytest.approx(0.05**2) and mpc.params.load_torque == pytest.approx(
+        0.1 * stall_torque(SMALL, 24.0))
+    given = build_controller("flat_mpc", ctx, label="MPC", params={"qw_scale": 2.0})
+    assert given.params.load_torque is None and given.params.qw_scale == 2.0  # the paper's pattern, as asked
+    assert set(auto_params("flat_mpc", SMALL, 1e-3, reference_span=span(ctx.reference_samples()), u_limit=24.0,
+                           speed_std=0.05, given={})) == {"rv", "load_torque", "load_bandwidth"}
+    assert "rv" not in COVARIANCE_KEYS
+    # the paper preset (the Python API's default context) keeps the built-in values
+    paper = build_controller("pid", replace(ctx, defaults="paper"), label="PID", params={})
+    assert (paper.params.kp, paper.params.ki) == (5.0, 50.0)
+
+
+def test_physical_covariances_are_the_filter_of_the_explicit_diagonals():
+    from dataclasses import replace
+
+    from motorbench.controllers import build_controller
+    from motorbench.defaults import span
+
+    from .conftest import make_context
+
+    ctx = replace(make_context(Ts=1e-3, T=1.0, params=SMALL, u_limits=(-24.0, 24.0)), speed_std=0.05)
+    physical = build_controller("flat_mpc", ctx, label="M", params={"order": 2, "load_torque": 0.3,
+                                                                     "load_bandwidth": 5.0, "rv": 0.0025})
+    qw, p0 = load_covariances(SMALL, 1e-3, 2, load_torque=0.3, load_bandwidth=5.0,
+                              reference_span=span(ctx.reference_samples()))
+    explicit = build_controller("flat_mpc", ctx, label="M", params={"order": 2, "qw": qw, "p0": p0, "rv": 0.0025})
+    assert physical.kalman.fingerprint == explicit.kalman.fingerprint
+
+
+def test_the_shipped_paper_configs_use_the_paper_preset_and_the_new_motor_auto():
+    from pathlib import Path
+
+    from motorbench.closed_loop import run_scenario_controller
+    from motorbench.scenario import load_scenario
+
+    configs = Path(__file__).resolve().parents[1] / "configs"
+    for path in sorted(configs.glob("*.yaml")):
+        expected = "auto" if path.name == "small-24v.yaml" else "paper"
+        assert load_scenario(path).controller_defaults == expected, path.name
+    # the new motor without any hand tuning: a sensible MPC (docs/controllers.md states the full table)
+    s = load_scenario(configs / "small-24v.yaml")
+    mpc = run_scenario_controller(s, "MPC_p", 1).metrics
+    pid = run_scenario_controller(s, "PID", 1).metrics
+    assert mpc["iae"] < 0.1 and mpc["du_l2"] < 2.0 * pid["du_l2"]

@@ -39,6 +39,7 @@ from pydantic import BaseModel, ConfigDict, ValidationError
 
 from ..checks import first_error
 from ..constraints import Constraints
+from ..defaults import auto_params, span
 from ..errors import ParameterError
 from ..plant import MotorParameters
 from ..signals import Reference
@@ -55,6 +56,10 @@ class ControlContext:
     reference: Reference
     n_steps: int
     constraints: Constraints = Constraints()  # limits beyond the input box, for the MPCs (constraints.py)
+    #: measurement-noise standard deviation sigma_y (89) [rad/s], for rules that follow the noise
+    speed_std: float = 0.0
+    #: ``paper``: the Params' built-in values; ``auto``: missing params from ``defaults.auto_params``
+    defaults: str = "paper"
 
     def reference_samples(self, extra: int = 0) -> np.ndarray:
         """y*(k Ts) for k = 0..n_steps-1+extra (the reference is planned a priori, so previews are allowed)."""
@@ -81,6 +86,11 @@ class Controller(ABC):
     def __init__(self, context: ControlContext, *, label: str = "", **params: Any) -> None:
         self.context = context
         self.label = label or self.type_name
+        if context.defaults == "auto":
+            params = {**auto_params(self.type_name, context.params, context.sampling_time,
+                                    reference_span=span(context.reference_samples()),
+                                    u_limit=max(abs(context.u_min), abs(context.u_max)),
+                                    speed_std=context.speed_std, given=params), **params}
         self.params = parse_params(self.Params, params, label=self.label)
 
     @abstractmethod

@@ -45,6 +45,7 @@ import numpy as np
 
 from ..checks import Boolean, Choice, Integer, ListOf, Nullable, Number
 from ..constrained_qp import ConstrainedTrackingQP, current_row
+from ..defaults import load_bandwidth_default, load_covariances, span
 from ..errors import MotorbenchError, ParameterError, SolverError
 from ..estimation import KalmanFilter, augmented_flat_model, polynomial_chain, scaled_covariances
 from ..flat import FlatCoefficients, discrete_flat_model
@@ -95,6 +96,9 @@ class FlatMPCParams(ParamsModel):
     ``delay``): the Kalman prediction uses the input the plant receives, u(k - d), and the plan starts from the state
     predicted d samples ahead through the inputs already sent, with the reference and feed-forward shifted by d
     (a Smith-predictor-like compensation); it runs the straightforward loop (``lean`` is ignored).
+    ``load_torque`` [N m] (with ``load_bandwidth`` [rad/s], default ``defaults.load_bandwidth_default``) gives Qw and
+    P(0) in physical terms instead (``defaults.load_covariances``: an expected load of that magnitude and bandwidth, for
+    any p and Ts); explicit ``qw``/``p0`` still win, the pattern keys of (74)-(75) and the scalings are unused.
     ``lean`` selects the lean per-sample computation (module docstring; same inputs to within 1e-6 V, the default)
     or, False, the straightforward loop (Kalman update/predict, u*, ``TrackingQP.solve`` every sample).
     """
@@ -123,6 +127,8 @@ class FlatMPCParams(ParamsModel):
     lean: Annotated[bool, Boolean()] = True
     qp_solver: Annotated[str, Choice(CONSTRAINED_SOLVERS, quote=False)] = "piqp"
     delay: Annotated[int, Integer(ge=0, unit="samples")] = 0
+    load_torque: Annotated[float | None, Nullable(Number(gt=0, unit="N m"))] = None
+    load_bandwidth: Annotated[float | None, Nullable(Number(gt=0, unit="rad/s"))] = None
 
 
 class FlatMPC(Controller):
@@ -511,11 +517,17 @@ def flat_kalman_filter(context: ControlContext, p: FlatMPCParams, *, order: int 
     qw, p0 = scaled_covariances(order, flat=tuple(p.qw_flat), q_lead=p.q_lead, p_lead=p.p0_lead,
                                 step=p.cov_step, p_flat=tuple(p.p0_flat),
                                 q_steps=None if p.qw_steps is None else tuple(p.qw_steps))
+    if p.load_torque is not None:
+        bandwidth = (p.load_bandwidth if p.load_bandwidth is not None
+                     else load_bandwidth_default(context.params, context.sampling_time))
+        q_diag, p_diag = load_covariances(context.params, context.sampling_time, order, load_torque=p.load_torque,
+                                          load_bandwidth=bandwidth, reference_span=span(context.reference_samples()))
+        qw, p0 = np.diag(q_diag), np.diag(p_diag)
     if p.qw is not None and order == p.order:
         qw = _diagonal(label, "qw", p.qw, A.shape[0])
     if p.p0 is not None and order == p.order:
         p0 = _diagonal(label, "p0", p.p0, A.shape[0])
-    if p.reference_sampling_time is not None:
+    if p.reference_sampling_time is not None and p.load_torque is None:
         ratio = context.sampling_time / check_number(label, "reference_sampling_time", p.reference_sampling_time,
                                                      low=0.0, low_open=True)
         qw, p0 = qw.copy(), p0.copy()
@@ -523,6 +535,9 @@ def flat_kalman_filter(context: ControlContext, p: FlatMPCParams, *, order: int 
         for j in range(order + 1):
             qw[2 + j, 2 + j] *= ratio ** (2 * j + 1)
             p0[2 + j, 2 + j] *= ratio ** (2 * j)
+    if p.load_torque is not None:
+        return KalmanFilter(A, B, C, qw, p.rv, p0, steady_state=p.kalman == "steady_state", freeze_tol=freeze_tol,
+                            label=label)
     return KalmanFilter(A, B, C, p.qw_scale * qw, p.rv, p.p0_scale * p0, steady_state=p.kalman == "steady_state",
                         freeze_tol=freeze_tol, first_update=p.kalman_start == "prior", label=label)
 

@@ -1,0 +1,24 @@
+"""Design warnings of a scenario: choices that are almost certainly wrong (``defaults.design_warnings``), printed
+once by ``motorbench run`` and recorded in manifest.json."""
+
+from __future__ import annotations
+
+from .controllers import build_controller
+from .defaults import design_warnings
+from .factory import build_context, design_parameters
+from .scenario import Scenario
+
+
+def scenario_warnings(scenario: Scenario) -> list[str]:
+    """``defaults.design_warnings`` of a scenario: its design plant, sampling, noise and the effective horizon and
+    rv of every flat MPC (after the ``auto`` preset)."""
+    context = build_context(scenario)
+    horizons: dict[str, int] = {}
+    rvs: dict[str, float] = {}
+    for spec in scenario.controllers:
+        if spec.type == "flat_mpc":
+            built = build_controller(spec.type, context, label=spec.label, params=spec.params_dict())
+            horizons[spec.label] = int(built.params.horizon)
+            rvs[spec.label] = float(built.params.rv)
+    return design_warnings(design_parameters(scenario), scenario.sampling_time, scenario.n_steps,
+                           speed_std=scenario.measurement_noise.speed_std, horizons=horizons, rvs=rvs)
