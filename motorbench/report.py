@@ -11,6 +11,8 @@
               ``table`` is the folder's ``paper_table`` or empty, ``order_sweep_closed_loop`` for the
               closed-loop order sweep).
 ``FILE.tex``  every table of the report as a booktabs ``tabular`` (needs ``\\usepackage{booktabs}``).
+``FILE-tables/<scenario>.tex``  one file per metrics table, with a ``\\label``, one number of decimals per column,
+              mean +- std over seeds, the best value of each column in bold (``write_metric_tables``).
 
 A results folder is either a comparison folder (``metrics.csv``, ``results.py`` layout) or an order-sweep
 folder (``order_sweep.csv`` with columns ``order, rmse_tau, mae_tau, emax_tau, std_tau``, optionally
@@ -35,6 +37,7 @@ import datetime as _dt
 import json
 import math
 import os
+import re
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -43,6 +46,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
+from .atomic import atomic_write_text
 from .claims import (
     CLAIM_CELLS,
     Claim,
@@ -877,12 +881,101 @@ def render_latex(blocks: Sequence[Block]) -> str:
 
 
 # ----------------------------------------------------------------------------------------------------------
+# Publication tables: one LaTeX file per metrics table
+# ----------------------------------------------------------------------------------------------------------
+# Publication tables: one LaTeX file per metrics table, to ``\\input`` one at a time.
+#
+# For every comparison folder of a report, ``<dir>/<scenario>.tex`` holds a booktabs ``table`` float with
+# ``\\label{tab:<scenario>}`` (the name reduced to letters, digits and dashes): one row per controller, one column
+# per metric (Tables 3-5 order, the estimation metrics where defined). Every column has one number of decimals, the
+# smallest that shows the column's smallest non-zero magnitude with three significant digits (at most 6), so that
+# values line up. With several seeds a cell is ``mean $\\pm$ std`` (sample standard deviation over the seeds, ddof
+# = 1) and the caption says how many seeds. The best (lowest) mean of each column is bold; ties are all bold.
+# Needs ``\\usepackage{booktabs}``.
+
+MAX_DECIMALS = 6
+
+
+def table_label(name: str) -> str:
+    """``tab:`` and the name reduced to lower-case letters, digits and dashes."""
+    return "tab:" + (re.sub(r"[^a-z0-9]+", "-", name.lower()).strip("-") or "table")
+
+
+def column_decimals(values: Sequence[float], sig: int = 3) -> int:
+    """Decimals that give the smallest non-zero finite |value| ``sig`` significant digits (0 .. MAX_DECIMALS)."""
+    finite = [abs(v) for v in values if math.isfinite(v) and v != 0]
+    if not finite:
+        return 0
+    return int(min(MAX_DECIMALS, max(0, sig - 1 - math.floor(math.log10(min(finite))))))
+
+
+def metrics_latex(folder: FolderResults) -> str:
+    """The table of one comparison folder (module docstring)."""
+    metrics = folder.metrics if folder.metrics is not None else pd.DataFrame(columns=["label", "seed"])
+    means = metrics_table(metrics, folder.labels)
+    seeds = int(metrics["seed"].nunique()) if len(metrics) else 0
+    several = seeds > 1
+    stds = metrics.groupby("label", sort=False)[list(means.columns)].std(ddof=1).reindex(means.index) \
+        if several else None
+    header = ["Controller"]
+    columns: list[list[str]] = []
+    for metric in means.columns:
+        col = means[metric].to_numpy(dtype=float)
+        d = column_decimals(list(col))
+        best = np.nanmin(col) if np.any(np.isfinite(col)) else math.nan
+        cells = []
+        for i, value in enumerate(col):
+            if not math.isfinite(value):
+                cells.append("--")
+                continue
+            text = f"{value:.{d}f}"
+            if stds is not None:
+                s = float(stds[metric].iloc[i])
+                text += f" $\\pm$ {s:.{d}f}" if math.isfinite(s) else ""
+            if value == best:
+                text = f"\\textbf{{{text}}}"
+            cells.append(text)
+        columns.append(cells)
+        header.append(latex_escape(HEADERS.get(metric, metric)))
+    how = f"mean $\\pm$ std over {seeds} seeds" if several else f"seed {_seed(metrics)}"
+    caption = f"Metrics of {latex_escape(folder.name)} ({how}); best of each column in bold."
+    spec = "l" + "r" * len(columns)
+    lines = [f"% motorbench: {folder.name}; needs \\usepackage{{booktabs}}", r"\begin{table}[htbp]", r"  \centering",
+             f"  \\caption{{{caption}}}", f"  \\label{{{table_label(folder.name)}}}",
+             f"  \\begin{{tabular}}{{{spec}}}", r"    \toprule", "    " + " & ".join(header) + r" \\", r"    \midrule"]
+    for i, label in enumerate(means.index):
+        row = [latex_escape(str(label))] + [c[i] for c in columns]
+        lines.append("    " + " & ".join(row) + r" \\")
+    lines += [r"    \bottomrule", r"  \end{tabular}", r"\end{table}", ""]
+    return "\n".join(lines)
+
+
+def _seed(metrics: pd.DataFrame) -> str:
+    return ", ".join(str(int(s)) for s in sorted(metrics["seed"].unique())) if len(metrics) else "-"
+
+
+def write_metric_tables(folders: Sequence[FolderResults], out_dir: str | os.PathLike[str]) -> list[Path]:
+    """One ``<scenario>.tex`` per comparison folder into ``out_dir`` (created); returns the files."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    written = []
+    for folder in folders:
+        if folder.metrics is None:
+            continue
+        path = out / f"{table_label(folder.name)[4:]}.tex"
+        atomic_write_text(path, metrics_latex(folder))
+        written.append(path)
+    return written
+
+
+# ----------------------------------------------------------------------------------------------------------
 # Writer
 # ----------------------------------------------------------------------------------------------------------
 
 
 def write_report(*, results: Sequence[Path], out: Path) -> Path:
-    """Read the results folders; write ``out`` (Markdown) and beside it ``<stem>.csv`` and ``<stem>.tex``."""
+    """Read the results folders; write ``out`` (Markdown) and beside it ``<stem>.csv``, ``<stem>.tex`` and
+    ``<stem>-tables/``: one LaTeX file per metrics table (``write_metric_tables``)."""
     out = Path(out)
     if out.suffix.lower() in (".csv", ".tex"):
         raise ConfigError("the report is Markdown; its .csv and .tex are written beside it", file=str(out))
@@ -894,4 +987,5 @@ def write_report(*, results: Sequence[Path], out: Path) -> Path:
     out.write_text(render_markdown(blocks), encoding="utf-8")
     long_results(folders, paper).to_csv(out.with_suffix(".csv"), index=False, lineterminator="\n")
     out.with_suffix(".tex").write_text(render_latex(blocks), encoding="utf-8")
+    write_metric_tables(folders, out.with_name(f"{out.stem}-tables"))
     return out

@@ -49,7 +49,7 @@ TOL_FROZEN_GAIN = 2e-9
 def scenario(params, *, limit=20.0, duration=2.0, Ts=0.001, transition=(0.2, 0.6), noise=0.015, seed=5):
     """Case III-like: Ts = 1 ms, 0 -> 2.33 rad/s, composite load (85)-(86) with AR(1) (87), speed noise (89)."""
     return parse_scenario({
-        "name": "equivalence", "seed": seed, "sampling_time": Ts, "duration": duration,
+        "name": "equivalence", "seed": seed, "controller_defaults": "paper", "sampling_time": Ts, "duration": duration,
         "plant": {"initial_state": "rest"},
         "reference": {"initial": 0.0, "transitions": [{"start": transition[0], "end": transition[1], "to": 2.33}]},
         "load_torque": {"kind": "composite", "ar1": {"alpha": 0.94, "sigma": 0.25}},
