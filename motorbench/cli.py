@@ -556,7 +556,7 @@ def tune(
 ) -> None:
     """Minimise an objective over named parameters with bounds (Nelder-Mead, calibration.py's core); writes the
     best values as a YAML variant, the search history as CSV and a plot (docs/tuning.md)."""
-    from .runner import parse_seeds
+    from .options import parse_seeds
     from .scenario import load_scenario
 
     with _errors():
