@@ -9,7 +9,8 @@ import pytest
 
 from motorbench.paper import ALL_METRICS, CASE_TABLES, REFERENCE, SWEEP_TABLE, TABLE_METRICS, paper_table, paper_tables
 
-# shared/ lies beside the checkout (here and in CI)
+# The paper's text is not part of the repository: developers of motorbench keep it beside the checkout, and this
+# one cross-check of data/paper_tables.csv against it is skipped wherever it is absent.
 PAPER_TEXT = Path(__file__).resolve().parents[2] / "shared" / "paper" / "000_7862a649e005c25f.txt"
 
 
