@@ -163,7 +163,8 @@ def render_end_to_end(d: dict[str, Any], w: Any, targets: list[list[str]]) -> No
     e = d["end_to_end"]
     w("## End-to-end commands")
     w("")
-    w(f"Fresh processes of `{e['command']}` with this checkout on PYTHONPATH, wall time from the parent, a new "
+    script = Path(e["command"]).name
+    w(f"Fresh processes of `{script}` with this checkout on PYTHONPATH, wall time from the parent, a new "
       "temporary results folder each time (nothing resumed); `benchmarks/bench_end_to_end.py` says exactly what "
       "each row runs. The marginal cost per step is the difference of the medians of a 50 s and a 10 s Case III run "
       "of MPC_p alone (both with plots) over the 40 000 steps between them.")
