@@ -15,8 +15,6 @@ from __future__ import annotations
 
 import math
 import os
-import shutil
-import tempfile
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
@@ -37,7 +35,7 @@ from .analysis import (
     loop_response,
     pole_table,
 )
-from .atomic import atomic_write_text, current_umask
+from .atomic import atomic_write_text, replace_folder
 from .errors import ConfigError, ParameterError
 from .plots import controller_colors, display_label
 from .scenario import Scenario
@@ -174,15 +172,5 @@ def run_analysis(*, scenario: Scenario, out: str | os.PathLike[str], labels: Seq
     if not pairs:
         raise ConfigError(f"no controller of types {', '.join(ANALYSED_TYPES)} to analyse", file=scenario.name)
     table = analyse_grid(scenario, grid, labels=[m.label for m, _ in pairs], delay=delay) if grid else None
-    folder.parent.mkdir(parents=True, exist_ok=True)
-    staging = Path(tempfile.mkdtemp(prefix=f".{folder.name}.", dir=folder.parent))
-    os.chmod(staging, 0o777 & ~current_umask())  # mkdtemp makes it private
-    try:
-        write_analysis(staging, [m for m, _ in pairs], [r for _, r in pairs], grid=table, formats=formats)
-        if folder.exists():
-            shutil.rmtree(folder)
-        os.replace(staging, folder)
-    finally:
-        if staging.exists():
-            shutil.rmtree(staging)
-    return folder
+    return replace_folder(folder, lambda staging: write_analysis(
+        staging, [m for m, _ in pairs], [r for _, r in pairs], grid=table, formats=formats))

@@ -17,8 +17,6 @@ from __future__ import annotations
 import math
 import os
 import re
-import shutil
-import tempfile
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -29,7 +27,7 @@ import yaml
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
-from .atomic import atomic_write_text, current_umask
+from .atomic import atomic_write_text, replace_folder
 from .calibration import FreeParameter, minimise
 from .closed_loop import run_scenario_controller
 from .controllers import build_controller
@@ -192,20 +190,13 @@ def write_tuning(folder: str | os.PathLike[str], result: TuneResult, scenarios: 
     target = Path(folder)
     if target.exists() and not force:
         raise ConfigError(f"{target} exists (an earlier tuning); use --force to replace it")
-    target.parent.mkdir(parents=True, exist_ok=True)
-    staging = Path(tempfile.mkdtemp(prefix=f".{target.name}.", dir=target.parent))
-    os.chmod(staging, 0o777 & ~current_umask())
-    try:
+
+    def write(staging: Path) -> None:
         atomic_write_text(staging / "best.yaml", best_yaml(result, scenarios, objective))
         atomic_write_text(staging / "history.csv", result.history.to_csv(index=False, lineterminator="\n"))
         _plot_history(result.history, staging / "history.png")
-        if target.exists():
-            shutil.rmtree(target)
-        os.replace(staging, target)
-    finally:
-        if staging.exists():
-            shutil.rmtree(staging)
-    return target
+
+    return replace_folder(target, write)
 
 
 def _plot_history(history: pd.DataFrame, path: Path) -> None:
