@@ -6,6 +6,7 @@ Layout of ``<out>/<scenario>-analysis/`` (``run_analysis``)::
     poles.csv        one row per closed-loop pole (z-plane, and s = ln z / Ts as natural frequency and damping)
     bode.png         |L| and arg L at the speed output, one line per controller, crossovers marked
     sensitivity.png  |S| and |T| at the speed output, Ms and Mt marked
+                     (each figure once per ``--format``: .png, .pdf, .svg)
     grid.csv         with a mismatch grid: the margins on every grid point
 
 Every file is written atomically; figures use the Agg canvas only (no pyplot state).
@@ -36,25 +37,15 @@ from .analysis import (
     pole_table,
 )
 from .atomic import atomic_write_text, replace_folder
-from .errors import ConfigError, ParameterError
+from .errors import ConfigError
+from .figure_files import save_figure
+from .options import check_formats
 from .plots import controller_colors, display_label
 from .scenario import Scenario
 
-FIGURE_FORMATS = ("png", "pdf", "svg")
-
 
 def _save(fig: Figure, path: Path, formats: Sequence[str]) -> list[Path]:
-    out = []
-    for fmt in formats:
-        target = path.with_suffix(f".{fmt}")
-        tmp = target.with_name(f".{target.name}.{os.getpid()}.tmp")
-        try:
-            fig.savefig(tmp, format=fmt, dpi=150)
-            os.replace(tmp, target)
-        finally:
-            tmp.unlink(missing_ok=True)
-        out.append(target)
-    return out
+    return save_figure(fig, path, formats=formats, dpi=150)
 
 
 def _figure(height: float) -> Figure:
@@ -162,9 +153,7 @@ def run_analysis(*, scenario: Scenario, out: str | os.PathLike[str], labels: Seq
     An existing folder is kept unless ``force``; the files are assembled in a staging folder and moved in place
     only when all of them are written.
     """
-    for fmt in formats:
-        if fmt not in FIGURE_FORMATS:
-            raise ParameterError(f"--format: must be one of {', '.join(FIGURE_FORMATS)}, got {fmt!r}")
+    formats = check_formats(formats)
     folder = Path(out) / f"{scenario.name}-analysis"
     if folder.exists() and not force:
         raise ConfigError(f"{folder} exists (an earlier analysis); use --force to replace it")

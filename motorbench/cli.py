@@ -4,12 +4,12 @@ This is the only place that turns a ``MotorbenchError`` into a message and an ex
 ``error: <message>``, no traceback; exit code 2 for bad input (``ConfigError``, ``ParameterError``,
 ``ControllerNotFound``, ``ResultsConflict``: a folder holding other results, malformed options) and 1 for
 ``TaskFailed``, ``WriteFailed`` (disk full, permissions), ``PlotsIncomplete`` and other failures. Options whose
-form motorbench checks itself (``--seeds``, ``--orders``, ``--workers``, ``--set``) are parsed by options.py and
+form motorbench checks itself (``--seeds``, ``--orders``, ``--workers``, ``--set``, ``--format``) are parsed by options.py and
 rejected with one line that names the option and what is allowed.
 
 Every command that writes results takes the same options with the same meaning (``--out``, ``--workers``,
 ``--executor``, ``--scheduler``, ``--seeds``, ``--set``, ``--force``, ``--plots/--no-plots``,
-``--progress/--no-progress``; ``--only`` where there is a choice of controllers) and goes through the one
+``--progress/--no-progress``, ``--format`` where figures are drawn; ``--only`` where there is a choice of controllers) and goes through the one
 pipeline (pipeline.py). Commands delegate to: ``runner.run_configs`` (run), ``runner.load_configs`` (validate),
 ``order_sweep.run_order_sweep`` (sweep-order), ``grid.run_grid`` (sweep; ``grid`` maps a dotted config key to
 the list of its values), ``report.write_report(results=, out=)`` (report) and ``reproduce.reproduce``.
@@ -162,7 +162,12 @@ SetOpt = Annotated[
 ]
 ForceOpt = Annotated[bool, typer.Option("--force", help="Rerun finished tasks and replace a folder holding other "
                                         "results.")]
-PlotsOpt = Annotated[bool, typer.Option("--plots/--no-plots", help="Draw the PNGs into plots/.")]
+PlotsOpt = Annotated[bool, typer.Option("--plots/--no-plots", help="Draw the figures into plots/.")]
+FormatOpt = Annotated[
+    list[str] | None,
+    typer.Option("--format", metavar="png|pdf|svg", help="Figure formats, comma-separated or repeated, e.g. "
+                 "--format png,pdf (default: png)."),
+]
 ProgressOpt = Annotated[bool, typer.Option("--progress/--no-progress", help="Show a progress bar (on a terminal).")]
 
 
@@ -182,6 +187,12 @@ def _seeds(text: str | None) -> Any:
     from .options import parse_seeds
 
     return parse_seeds(text) if text is not None else None
+
+
+def _formats(values: list[str] | None) -> tuple[str, ...]:
+    from .options import parse_formats
+
+    return parse_formats(values)
 
 
 def _overrides(assignments: list[str] | None) -> dict[str, Any] | None:
@@ -209,19 +220,21 @@ def run(
     executor: ExecutorOpt = "process",
     scheduler: SchedulerOpt = None,
     plots: PlotsOpt = True,
+    formats: FormatOpt = None,
     progress: ProgressOpt = True,
 ) -> None:
     """Run every controller of each scenario for each seed; write OUT/<scenario>/ (resumes finished tasks).
 
-    Example: motorbench run configs/case3.yaml --seeds 8 --set controllers.MPC_p.params.horizon=50
+    Example: motorbench run configs/case3.yaml --seeds 8 --set controllers.MPC_p.params.horizon=50 --format png,pdf
     """
     from .runner import run_configs
 
     with _errors():
         _check_executor(executor, scheduler)
+        figure_formats = _formats(formats)
         run_configs(configs=[_resolve_config(c) for c in configs], out=out, workers=_workers(workers),
                     seeds=_seeds(seeds), only=only or None, overrides=_overrides(assignments), force=force,
-                    executor=executor, progress=progress, scheduler=scheduler, plots=plots)
+                    executor=executor, progress=progress, scheduler=scheduler, plots=plots, formats=figure_formats)
 
 
 @app.command()
@@ -350,6 +363,7 @@ def sweep_order(
     executor: ExecutorOpt = "process",
     scheduler: SchedulerOpt = None,
     plots: PlotsOpt = True,
+    formats: FormatOpt = None,
     progress: ProgressOpt = True,
 ) -> None:
     """Sensitivity of the disturbance estimate to the polynomial order p (Sec. 4.6, Table 1, Fig. 3); writes
@@ -362,14 +376,14 @@ def sweep_order(
 
     with _errors():
         _check_executor(executor, scheduler)
-        n_workers = _workers(workers)
+        n_workers, figure_formats = _workers(workers), _formats(formats)
         chosen = parse_int_list(orders, option="--orders", what="orders") if orders is not None else None
         scenario = load_scenario(_resolve_config(config))
         seed_spec, overrides = _seeds(seeds), _overrides(assignments)
         run_order_sweep = _lazy("motorbench.order_sweep", "run_order_sweep", "sweep-order")
         run_order_sweep(scenario=scenario, orders=chosen if chosen is not None else list(scenario.order_sweep.orders),
                         out=out, seeds=seed_spec, overrides=overrides, force=force, plots=plots, progress=progress,
-                        executor=executor, workers=n_workers, scheduler=scheduler)
+                        executor=executor, workers=n_workers, scheduler=scheduler, formats=figure_formats)
 
 
 @app.command()
@@ -420,6 +434,7 @@ def sweep(
     executor: ExecutorOpt = "process",
     scheduler: SchedulerOpt = None,
     plots: PlotsOpt = True,
+    formats: FormatOpt = None,
     progress: ProgressOpt = True,
 ) -> None:
     """Run a scenario over a grid of config values (every combination of the --set values); writes
@@ -432,7 +447,7 @@ def sweep(
 
     with _errors():
         grid = parse_grid(assignments)
-        n_workers = _workers(workers)
+        n_workers, figure_formats = _workers(workers), _formats(formats)
         _check_executor(executor, scheduler)
         seed_spec = _seeds(seeds)
         scenario = load_scenario(_resolve_config(config))
@@ -444,7 +459,7 @@ def sweep(
             scenario = scenario.select([label for label in scenario.labels if label in only])
         run_grid = _lazy("motorbench.grid", "run_grid", "sweep")
         run_grid(scenario=scenario, grid=grid, out=out, workers=n_workers, progress=progress, seeds=seed_spec,
-                 executor=executor, scheduler=scheduler, plots=plots, force=force)
+                 executor=executor, scheduler=scheduler, plots=plots, force=force, formats=figure_formats)
 
 
 @app.command()
@@ -459,6 +474,7 @@ def reproduce(
     executor: ExecutorOpt = "process",
     scheduler: SchedulerOpt = None,
     plots: PlotsOpt = True,
+    formats: FormatOpt = None,
     progress: ProgressOpt = True,
 ) -> None:
     """Run every shipped case and order-sweep config on one pool, then write the side-by-side report
@@ -470,9 +486,10 @@ def reproduce(
 
     with _errors():
         _check_executor(executor, scheduler)
+        figure_formats = _formats(formats)
         path = run_reproduction(configs_dir=_resolve_config(configs_dir), out=out, report=report_path,
                                 workers=_workers(workers), force=force, executor=executor, scheduler=scheduler,
-                                plots=plots, progress=progress)
+                                plots=plots, formats=figure_formats, progress=progress)
     typer.echo(f"report: {path}")
 
 
@@ -497,7 +514,7 @@ def heldout(
 
 
 @app.command(epilog="Example: motorbench analyze configs/case2.yaml --set plant.mismatch.J_e=-0.3,0,0.3 "
-                     "--format png --format pdf")
+                     "--format png,pdf")
 def analyze(
     config: Annotated[Path, typer.Argument(help="Scenario YAML.")],
     out: Annotated[Path, typer.Option("--out", help="Results root: writes <out>/<scenario>-analysis/.")] = RESULTS,
@@ -511,9 +528,7 @@ def analyze(
     delay: Annotated[int | None, typer.Option("--delay", min=0, help="Computation delay in samples between "
                                                                      "controller and plant (default: the config's "
                                                                      "plant.delay).")] = None,
-    formats: Annotated[
-        list[str] | None, typer.Option("--format", metavar="png|pdf|svg", help="Figure format (repeatable).")
-    ] = None,
+    formats: FormatOpt = None,
     force: Annotated[bool, typer.Option("--force", help="Replace an earlier analysis folder.")] = False,
 ) -> None:
     """Linear analysis of the LQI, PID and flat MPC loops: closed-loop poles, gain/phase/delay margins, Ms, Mt,
@@ -523,10 +538,11 @@ def analyze(
 
     with _errors():
         grid = parse_grid(assignments) if assignments else None
+        figure_formats = _formats(formats)
         scenario = load_scenario(config)
         run_analysis = _lazy("motorbench.analysis_report", "run_analysis", "analyze")
         folder = run_analysis(scenario=scenario, out=out, labels=only or None, grid=grid, delay=delay,
-                              formats=tuple(formats or ("png",)), force=force)
+                              formats=figure_formats, force=force)
     typer.echo(f"analysis: {folder}")
 
 
@@ -552,6 +568,7 @@ def tune(
                                                                                   "(each runs every config and seed).")
                                ] = 60,
     out: Annotated[Path, typer.Option("--out", help="Results root: writes <out>/<first config>-tune/.")] = RESULTS,
+    formats: FormatOpt = None,
     force: Annotated[bool, typer.Option("--force", help="Replace an earlier tuning folder.")] = False,
 ) -> None:
     """Minimise an objective over named parameters with bounds (Nelder-Mead, calibration.py's core); writes the
@@ -560,11 +577,13 @@ def tune(
     from .scenario import load_scenario
 
     with _errors():
+        figure_formats = _formats(formats)
         scenarios = [load_scenario(c) for c in configs]
         seed_list = list(parse_seeds(seeds).resolve(scenarios[0])) if seeds is not None else None
         run_tune = _lazy("motorbench.tune", "run_tune", "tune")
         folder, result = run_tune(scenarios=scenarios, label=label, free=free, objective=objective, out=out,
-                                  seeds=seed_list, max_evaluations=max_evaluations, force=force, progress=True)
+                                  seeds=seed_list, max_evaluations=max_evaluations, force=force, progress=True,
+                                  formats=figure_formats)
     for key, value in result.values.items():
         typer.echo(f"{key} = {value:.6g}")
     typer.echo(f"objective {result.objective:.6g} after {result.evaluations} evaluations; wrote {folder}")

@@ -281,7 +281,7 @@ def plan_grid(scenario: Scenario, grid: Mapping[str, Sequence[Any]]
 def run_grid(*, scenario: Scenario, grid: Mapping[str, Sequence[Any]], out: str | os.PathLike[str],
              workers: int | None = None, progress: bool = True, seeds: SeedSpec | Sequence[int] | None = None,
              executor: str = "process", scheduler: str | None = None, plots: bool = True, summary: bool = True,
-             force: bool = False) -> SweepResult:
+             force: bool = False, formats: Sequence[str] = ("png",)) -> SweepResult:
     """Run every (grid point, controller, seed) and write ``out/<scenario>-sweep/`` (module docstring); tasks
     finished by an earlier run of the same sweep are reused unless ``force``.
 
@@ -291,7 +291,8 @@ def run_grid(*, scenario: Scenario, grid: Mapping[str, Sequence[Any]], out: str 
     check_workers(workers)
     plan, table_of = plan_grid(seed_spec(seeds).apply(scenario), grid)
     result = execute([plan], out=Path(out), executor=executor, workers=workers, scheduler=scheduler, force=force,
-                     plots=plots, progress=progress, summary=summary, title=f"motorbench sweep {scenario.name}")
+                     plots=plots, formats=formats, progress=progress, summary=summary,
+                     title=f"motorbench sweep {scenario.name}")
     folder = result.folders[0]
     return SweepResult(folder=folder.folder, table=table_of(folder.records), failed=folder.failed,
                        wall_time=result.wall_time)

@@ -6,6 +6,10 @@ Seeds (``--seeds``, :func:`parse_seeds`): ``N`` (one integer) means N seeds coun
 To run the single seed 5, write ``5-5``. Without ``--seeds`` a scenario runs its ``seed_list`` (``seeds`` of
 the config, else ``seed``).
 
+Figure formats (``--format``, :func:`parse_formats`): ``png``, ``pdf``, ``svg`` or several, comma-separated
+(``png,pdf``) or repeated (``--format png --format svg``); every figure is written once per format. Default:
+PNG alone.
+
 ``--set KEY=VALUE`` (``run``, ``validate``, ``sweep-order``: :func:`parse_overrides`) sets one dotted config
 key; ``--set KEY=V1,V2,...`` (``sweep``: :func:`parse_grid`) gives the values of a grid. Values are read as
 YAML, as in a config file (``1e4``, ``[1, 2]``, ``{a: 1}``, ``true``).
@@ -21,11 +25,13 @@ from typing import Any
 import yaml
 
 from .errors import ConfigError, ParameterError
+from .figure_files import DEFAULT_FORMATS, FIGURE_FORMATS
 from .scenario import Scenario
 from .scenario import parse_value as scenario_value
 
 __all__ = [
-    "SeedSpec", "apply_overrides", "parse_grid", "parse_int_list", "parse_overrides", "parse_seeds", "parse_value",
+    "SeedSpec", "apply_overrides", "check_formats", "parse_formats", "parse_grid",
+    "parse_int_list", "parse_overrides", "parse_seeds", "parse_value",
     "seed_spec",
 ]
 
@@ -106,6 +112,41 @@ def seed_spec(seeds: SeedSpec | Sequence[int] | None) -> SeedSpec:
             f"--seeds: must be a non-empty list of unique integers >= 0, got {list(seeds)!r}"
         )
     return SeedSpec(values=values)
+
+
+_FORMATS_ALLOWED = (f"one or more of {', '.join(FIGURE_FORMATS)}, comma-separated or repeated "
+                    "(e.g. --format png,pdf)")
+
+
+def parse_formats(values: str | Sequence[str] | None) -> tuple[str, ...]:
+    """``--format`` (one text or the repeated option's texts) -> the figure formats, in the order given;
+    None or empty -> PNG alone."""
+    if values is None:
+        return DEFAULT_FORMATS
+    texts = [values] if isinstance(values, str) else list(values)
+    if not texts:
+        return DEFAULT_FORMATS
+    chosen: list[str] = []
+    for text in texts:
+        if not isinstance(text, str):
+            raise ParameterError(f"--format: must be {_FORMATS_ALLOWED}, got {text!r}")
+        for part in text.split(","):
+            fmt = part.strip().lower().lstrip(".")
+            if fmt not in FIGURE_FORMATS:
+                raise ParameterError(f"--format: must be {_FORMATS_ALLOWED}, got {part.strip()!r}")
+            if fmt in chosen:
+                raise ParameterError(f"--format: {fmt} is given twice")
+            chosen.append(fmt)
+    return tuple(chosen)
+
+
+def check_formats(formats: Sequence[str]) -> tuple[str, ...]:
+    """The ``formats`` argument of a core function (already a sequence of names), checked as ``--format``."""
+    if isinstance(formats, str):
+        return parse_formats(formats)
+    if not formats:
+        raise ParameterError(f"--format: must be {_FORMATS_ALLOWED}, got no format")
+    return parse_formats(list(formats))
 
 
 def parse_value(text: str, *, key: str) -> Any:

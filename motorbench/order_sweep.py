@@ -238,7 +238,8 @@ def run_order_sweep(*, scenario: Scenario, orders: Sequence[int] | None = None, 
                     seeds: SeedSpec | Sequence[int] | None = None, overrides: Mapping[str, Any] | None = None,
                     closed_loop: bool | None = None, force: bool = False, plots: bool = True, progress: bool = True,
                     summary: bool = True, executor: str = "process", workers: int | None = None,
-                    scheduler: str | None = None, engine: Executor | None = None) -> Path:
+                    scheduler: str | None = None, engine: Executor | None = None,
+                    formats: Sequence[str] = ("png",)) -> Path:
     """``motorbench sweep-order``: Table 1 (and its closed-loop variant) in ``out/<name>-order-sweep/``.
 
     ``orders`` default to the config's ``order_sweep.orders``, ``closed_loop`` to ``order_sweep.closed_loop``;
@@ -249,7 +250,8 @@ def run_order_sweep(*, scenario: Scenario, orders: Sequence[int] | None = None, 
     validate_scenario(scenario, [scenario.sweep_controller().label])
     result = execute([plan_order_sweep(scenario, orders, closed_loop=closed_loop)], out=Path(out),
                      executor=executor, workers=workers, scheduler=scheduler, force=force, plots=plots,
-                     progress=progress, summary=summary, title=f"motorbench sweep-order {scenario.name}",
+                     formats=formats, progress=progress, summary=summary,
+                     title=f"motorbench sweep-order {scenario.name}",
                      engine=engine)
     return result.folders[0].folder
 

@@ -15,7 +15,8 @@ optionally, a plot job); :func:`execute` does the rest, the same way for every c
    staged at once (``OUT/.staging/<name>/tasks/``), so Ctrl-C or a crash loses only the running tasks.
 4. When a folder's last task has finished, its plot job (if plots are on) is submitted to the same executor,
    so the figures of one folder are drawn while the tasks of the others still run; a plot job renders into a
-   temporary folder of its worker and returns the PNGs' bytes (workers never write results). Then the folder
+   temporary folder of its worker, in every format of ``formats`` (``--format``; PNG by default), and returns
+   the files' bytes (workers never write results). Then the folder
    is assembled complete in a temporary sibling and swapped into place (``ScenarioStore.publish``).
 5. One summary table (one row per task), then: ``TaskFailed`` if a task failed (everything else written),
    :class:`PlotsIncomplete` (exit 1) if a plot job failed: the results are written and the manifest lists the
@@ -33,7 +34,7 @@ import json
 import tempfile
 import time
 from collections.abc import Callable, Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -46,6 +47,8 @@ from .atomic import atomic_write_text, current_umask
 from .closed_loop import TaskOutput
 from .errors import ConfigError, ParameterError, PlotsIncomplete, ResultsConflict, TaskFailed, WriteFailed
 from .executors import Executor, Outcome, TaskError, make_executor
+from .figure_files import DEFAULT_FORMATS, drawing_formats
+from .options import check_formats
 from .results import (
     MANIFEST_FORMAT,
     STAGING,
@@ -88,7 +91,7 @@ def run_job(job: Any) -> Any:
 
 @dataclass(frozen=True)
 class PlotOutput:
-    """What a plot job drew: PNG name -> bytes, and the error that stopped it (None if every figure was drawn)."""
+    """What a plot job drew: file name -> bytes, and the error that stopped it (None if every figure was drawn)."""
 
     files: dict[str, bytes]
     error: str | None = None
@@ -96,12 +99,14 @@ class PlotOutput:
 
 @dataclass(frozen=True)
 class PlotJob:
-    """The figures of one folder: ``render(out_dir, **kwargs)`` (a top-level function) draws PNGs into a
-    temporary folder of the worker; their bytes come back to the parent, which writes them with the folder."""
+    """The figures of one folder: ``render(out_dir, **kwargs)`` (a top-level function) draws them into a
+    temporary folder of the worker, each in every format of ``formats`` (``figure_files.drawing_formats``);
+    their bytes come back to the parent, which writes them with the folder."""
 
     render: Callable[..., Any]
     kwargs: Mapping[str, Any] = field(default_factory=dict)
     name: str = "plots"
+    formats: tuple[str, ...] = DEFAULT_FORMATS
 
     def __str__(self) -> str:
         return self.name
@@ -110,10 +115,12 @@ class PlotJob:
         with tempfile.TemporaryDirectory(prefix="motorbench-plots-") as tmp:
             error = None
             try:
-                self.render(Path(tmp), **self.kwargs)
+                with drawing_formats(self.formats):
+                    self.render(Path(tmp), **self.kwargs)
             except Exception as exc:  # noqa: BLE001 - the figures drawn so far are kept and the cause reported
                 error = f"{type(exc).__name__}: {' '.join(str(exc).split())}"
-            files = {p.name: p.read_bytes() for p in sorted(Path(tmp).glob("*.png"))}
+            files = {p.name: p.read_bytes() for p in sorted(Path(tmp).iterdir())
+                     if p.is_file() and p.suffix[1:] in self.formats}
         return PlotOutput(files, error)
 
 
@@ -326,15 +333,17 @@ def execute(
     scheduler: str | None = None,
     force: bool = False,
     plots: bool = True,
+    formats: Sequence[str] = DEFAULT_FORMATS,
     progress: bool = True,
     summary: bool = True,
     title: str = "motorbench",
     engine: Executor | None = None,
 ) -> PipelineResult:
     """Run every planned task and write every folder (module docstring); ``engine`` (an executor already made)
-    replaces ``executor``/``workers``/``scheduler``."""
+    replaces ``executor``/``workers``/``scheduler``; ``formats``: the figure formats (``--format``)."""
     t_start, date = time.perf_counter(), now_iso()
     check_workers(workers)
+    figure_formats = check_formats(formats)
     root = Path(out)
     if root.exists() and not root.is_dir():
         raise ConfigError("--out: must be a folder, but a file of that name exists", file=str(root))
@@ -382,6 +391,8 @@ def execute(
             ordered = f.ordered()
             series = {r.key: _series_ref(f.store, r, shares_files) for r in ordered if r.ok and r.timeseries}
             job = f.plan.plots(ordered, series)
+            if job is not None:
+                job = replace(job, formats=figure_formats)
         if job is None:
             assemble(f, None)
             if plots:

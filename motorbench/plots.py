@@ -35,6 +35,7 @@ from matplotlib.projections.polar import PolarAxes
 from matplotlib.ticker import MaxNLocator
 
 from motorbench.errors import ParameterError
+from motorbench.figure_files import save_figure
 
 __all__ = [
     "DEFAULT_METRICS",
@@ -601,24 +602,17 @@ def _new_figure(width: float, height: float) -> Figure:
 
 
 def _save(fig: Figure, path: str | os.PathLike[str]) -> Path:
-    """Write the figure as PNG atomically (temporary file + rename) and return the path."""
-    out = Path(path)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = out.with_name(f".{out.name}.{os.getpid()}.tmp")
+    """Write the figure atomically in the requested formats (``figure_files``: PNG unless ``--format`` says
+    otherwise) and return the first file written."""
     engine = fig.get_layout_engine()
     if engine is not None:
         # lay the figure out once, then draw it once: savefig with a layout engine set draws the whole figure an
         # extra time (without rendering) only to run the layout
         engine.execute(fig)
         fig.set_layout_engine(None)
-    try:
-        fig.savefig(tmp, format="png", dpi=DPI)
-        os.replace(tmp, out)
-    finally:
-        if tmp.exists():
-            tmp.unlink()
+    written = save_figure(fig, path, dpi=DPI)
     fig.clear()
-    return out
+    return written[0] if written else Path(path)
 
 
 def _style_handles(*, measured: bool = False, reference: str = "reference", system: str = "system") -> list:

@@ -10,6 +10,7 @@ all of their folders.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from pathlib import Path
 
 from .heldout import run_heldout
@@ -28,7 +29,7 @@ def shipped_configs(configs_dir: Path) -> tuple[list[Path], list[Path]]:
 
 def reproduce(*, configs_dir: Path, out: Path, report: Path, workers: int | None = None, force: bool = False,
               progress: bool = True, executor: str = "process", scheduler: str | None = None,
-              plots: bool = True) -> Path:
+              plots: bool = True, formats: Sequence[str] = ("png",)) -> Path:
     """Run the reproduction and write the report; returns the report's path."""
     check_workers(workers)
     cases, sweeps = shipped_configs(configs_dir)
@@ -38,7 +39,7 @@ def reproduce(*, configs_dir: Path, out: Path, report: Path, workers: int | None
         validate(scenario, [scenario.sweep_controller().label])
     plans = [plan_run(s) for s in scenarios] + [plan_order_sweep(s) for s in sweep_scenarios]
     result = execute(plans, out=out, executor=executor, workers=workers, scheduler=scheduler, force=force,
-                     plots=plots, progress=progress, title="motorbench reproduce")
+                     plots=plots, formats=formats, progress=progress, title="motorbench reproduce")
     folders = [f.folder for f in result.folders]
     folders.append(run_heldout(configs=configs_dir, out=out / "heldout", workers=workers or 2, force=force))
     return write_report(results=folders, out=report)

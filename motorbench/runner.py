@@ -107,7 +107,7 @@ def run_configs(*, configs: Sequence[str | os.PathLike[str]], out: str | os.Path
                 seeds: SeedSpec | Sequence[int] | None = None, only: Sequence[str] | None = None,
                 overrides: Mapping[str, Any] | None = None, force: bool = False, executor: str = "process",
                 progress: bool = True, scheduler: str | None = None, plots: bool = True, summary: bool = True,
-                engine: Executor | None = None) -> PipelineResult:
+                engine: Executor | None = None, formats: Sequence[str] = ("png",)) -> PipelineResult:
     """Run every (scenario, controller, seed) of ``configs`` and write ``out/<scenario>/`` (results.py layout).
 
     Raises ``ConfigError``/``ParameterError``/``ControllerNotFound``/``ResultsConflict`` before writing anything
@@ -121,5 +121,5 @@ def run_configs(*, configs: Sequence[str | os.PathLike[str]], out: str | os.Path
         for line in plan.manifest["warnings"]:
             console.print(f"[yellow]warning[/yellow]: {escape(plan.name)}: {escape(line)}", highlight=False)
     return execute(plans, out=Path(out), executor=executor, workers=workers,
-                   scheduler=scheduler, force=force, plots=plots, progress=progress, summary=summary,
+                   scheduler=scheduler, force=force, plots=plots, formats=formats, progress=progress, summary=summary,
                    title="motorbench run", engine=engine)

@@ -9,7 +9,8 @@ exactly as ``motorbench run`` does (``closed_loop.run_scenario_controller``).
 
 Output folder ``<out>/<name>-tune/``: ``best.yaml`` (the best values as an ``overrides:`` block; with one
 scenario a runnable variant that ``extends:`` the config), ``history.csv`` (one row per evaluation: the values,
-every objective term averaged, the objective) and ``history.png`` (objective per evaluation, best so far).
+every objective term averaged, the objective) and ``history.png`` (objective per evaluation, best so far; also
+or instead ``.pdf``/``.svg`` with ``--format``).
 """
 
 from __future__ import annotations
@@ -33,6 +34,8 @@ from .closed_loop import run_scenario_controller
 from .controllers import build_controller
 from .errors import ConfigError, ParameterError
 from .factory import build_context
+from .figure_files import save_figure
+from .options import check_formats
 from .scenario import Scenario
 
 _TERM = re.compile(r"^\s*(?:(?P<w1>[0-9.eE+-]+)\s*\*\s*)?(?P<metric>[A-Za-z_][A-Za-z0-9_]*)"
@@ -185,8 +188,9 @@ def best_yaml(result: TuneResult, scenarios: Sequence[Scenario], objective: Obje
 
 
 def write_tuning(folder: str | os.PathLike[str], result: TuneResult, scenarios: Sequence[Scenario],
-                 objective: Objective, *, force: bool = False) -> Path:
-    """best.yaml, history.csv, history.png into ``folder`` (staged; an existing folder is kept unless force)."""
+                 objective: Objective, *, force: bool = False, formats: Sequence[str] = ("png",)) -> Path:
+    """best.yaml, history.csv, history.<format> into ``folder`` (staged; an existing folder is kept unless
+    force)."""
     target = Path(folder)
     if target.exists() and not force:
         raise ConfigError(f"{target} exists (an earlier tuning); use --force to replace it")
@@ -194,12 +198,12 @@ def write_tuning(folder: str | os.PathLike[str], result: TuneResult, scenarios: 
     def write(staging: Path) -> None:
         atomic_write_text(staging / "best.yaml", best_yaml(result, scenarios, objective))
         atomic_write_text(staging / "history.csv", result.history.to_csv(index=False, lineterminator="\n"))
-        _plot_history(result.history, staging / "history.png")
+        _plot_history(result.history, staging / "history.png", formats)
 
     return replace_folder(target, write)
 
 
-def _plot_history(history: pd.DataFrame, path: Path) -> None:
+def _plot_history(history: pd.DataFrame, path: Path, formats: Sequence[str]) -> None:
     fig = Figure(figsize=(6.4, 3.2), dpi=150, layout="constrained")
     FigureCanvasAgg(fig)
     ax = fig.subplots()
@@ -212,13 +216,16 @@ def _plot_history(history: pd.DataFrame, path: Path) -> None:
     ax.set_ylabel("objective")
     ax.grid(True, alpha=0.3)
     ax.legend(loc="best")
-    fig.savefig(path, format="png", dpi=150)
+    save_figure(fig, path, formats=formats, dpi=150)
 
 
 def run_tune(*, scenarios: Sequence[Scenario], label: str, free: Sequence[str], objective: str,
              out: str | os.PathLike[str], seeds: Sequence[int] | None = None, max_evaluations: int = 60,
-             force: bool = False, progress: bool = True) -> tuple[Path, TuneResult]:
-    """``motorbench tune``: parse, tune, write ``<out>/<first scenario>-tune/``."""
+             force: bool = False, progress: bool = True, formats: Sequence[str] = ("png",)
+             ) -> tuple[Path, TuneResult]:
+    """``motorbench tune``: parse, tune, write ``<out>/<first scenario>-tune/`` (the history plot once per
+    format of ``formats``)."""
+    formats = check_formats(formats)
     parsed_free = [parse_free(f) for f in free]
     parsed_objective = Objective.parse(objective)
     folder = Path(out) / f"{scenarios[0].name}-tune"
@@ -226,4 +233,4 @@ def run_tune(*, scenarios: Sequence[Scenario], label: str, free: Sequence[str], 
         raise ConfigError(f"{folder} exists (an earlier tuning); use --force to replace it")
     result = tune(scenarios=scenarios, label=label, free=parsed_free, objective=parsed_objective, seeds=seeds,
                   max_evaluations=max_evaluations, progress=progress)
-    return write_tuning(folder, result, scenarios, parsed_objective, force=force), result
+    return write_tuning(folder, result, scenarios, parsed_objective, force=force, formats=formats), result
