@@ -4,12 +4,13 @@ This is the only place that turns a ``MotorbenchError`` into a message and an ex
 ``error: <message>``, no traceback; exit code 2 for bad input (``ConfigError``, ``ParameterError``,
 ``ControllerNotFound``, ``ResultsConflict``: a folder holding other results, malformed options) and 1 for
 ``TaskFailed``, ``WriteFailed`` (disk full, permissions), ``PlotsIncomplete`` and other failures. Options whose
-form motorbench checks itself (``--seeds``, ``--orders``, ``--workers``, ``--set``, ``--format``) are parsed by options.py and
-rejected with one line that names the option and what is allowed.
+form motorbench checks itself (``--seeds``, ``--orders``, ``--workers``, ``--set``, ``--format``) are parsed by
+options.py and rejected with one line that names the option and what is allowed.
 
 Every command that writes results takes the same options with the same meaning (``--out``, ``--workers``,
 ``--executor``, ``--scheduler``, ``--seeds``, ``--set``, ``--force``, ``--plots/--no-plots``,
-``--progress/--no-progress``, ``--format`` where figures are drawn; ``--only`` where there is a choice of controllers) and goes through the one
+``--progress/--no-progress``, ``--format`` where figures are drawn; ``--only`` where there is a choice of
+controllers) and goes through the one
 pipeline (pipeline.py). Commands delegate to: ``runner.run_configs`` (run), ``runner.load_configs`` (validate),
 ``order_sweep.run_order_sweep`` (sweep-order), ``grid.run_grid`` (sweep; ``grid`` maps a dotted config key to
 the list of its values), ``report.write_report(results=, out=)`` (report) and ``reproduce.reproduce``.
