@@ -64,3 +64,20 @@ def test_order_sweep_is_pinned(config):
     for row in table.itertuples():
         _check(f"{config}/p{row.order}", {m: float(getattr(row, m)) for m in ("rmse_tau", "mae_tau", "emax_tau",
                                                                                "std_tau")})
+
+
+def test_paper_literal_saturated_runs_equal_on_the_exact_active_set_and_on_piqp():
+    """The paper-literal files solve their saturated QPs by the exact active set (PIQP the last resort); the same
+    run on PIQP (the default solver) gives the same metrics: PIQP approaches the same optimum to ~1e-4 V."""
+    scenario = load_scenario(ROOT / "configs" / "case2-paper-literal.yaml").with_overrides({"duration": 10.0})
+    spec = next(c for c in scenario.controllers if c.label == "MPC_p")
+    assert spec.params["qp_solver"] == "active_set"
+    exact = run_scenario_controller(scenario, "MPC_p", scenario.seed)
+    piqp = run_scenario_controller(scenario.with_overrides({"controllers.MPC_p.params.qp_solver": "piqp"}), "MPC_p",
+                                   scenario.seed)
+    assert exact.stats["qp_solves"] > 500 and exact.stats["qp_active_set"] > 0.9 * exact.stats["qp_solves"]
+    assert exact.stats["qp_fallbacks"] == 0 and piqp.stats["qp_active_set"] == 0
+    assert piqp.stats["qp_piqp_certified"] == piqp.stats["qp_solves"]
+    for metric in METRICS:
+        assert exact.metrics[metric] == pytest.approx(piqp.metrics[metric], rel=1e-9), metric
+    assert abs(exact.series["u"] - piqp.series["u"]).max() < 1e-3
