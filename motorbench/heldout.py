@@ -21,10 +21,10 @@ covariances' reference sampling time) are kept as shipped and listed.
 
 from __future__ import annotations
 
-import datetime as _dt
 import hashlib
 import json
 import math
+import platform
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -36,18 +36,19 @@ import pandas as pd
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 from scipy.optimize import least_squares, minimize_scalar
 
-from .atomic import atomic_write_text
+from .atomic import atomic_write_text, replace_folder
 from .calibration import TRACKING_TARGETS, FreeParameter, fit, ideal_input_norms, noise_floor
 from .closed_loop import run_scenario_controller
-from .errors import ConfigError
+from .errors import ConfigError, ResultsConflict
 from .fitted import FITTED, PREDICTED
 from .order_sweep import order_sweep_table
 from .paper import paper_tables
 from .report import metrics_table
-from .results import provenance
+from .results import now_iso, provenance
 from .scenario import Scenario, load_scenario
 
-__all__ = ["SPLITS", "HeldoutResult", "Split", "heldout_fit", "run_heldout"]
+__all__ = ["SPLITS", "HeldoutJob", "HeldoutPlan", "HeldoutResult", "HeldoutRun", "JobResult", "Split",
+           "code_fingerprint", "heldout_fit", "run_heldout", "run_heldout_job"]
 
 CASE_CONFIGS = {"Table 3": "case1.yaml", "Table 4": "case2.yaml", "Table 5": "case3.yaml"}
 SWEEP_CONFIG = "sweep-order.yaml"
@@ -274,31 +275,187 @@ class _Refit:
                       "includes cells this split predicts)")
 
 
+# ----------------------------------------------------------------------------------------------------------
+# The refit as independent jobs
+# ----------------------------------------------------------------------------------------------------------
+#
+# After T and the reference (closed forms and a small least-squares fit, done when the jobs are planned), the PID
+# gains, the LQI weights and the Kalman tuning are independent: a baseline's fit runs its own controller alone
+# (``calibration.evaluate`` selects it), and the order sweep holds only its sweep controller, so none of them sees
+# the others' values. They are three jobs per split; the reruns with every refit value (one job per case and one
+# for the sweep) follow when all three are done, and the shipped configs' runs (the same for every split) are four
+# jobs shared by the splits. The values are the same as one refit after the other: each job applies exactly the
+# values its runs depend on.
+
+FIT_STAGES = ("PID", "LQI", "kalman")
+
+
+@dataclass
+class HeldoutJob:
+    """One picklable unit of the held-out refit; ``run()`` returns a :class:`JobResult`.
+
+    ``stage``: ``"PID"``, ``"LQI"`` or ``"kalman"`` (a fit on ``split``'s cells, starting from ``overrides``),
+    ``"case"`` (the metrics of ``CASE_CONFIGS[table]``) or ``"sweep"`` (Table 1), with ``overrides`` applied
+    (``split`` None: the shipped configs)."""
+
+    stage: str
+    split: Split | None
+    configs: str
+    max_evaluations: int
+    overrides: dict[str, Any] = field(default_factory=dict)
+    table: str | None = None
+
+    def __str__(self) -> str:
+        what = self.stage if self.table is None else f"{self.stage} {self.table}"
+        return f"held-out {'shipped' if self.split is None else 'split ' + self.split.name}: {what}"
+
+    def run(self) -> JobResult:
+        t0 = time.perf_counter()
+        refit = _Refit(self.split if self.split is not None else _SHIPPED, Path(self.configs), self.max_evaluations)
+        refit.overrides = dict(self.overrides)
+        table: pd.DataFrame | None = None
+        if self.stage == "PID":
+            refit.baseline("PID", PID_BOX, "PID gains")
+        elif self.stage == "LQI":
+            refit.baseline("LQI", LQI_BOX, "LQI weights")
+        elif self.stage == "kalman":
+            refit.kalman()
+        elif self.stage == "case" and self.table is not None:
+            scenario = refit.cases[self.table]
+            table = metrics_table(_metrics(refit.applied(scenario) if self.split is not None else scenario),
+                                  scenario.labels)
+        elif self.stage == "sweep":
+            sweep = refit.applied(refit.sweep) if self.split is not None else refit.sweep
+            table = order_sweep_table(sweep, list(range(6))).set_index("order")
+            table.index = table.index.astype(str)
+        else:
+            raise ValueError(f"unknown held-out job {self.stage!r}")
+        added = {k: v for k, v in refit.overrides.items() if k not in self.overrides or self.overrides[k] != v}
+        return JobResult(added, refit.rows, refit.evaluations, time.perf_counter() - t0, table)
+
+
+@dataclass
+class JobResult:
+    """What a job found: the override values it fitted, its rows of the values table, the simulations and sweeps
+    it ran, its CPU seconds and (case and sweep jobs) the metrics table."""
+
+    overrides: dict[str, Any]
+    rows: list[dict[str, str]]
+    evaluations: int
+    seconds: float
+    table: pd.DataFrame | None = None
+
+
+_SHIPPED = Split("shipped", "the shipped configs", ())
+
+
+@dataclass
+class _SplitState:
+    refit: _Refit
+    seconds: float = 0.0
+    fits: dict[str, JobResult] = field(default_factory=dict)
+    held: dict[str, pd.DataFrame] = field(default_factory=dict)
+
+
+class HeldoutPlan:
+    """The held-out refit of ``splits`` as jobs with dependencies, for any executor: run :attr:`jobs`, pass each
+    finished job and its outcome to :meth:`finished`, which returns the jobs that became ready; when
+    :attr:`done`, :meth:`results` assembles every split's :class:`HeldoutResult`."""
+
+    def __init__(self, *, configs: Path, splits: Sequence[Split], max_evaluations: int) -> None:
+        self.configs, self.max_evaluations = str(configs), max_evaluations
+        self.state: dict[str, _SplitState] = {}
+        self.jobs: list[HeldoutJob] = []
+        for split in splits:
+            refit = _Refit(split, Path(configs), max_evaluations)
+            t0 = time.perf_counter()
+            refit.duration()
+            refit.reference()
+            self.state[split.name] = _SplitState(refit, time.perf_counter() - t0)
+            self.jobs += [self._job(stage, split, refit.overrides) for stage in FIT_STAGES]
+        self.shipped: dict[str, pd.DataFrame] = {}
+        self.shipped_seconds = 0.0
+        self.jobs += self._reruns(None, {})
+        self.running = len(self.jobs)  # submitted and not yet finished
+        self.failures: list[str] = []
+
+    @property
+    def total(self) -> int:
+        """Every job of the plan (those not yet submitted included)."""
+        return (len(self.state) + 1) * (len(CASE_CONFIGS) + 1) + len(self.state) * len(FIT_STAGES)
+
+    @property
+    def done(self) -> bool:
+        return self.running == 0
+
+    def _job(self, stage: str, split: Split | None, overrides: dict[str, Any],
+             table: str | None = None) -> HeldoutJob:
+        return HeldoutJob(stage, split, self.configs, self.max_evaluations, dict(overrides), table)
+
+    def _reruns(self, split: Split | None, overrides: dict[str, Any]) -> list[HeldoutJob]:
+        return [*(self._job("case", split, overrides, table) for table in CASE_CONFIGS),
+                self._job("sweep", split, overrides, SWEEP_TABLE_NAME)]
+
+    def finished(self, job: HeldoutJob, result: JobResult | None, error: str | None = None) -> list[HeldoutJob]:
+        """Record a finished job (``result``, or ``error`` if it failed); the jobs it made ready."""
+        self.running -= 1
+        if result is None:
+            self.failures.append(f"{job}: {error}")
+            return []  # a failed fit: its split's reruns are never submitted
+        key = job.table if job.stage == "case" else SWEEP_TABLE_NAME
+        if job.split is None:
+            self.shipped_seconds += result.seconds
+            if result.table is not None:
+                self.shipped[str(key)] = result.table
+            return []
+        state = self.state[job.split.name]
+        state.seconds += result.seconds
+        state.refit.evaluations += result.evaluations
+        if job.stage in FIT_STAGES:
+            state.fits[job.stage] = result
+            if len(state.fits) < len(FIT_STAGES):
+                return []
+            for stage in FIT_STAGES:  # the order of one refit after the other
+                state.refit.overrides.update(state.fits[stage].overrides)
+                state.refit.rows += state.fits[stage].rows
+            ready = self._reruns(job.split, state.refit.overrides)
+            self.running += len(ready)
+            return ready
+        if result.table is not None:
+            state.held[str(key)] = result.table
+        return []
+
+    def results(self) -> list[HeldoutResult]:
+        """Every split's result, in the order of ``splits``."""
+        if self.failures:
+            raise ConfigError(f"held-out validation failed: {self.failures[0]}")
+        out = []
+        for state in self.state.values():
+            refit = state.refit
+            refit.kept()
+            rows = []
+            for table in [*CASE_CONFIGS, SWEEP_TABLE_NAME]:
+                rows += _cells(refit, "Table 1" if table == SWEEP_TABLE_NAME else table, self.shipped[table],
+                               state.held[table])
+            cells = pd.DataFrame(rows, columns=["split", "table", "row", "metric", "role", "paper", "shipped",
+                                                "heldout"])
+            out.append(HeldoutResult(refit.split, pd.DataFrame(refit.rows), cells, refit.evaluations,
+                                     state.seconds + self.shipped_seconds, dict(refit.overrides)))
+        return out
+
+
+SWEEP_TABLE_NAME = "Table 1"
+
+
 def heldout_fit(split: Split, *, configs: Path, max_evaluations: int = 100) -> HeldoutResult:
     """Refit on ``split``'s fit cells; run every case and the order sweep with the refit values and with the shipped
-    ones; every published cell with its role in the split (fit / predicted)."""
-    t0 = time.perf_counter()
-    refit = _Refit(split, Path(configs), max_evaluations)
-    refit.duration()
-    refit.reference()
-    refit.baseline("PID", PID_BOX, "PID gains")
-    refit.baseline("LQI", LQI_BOX, "LQI weights")
-    refit.kalman()
-    refit.kept()
-    rows = []
-    for table, scenario in refit.cases.items():
-        shipped = metrics_table(_metrics(scenario), scenario.labels)
-        held = metrics_table(_metrics(refit.applied(scenario)), scenario.labels)
-        rows += _cells(refit, table, shipped, held)
-    orders = list(range(6))
-    shipped_sweep = order_sweep_table(refit.sweep, orders).set_index("order")
-    held_sweep = order_sweep_table(refit.applied(refit.sweep), orders).set_index("order")
-    shipped_sweep.index = shipped_sweep.index.astype(str)
-    held_sweep.index = held_sweep.index.astype(str)
-    rows += _cells(refit, "Table 1", shipped_sweep, held_sweep)
-    cells = pd.DataFrame(rows, columns=["split", "table", "row", "metric", "role", "paper", "shipped", "heldout"])
-    return HeldoutResult(split, pd.DataFrame(refit.rows), cells, refit.evaluations, time.perf_counter() - t0,
-                         dict(refit.overrides))
+    ones; every published cell with its role in the split (fit / predicted). In this process, job after job."""
+    plan = HeldoutPlan(configs=configs, splits=[split], max_evaluations=max_evaluations)
+    queue = list(plan.jobs)
+    while queue:
+        job = queue.pop(0)
+        queue += plan.finished(job, job.run())
+    return plan.results()[0]
 
 
 def _metrics(scenario: Scenario) -> pd.DataFrame:
@@ -323,66 +480,153 @@ def _cells(refit: _Refit, table: str, shipped: pd.DataFrame, held: pd.DataFrame)
 # ----------------------------------------------------------------------------------------------------------
 
 VALUES_FILE, CELLS_FILE = "heldout_values.csv", "heldout_cells.csv"
+#: The libraries whose numerics the result depends on (their versions join the fingerprint).
+LIBRARIES = ("numpy", "scipy", "pandas", "piqp")
 
 
-def _fingerprint(configs: Path, splits: Sequence[str], max_evaluations: int) -> str:
-    """What the held-out result depends on besides the code: the split definitions, the configs, the data."""
+def code_fingerprint(root: Path | None = None) -> str:
+    """The package's code and data (every file under ``root``, default ``motorbench/``, by relative path and
+    content), Python's and the numerical libraries' versions: a held-out result of other code is never reused."""
+    from importlib.metadata import PackageNotFoundError, version
+
+    root = Path(__file__).resolve().parent if root is None else Path(root)
+    h = hashlib.sha256()
+    for path in sorted(p for p in root.rglob("*") if p.is_file() and "__pycache__" not in p.parts
+                       and p.suffix not in (".pyc", ".pyo")):
+        h.update(path.relative_to(root).as_posix().encode() + b"\0" + path.read_bytes() + b"\0")
+    for name in LIBRARIES:
+        try:
+            h.update(f"{name}={version(name)};".encode())
+        except PackageNotFoundError:
+            h.update(f"{name}=?;".encode())
+    h.update(platform.python_version().encode())
+    return h.hexdigest()[:16]
+
+
+def heldout_fingerprint(configs: Path, splits: Sequence[str], max_evaluations: int) -> str:
+    """What the held-out result depends on: the split definitions, the configs, the published data and
+    :func:`code_fingerprint`."""
     h = hashlib.sha256(repr((sorted(splits), max_evaluations, [SPLITS[s] for s in sorted(splits)])).encode())
     for name in [*CASE_CONFIGS.values(), SWEEP_CONFIG]:
         h.update((configs / name).read_bytes())
     h.update(paper_tables().to_csv(index=False).encode())
+    h.update(code_fingerprint().encode())
     return h.hexdigest()[:16]
 
 
-def _split_task(item: tuple[str, str, int]) -> HeldoutResult:
-    name, configs, max_evaluations = item
-    return heldout_fit(SPLITS[name], configs=Path(configs), max_evaluations=max_evaluations)
+class HeldoutRun:
+    """The held-out validation into ``out``: kept when ``out`` holds a result with the same fingerprint (unless
+    ``force``), else a :class:`HeldoutPlan` whose jobs any executor can run (``motorbench heldout`` runs them on
+    its own pool, ``motorbench reproduce`` beside the pipeline's tasks on the same one); :meth:`finished` writes
+    the folder once the last job is done."""
+
+    def __init__(self, *, configs: Path, out: Path, splits: Sequence[str] = tuple(SPLITS),
+                 max_evaluations: int = 100, force: bool = False) -> None:
+        self.configs, self.out = Path(configs), Path(out)
+        unknown = [s for s in splits if s not in SPLITS]
+        if unknown:
+            raise ConfigError(f"unknown split {unknown[0]!r}; allowed: {', '.join(SPLITS)}", key="split")
+        self.splits, self.max_evaluations = list(splits), max_evaluations
+        self.fingerprint = heldout_fingerprint(self.configs, self.splits, max_evaluations)
+        manifest = self._manifest()
+        if self.out.exists() and manifest is None:
+            raise ResultsConflict("exists and is not a held-out folder (no readable manifest.json of kind heldout); "
+                                  "it is never replaced: use another --out", file=str(self.out))
+        self.kept = (not force and manifest is not None and manifest.get("fingerprint") == self.fingerprint
+                     and (self.out / CELLS_FILE).is_file() and (self.out / VALUES_FILE).is_file())
+        self.previous = manifest.get("fingerprint") if manifest is not None else None
+        self.plan = None if self.kept else HeldoutPlan(configs=self.configs, splits=[SPLITS[s] for s in self.splits],
+                                                       max_evaluations=max_evaluations)
+        self.t0 = time.perf_counter()
+
+    def _manifest(self) -> dict[str, Any] | None:
+        try:
+            manifest = json.loads((self.out / "manifest.json").read_text(encoding="utf-8"))
+        except (OSError, ValueError):
+            return None
+        return manifest if isinstance(manifest, dict) and manifest.get("kind") == "heldout" else None
+
+    @property
+    def jobs(self) -> list[HeldoutJob]:
+        return [] if self.plan is None else list(self.plan.jobs)
+
+    def describe(self) -> str:
+        """One line: what this run does with the held-out result."""
+        if self.kept:
+            return (f"held-out validation: kept {self.out} (fingerprint {self.fingerprint}: same configs, published "
+                    "cells, code and library versions; --force refits)")
+        why = "" if self.previous is None else f" (fingerprint {self.previous} -> {self.fingerprint})"
+        return f"held-out validation: refitting into {self.out}{why}"
+
+    def finished(self, job: HeldoutJob, result: JobResult | None, error: str | None = None) -> list[HeldoutJob]:
+        """Record a finished job; the jobs it made ready. Writes the folder after the last one."""
+        if self.plan is None:
+            return []
+        ready = self.plan.finished(job, result, error)
+        if self.plan.done and not self.plan.failures:
+            self._write(self.plan.results())
+        return ready
+
+    def complete(self) -> Path:
+        """The folder, after every job has finished (a failed job: ConfigError naming it). A kept result is marked
+        as reused by this run (``reused`` in its manifest, shown by the report)."""
+        if self.plan is not None:
+            if self.plan.failures:
+                raise ConfigError(f"held-out validation failed: {self.plan.failures[0]}")
+            if not self.plan.done:
+                raise ConfigError("held-out validation did not finish (jobs were not run)")
+            return self.out
+        manifest = self._manifest() or {}
+        manifest["reused"] = now_iso()
+        atomic_write_text(self.out / "manifest.json", json.dumps(manifest, indent=2, default=str) + "\n")
+        return self.out
+
+    def _write(self, ordered: Sequence[HeldoutResult]) -> None:
+        values = pd.concat([r.values.assign(split=r.split.name) for r in ordered], ignore_index=True)
+        cells = pd.concat([r.cells for r in ordered], ignore_index=True)
+        manifest = {
+            "kind": "heldout", "fingerprint": self.fingerprint, "code_fingerprint": code_fingerprint(),
+            "date": now_iso(),
+            "splits": {r.split.name: {"description": r.split.description, "seconds": round(r.seconds, 1),
+                                      "evaluations": r.evaluations, "overrides": r.overrides} for r in ordered},
+            "wall_seconds": round(time.perf_counter() - self.t0, 1), "max_evaluations": self.max_evaluations,
+            **provenance(),
+        }
+
+        def write(folder: Path) -> None:
+            atomic_write_text(folder / VALUES_FILE, values[["split", *[c for c in values.columns if c != "split"]]]
+                              .to_csv(index=False, lineterminator="\n"))
+            atomic_write_text(folder / CELLS_FILE, cells.to_csv(index=False, lineterminator="\n"))
+            atomic_write_text(folder / "manifest.json", json.dumps(manifest, indent=2, default=str) + "\n")
+
+        replace_folder(self.out, write)
 
 
 def run_heldout(*, configs: Path, out: Path, splits: Sequence[str] = tuple(SPLITS), workers: int | None = 2,
                 max_evaluations: int = 100, force: bool = False, progress: bool = True) -> Path:
-    """Run the splits (one worker each) and write ``out``: heldout_values.csv, heldout_cells.csv, manifest.json.
-
-    A folder whose manifest has the same fingerprint (splits, configs, published data) is kept unless ``force``."""
+    """Run the splits' jobs on ``workers`` processes and write ``out``: heldout_values.csv, heldout_cells.csv,
+    manifest.json. A folder whose manifest has the same fingerprint (splits, configs, published data, code) is
+    kept unless ``force``."""
     from .executors import make_executor
 
-    configs, out = Path(configs), Path(out)
-    unknown = [s for s in splits if s not in SPLITS]
-    if unknown:
-        raise ConfigError(f"unknown split {unknown[0]!r}; allowed: {', '.join(SPLITS)}", key="split")
-    fingerprint = _fingerprint(configs, splits, max_evaluations)
-    manifest_path = out / "manifest.json"
-    if not force and manifest_path.is_file() and (out / CELLS_FILE).is_file():
-        try:
-            if json.loads(manifest_path.read_text(encoding="utf-8")).get("fingerprint") == fingerprint:
-                return out
-        except ValueError:
-            pass
-    t0 = time.perf_counter()
-    results: dict[str, HeldoutResult] = {}
-    with make_executor("process", workers=min(workers or 1, len(splits))) as engine, \
+    run = HeldoutRun(configs=configs, out=out, splits=splits, max_evaluations=max_evaluations, force=force)
+    if run.plan is None:
+        return run.complete()
+    plan = run.plan
+
+    def then(outcome: Any) -> list[HeldoutJob]:
+        bar.advance(task)
+        return run.finished(outcome.item, outcome.result if outcome.ok else None, str(outcome.error))
+
+    with make_executor("process", workers=workers or 1) as engine, \
             Progress(TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
                      disable=not progress, transient=False) as bar:
-        task = bar.add_task(f"held-out validation ({', '.join(splits)}; minutes)", total=len(splits))
-        for outcome in engine.map_unordered(_split_task, [(s, str(configs), max_evaluations) for s in splits],
-                                            describe=lambda item: f"held-out split {item[0]}"):
-            if not outcome.ok:
-                raise ConfigError(f"held-out split {outcome.item[0]} failed: {outcome.error}")
-            if outcome.result is not None:
-                results[outcome.item[0]] = outcome.result
-            bar.advance(task)
-    ordered = [results[s] for s in splits]
-    values = pd.concat([r.values.assign(split=r.split.name) for r in ordered], ignore_index=True)
-    cells = pd.concat([r.cells for r in ordered], ignore_index=True)
-    out.mkdir(parents=True, exist_ok=True)
-    atomic_write_text(out / VALUES_FILE, values[["split", *[c for c in values.columns if c != "split"]]].to_csv(
-        index=False, lineterminator="\n"))
-    atomic_write_text(out / CELLS_FILE, cells.to_csv(index=False, lineterminator="\n"))
-    manifest = {
-        "kind": "heldout", "fingerprint": fingerprint, "date": _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"),
-        "splits": {r.split.name: {"description": r.split.description, "seconds": round(r.seconds, 1),
-                                  "evaluations": r.evaluations, "overrides": r.overrides} for r in ordered},
-        "wall_seconds": round(time.perf_counter() - t0, 1), "max_evaluations": max_evaluations, **provenance(),
-    }
-    atomic_write_text(manifest_path, json.dumps(manifest, indent=2, default=str) + "\n")
-    return out
+        task = bar.add_task(f"held-out validation ({', '.join(run.splits)})", total=plan.total)
+        for _ in engine.map_unordered(run_heldout_job, run.jobs, describe=str, then=then):
+            pass
+    return run.complete()
+
+
+def run_heldout_job(job: HeldoutJob) -> JobResult:
+    """The executor entry point of a held-out job."""
+    return job.run()

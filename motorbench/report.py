@@ -78,6 +78,7 @@ __all__ = [
     "Table",
     "build_report",
     "heldout_blocks",
+    "heldout_provenance",
     "independence_blocks",
     "load_folder",
     "long_results",
@@ -796,6 +797,19 @@ def independence_blocks(folders: Sequence[FolderResults], paper: pd.DataFrame) -
     return blocks
 
 
+def heldout_provenance(manifest: Mapping[str, Any]) -> str:
+    """When the held-out result was computed, from which fingerprint, and whether a later run reused it."""
+    fingerprint = manifest.get("fingerprint")
+    text = (f"Computed {manifest.get('date', DASH)}"
+            + (f" in {manifest['wall_seconds']} s wall" if manifest.get("wall_seconds") is not None else "")
+            + (f", fingerprint {fingerprint} (the split definitions, the configs, the published cells, the package's "
+               "code and the numerical libraries' versions)" if fingerprint else "") + ".")
+    if manifest.get("reused"):
+        text += (f" Reused (not recomputed) by the run of {manifest['reused']}: its fingerprint was the same, so "
+                 "nothing the result depends on had changed.")
+    return text
+
+
 def heldout_blocks(folders: Sequence[FolderResults]) -> list[Block]:
     """The held-out validation (heldout.py): per split the refit values and the cells it predicts."""
     found = [(f, f.heldout_cells, f.heldout_values) for f in folders
@@ -809,6 +823,7 @@ def heldout_blocks(folders: Sequence[FolderResults]) -> list[Block]:
         "\"held-out\" the refit; only the cells the split left out are a test.")]
     for folder, all_cells, all_values in found:
         splits = folder.manifest.get("splits") or {}
+        blocks.append(Text(heldout_provenance(folder.manifest)))
         for name, cells in all_cells.groupby("split", sort=False):
             info = splits.get(str(name)) or {}
             values = all_values[all_values["split"] == str(name)]

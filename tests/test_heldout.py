@@ -13,7 +13,17 @@ import pytest
 
 from motorbench import report
 from motorbench.calibration import ideal_input_norms, noise_floor
-from motorbench.heldout import SPLITS, Split, _Refit
+from motorbench.errors import ConfigError, ResultsConflict
+from motorbench.heldout import (
+    SPLITS,
+    HeldoutJob,
+    HeldoutPlan,
+    HeldoutRun,
+    JobResult,
+    Split,
+    _Refit,
+    code_fingerprint,
+)
 from motorbench.paper import paper_tables
 from motorbench.scenario import load_scenario
 
@@ -87,9 +97,12 @@ def test_report_shows_a_heldout_folder(tmp_path):
          "shipped": 15.05, "heldout": 16.40},
     ]).to_csv(folder / "heldout_cells.csv", index=False)
     (folder / "manifest.json").write_text(json.dumps({"kind": "heldout", "splits": {"A": {
-        "description": "fit on Table 4", "seconds": 12.0, "evaluations": 3}}}))
+        "description": "fit on Table 4", "seconds": 12.0, "evaluations": 3}}, "fingerprint": "abcd1234abcd1234",
+        "date": "2026-01-01T00:00:00+00:00", "reused": "2026-01-02T00:00:00+00:00"}))
     md = report.write_report(results=[folder], out=tmp_path / "r.md").read_text(encoding="utf-8")
     section = md.split("## Held-out validation")[1].split("## Claims")[0]
+    assert "Computed 2026-01-01T00:00:00+00:00, fingerprint abcd1234abcd1234" in section
+    assert "Reused (not recomputed) by the run of 2026-01-02T00:00:00+00:00" in section
     assert "Split A: fit on Table 4" in section and "Cost: 12.0 s" in section
     assert "| held-out (1 predicted cells) | 1 | 10.0 % |" in section  # 16.40 / 14.911 - 1
     assert "+10.0 %" in section and "Table 4" not in section.split("every cell it left out")[1]
@@ -105,3 +118,86 @@ def test_cli_rejects_an_unknown_split_with_one_line(tmp_path):
     assert result.exit_code == 2
     assert "unknown split 'Z'" in result.output and "Traceback" not in result.output
     assert not (tmp_path / "h").exists()
+
+
+def _fake_heldout_folder(folder: Path, fingerprint: str) -> None:
+    folder.mkdir(parents=True)
+    (folder / "heldout_values.csv").write_text("split,value,shipped,refit,fit_cells,status\n")
+    (folder / "heldout_cells.csv").write_text("split,table,row,metric,role,paper,shipped,heldout\n")
+    (folder / "manifest.json").write_text(json.dumps({"kind": "heldout", "fingerprint": fingerprint,
+                                                      "date": "2026-01-01T00:00:00+00:00"}))
+
+
+def test_a_heldout_result_is_kept_only_with_the_same_fingerprint(tmp_path):
+    out = tmp_path / "heldout"
+    fresh = HeldoutRun(configs=CONFIGS, out=out)
+    assert not fresh.kept and fresh.plan is not None and len(fresh.jobs) == 2 * 3 + 4  # fits + shipped reruns
+    assert fresh.plan.total == 2 * 3 + 3 * 4 and "refitting" in fresh.describe()
+    _fake_heldout_folder(out, fresh.fingerprint)
+    kept = HeldoutRun(configs=CONFIGS, out=out)
+    assert kept.kept and kept.plan is None and kept.jobs == [] and fresh.fingerprint in kept.describe()
+    assert kept.complete() == out
+    manifest = json.loads((out / "manifest.json").read_text())
+    assert manifest["reused"] and manifest["fingerprint"] == fresh.fingerprint  # the report says it was reused
+    assert not HeldoutRun(configs=CONFIGS, out=out, force=True).kept
+    manifest["fingerprint"] = "0" * 16  # computed from other inputs or code
+    (out / "manifest.json").write_text(json.dumps(manifest))
+    stale = HeldoutRun(configs=CONFIGS, out=out)
+    assert not stale.kept and f"{'0' * 16} -> {fresh.fingerprint}" in stale.describe()
+
+
+def test_a_folder_that_is_not_a_heldout_result_is_never_replaced(tmp_path):
+    out = tmp_path / "heldout"
+    out.mkdir()
+    (out / "notes.txt").write_text("mine")
+    with pytest.raises(ResultsConflict, match="not a held-out folder"):
+        HeldoutRun(configs=CONFIGS, out=out)
+    assert (out / "notes.txt").read_text() == "mine"
+
+
+def test_the_code_fingerprint_follows_every_file_of_the_package(tmp_path):
+    (tmp_path / "sub").mkdir()
+    (tmp_path / "a.py").write_text("x = 1\n")
+    (tmp_path / "sub" / "table.csv").write_text("1,2\n")
+    before = code_fingerprint(tmp_path)
+    assert code_fingerprint(tmp_path) == before
+    (tmp_path / "sub" / "table.csv").write_text("1,3\n")
+    assert code_fingerprint(tmp_path) != before
+    assert code_fingerprint() != before and len(code_fingerprint()) == 16
+
+
+def test_the_plan_reruns_a_split_after_its_three_fits_with_their_values_in_order(monkeypatch):
+    """The jobs' dependencies and the merge of their values (the fits themselves are stubbed)."""
+    fitted = {"PID": {"controllers.PID.params.kp": 0.5}, "LQI": {"controllers.LQI.params.r": 2.0},
+              "kalman": {"controllers.MPC_p.params.qw_scale": 1e-9}}
+
+    def fake_run(job):
+        if job.stage in fitted:
+            return JobResult(fitted[job.stage], [{"value": job.stage}], 3, 1.0)
+        return JobResult({}, [], 0, 0.5, pd.DataFrame({"x": [dict(job.overrides).get("duration", 0.0)]}))
+
+    monkeypatch.setattr(HeldoutJob, "run", fake_run)
+    plan = HeldoutPlan(configs=CONFIGS, splits=[SPLITS["A"]], max_evaluations=1)
+    first = list(plan.jobs)
+    assert sorted(j.stage for j in first if j.split is not None) == ["LQI", "PID", "kalman"]
+    assert all(j.overrides.get("duration") == 51.0 for j in first if j.split is not None)
+    assert sorted(j.stage for j in first if j.split is None) == ["case", "case", "case", "sweep"]
+    ready = []
+    for job in first:
+        ready += plan.finished(job, job.run())
+    assert not plan.done and len(ready) == 4 and all(j.split is not None for j in ready)
+    merged = ready[0].overrides
+    assert list(merged)[-3:] == [*fitted["PID"], *fitted["LQI"], *fitted["kalman"]] and merged["duration"] == 51.0
+    for job in ready:
+        plan.finished(job, job.run())
+    assert plan.done and plan.state["A"].refit.evaluations == 9
+    assert [r["value"] for r in plan.state["A"].refit.rows][-3:] == ["PID", "LQI", "kalman"]
+
+
+def test_a_failed_fit_fails_the_validation_with_its_name(monkeypatch):
+    plan = HeldoutPlan(configs=CONFIGS, splits=[SPLITS["A"]], max_evaluations=1)
+    for job in list(plan.jobs):
+        assert plan.finished(job, None, "ValueError: boom") == []
+    assert plan.done and "split A: PID: ValueError: boom" in plan.failures[0]
+    with pytest.raises(ConfigError, match="held-out validation failed"):
+        plan.results()
