@@ -31,7 +31,9 @@ def test_each_client_gets_its_own_outcomes_indices_and_follow_ups(name):
         again = list(shared.map_unordered(abs, [7]))  # side jobs are started by the first call only
     assert sorted((o.index, o.item, o.result) for o in outcomes) == [(0, -3, 3), (1, -4, 4), (2, 5, 5), (3, -30, 30)]
     assert sorted(main_seen) == sorted((o.index, o.item, o.result) for o in outcomes)
-    assert sorted(side_seen) == [(0, 1, -1), (1, 2, -2), (2, 10, -10), (3, 20, -20)]
+    # follow-ups are numbered in the order they were returned (completion order on a pool)
+    assert sorted(side_seen)[:2] == [(0, 1, -1), (1, 2, -2)] and sorted(i for i, _, _ in side_seen) == [0, 1, 2, 3]
+    assert sorted((item, result) for _, item, result in side_seen) == [(1, -1), (2, -2), (10, -10), (20, -20)]
     assert [(o.index, o.item, o.result) for o in again] == [(0, 7, 7)] and len(side_seen) == 4
 
 
