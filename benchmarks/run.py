@@ -484,7 +484,7 @@ def render_parallel(d: dict[str, Any], w, targets: list[list[str]]) -> None:
       "share two cores (with BLAS limited to one thread, one worker is not slower either). Limiting BLAS to one "
       "thread per worker process removes it: the environment above set before the forkserver starts (in "
       "`executors.default_context`), or `threadpoolctl` in the worker initializer (not installed here). "
-      "`executors.py` does the former (its forkserver preloads `motorbench._worker_env`), so the two variants "
+      "`executors.py` does the former (its forkserver preloads `motorbench.blas_threads`), so the two variants "
       "differ only in the parent process's environment; a gap between them is the scatter of this shared machine.")
     w("")
     default = variants.get("default", {})

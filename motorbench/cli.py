@@ -11,7 +11,7 @@ Every command that writes results takes the same options with the same meaning (
 ``--executor``, ``--scheduler``, ``--seeds``, ``--set``, ``--force``, ``--plots/--no-plots``,
 ``--progress/--no-progress``, ``--format`` where figures are drawn; ``--only`` where there is a choice of
 controllers) and goes through the one
-pipeline (pipeline.py). Commands delegate to: ``runner.run_configs`` (run), ``runner.load_configs`` (validate),
+pipeline (pipeline.py). Commands delegate to: ``runner.run_configs`` (run), ``validation.load_configs`` (validate),
 ``order_sweep.run_order_sweep`` (sweep-order), ``grid.run_grid`` (sweep; ``grid`` maps a dotted config key to
 the list of its values), ``report.write_report(results=, out=)`` (report) and ``reproduce.reproduce``.
 """
@@ -28,7 +28,7 @@ from typing import Annotated, Any, NoReturn
 import typer
 from typer.core import TyperGroup
 
-from . import __version__
+from . import __version__, blas_threads  # noqa: F401 - blas_threads: before numpy is imported
 from .errors import ConfigError, MotorbenchError, ParameterError
 
 BAD_INPUT = 2
@@ -173,8 +173,9 @@ ProgressOpt = Annotated[bool, typer.Option("--progress/--no-progress", help="Sho
 
 
 def _check_executor(executor: str, scheduler: str | None) -> None:
-    """--executor and --scheduler, as every command that runs tasks takes them."""
-    from .executors import available_executors
+    """--executor and --scheduler, as every command that runs tasks takes them; then the process executor's
+    forkserver is started, so that the workers' imports overlap the command's own imports and validation."""
+    from .executors import available_executors, warm_up
 
     if executor not in ("process", "inline", "dask"):
         raise ParameterError(f"--executor: must be one of process, inline, dask, got {executor!r}")
@@ -182,6 +183,7 @@ def _check_executor(executor: str, scheduler: str | None) -> None:
         raise ParameterError("--executor: 'dask' is not available in this version of motorbench; use process or inline")
     if scheduler is not None and executor != "dask":
         raise ParameterError("--scheduler: only allowed with --executor dask")
+    warm_up(executor)
 
 
 def _seeds(text: str | None) -> Any:
@@ -228,10 +230,10 @@ def run(
 
     Example: motorbench run configs/case3.yaml --seeds 8 --set controllers.MPC_p.params.horizon=50 --format png,pdf
     """
-    from .runner import run_configs
-
     with _errors():
         _check_executor(executor, scheduler)
+        from .runner import run_configs  # after the workers' forkserver has started
+
         figure_formats = _formats(formats)
         run_configs(configs=[_resolve_config(c) for c in configs], out=out, workers=_workers(workers),
                     seeds=_seeds(seeds), only=only or None, overrides=_overrides(assignments), force=force,
@@ -244,7 +246,7 @@ def validate(configs: ConfigsArg, assignments: SetOpt = None) -> None:
 
     Example: motorbench validate configs/*.yaml --set sampling_time=0.001
     """
-    from .runner import load_configs
+    from .validation import load_configs
 
     with _errors():
         overrides = _overrides(assignments)
@@ -394,7 +396,7 @@ def report(
         typer.Argument(help="Scenario result folders, or results roots holding them (default: ./results).",
                        show_default=False),
     ] = None,
-    out: Annotated[Path, typer.Option("--out", help="The report file (+ .csv, .tex and <stem>-tables/ beside it).")] = (
+    out: Annotated[Path, typer.Option("--out", help="The report file (+ .csv and .tex beside it).")] = (
         RESULTS / "report.md"),
 ) -> None:
     """Tables in the paper's layout from result folders, with provenance; prints the files it wrote.
@@ -417,8 +419,8 @@ def report(
         write_report = _lazy("motorbench.report", "write_report", "report")
         written = write_report(results=folders, out=out)
     path = Path(written) if isinstance(written, (str, Path)) else out
-    typer.echo(f"wrote {path} (+ {path.with_suffix('.csv').name}, {path.with_suffix('.tex').name}, "
-               f"{path.stem}-tables/: one .tex per table and main.tex) from {len(folders)} folder(s)")
+    typer.echo(f"wrote {path} (+ {path.with_suffix('.csv').name}, {path.with_suffix('.tex').name}) from "
+               f"{len(folders)} folder(s)")
 
 
 @app.command()

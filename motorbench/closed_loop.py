@@ -2,6 +2,8 @@
 
 ``run_task`` is what the executors call for ``motorbench run`` and ``motorbench sweep``; it takes a picklable
 ``Task`` and returns a ``TaskOutput`` and never touches the file system. The controller is built once per task.
+A task whose series is kept (``Task.csv``) also formats its CSV text where it runs (``TaskOutput.csv``), so the
+workers do that in parallel and the process that writes the results only writes the text.
 """
 
 from __future__ import annotations
@@ -28,6 +30,7 @@ from .metrics import estimation_metrics, limit_metrics, tracking_metrics
 from .scenario import Scenario, parse_scenario
 from .simulate import simulate
 from .step_response import step_response_metrics
+from .timeseries import csv_chunks
 
 __all__ = [
     "Task", "TaskOutput", "estimated_cost", "evaluate", "run_scenario_controller", "run_task", "step_time_stats",
@@ -42,13 +45,22 @@ class Task:
     source: str
     label: str
     seed: int
+    csv: bool = False  # also format the series' CSV (``TaskOutput.csv``), for a caller that writes it
 
     @property
     def key(self) -> str:
         return f"{self.label}@seed{self.seed}"
 
     def run(self) -> TaskOutput:
-        return run_task(self)
+        out = run_task(self)
+        if self.csv and out.series is not None and len(out.series) <= CSV_IN_TASK_MAX_ROWS:
+            out.csv = list(csv_chunks(out.series))
+        return out
+
+
+#: A task formats the CSV of a series up to this many samples (~50 MB of text); a longer one is formatted piece
+#: by piece where it is written, so that a task's memory stays what ``memory.py`` estimates.
+CSV_IN_TASK_MAX_ROWS = 250_000
 
 
 @dataclass
@@ -62,6 +74,7 @@ class TaskOutput:
     metrics: dict[str, float]
     series: pd.DataFrame | None
     stats: dict[str, float] = field(default_factory=dict)
+    csv: list[str] | None = None  # the series as CSV text (``timeseries.csv_chunks``), if formatted already
 
     def record(self) -> dict[str, Any]:
         """One row of metrics.csv."""

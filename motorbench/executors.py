@@ -53,6 +53,7 @@ import importlib.util
 import logging
 import multiprocessing
 import multiprocessing.connection
+import multiprocessing.forkserver
 import os
 import signal
 import sys
@@ -84,6 +85,7 @@ __all__ = [
     "available_executors",
     "call_safely",
     "make_executor",
+    "warm_up",
 ]
 
 T = TypeVar("T")
@@ -91,7 +93,7 @@ R = TypeVar("R")
 
 #: The modules every worker process imports up front (forkserver preload), in order: one BLAS thread per worker
 #: (set before numpy loads), then the worker.
-PRELOAD = ("motorbench._worker_env", "motorbench.closed_loop")
+PRELOAD = ("motorbench.blas_threads", "motorbench.closed_loop")
 
 
 class TaskError(Exception):
@@ -238,6 +240,15 @@ def default_context() -> MPContext:
         ctx.set_forkserver_preload(list(PRELOAD))
         return ctx
     return multiprocessing.get_context("spawn")
+
+
+def warm_up(name: str) -> None:
+    """Start what the workers of executor ``name`` fork from, in the background, and return at once: for
+    ``process`` with ``forkserver``, the server process, which imports :data:`PRELOAD` (numpy, scipy, pandas,
+    the controllers: ~0.7 s) while the caller validates its configs, instead of after the first task is
+    submitted. Idempotent; other executors and start methods need nothing."""
+    if name == "process" and default_context().get_start_method() == "forkserver":
+        multiprocessing.forkserver.ensure_running()
 
 
 def _init_worker(sys_path: Sequence[str]) -> None:

@@ -4,7 +4,9 @@ One task (one controller of a scenario for one seed, in one process) holds at it
 
 * the time series and the closed loop's per-sample arrays: ``SERIES_BYTES_PER_STEP`` bytes per sample (the
   signals, the loop's arrays and the Python lists it steps through, the DataFrame, the metrics' temporaries, the
-  CSV chunk being formatted; measured 380 B per sample for the LQI);
+  CSV chunk being formatted; measured 380 B per sample for the LQI); after the loop, a run task formats the CSV
+  text of a series of up to ``closed_loop.CSV_IN_TASK_MAX_ROWS`` samples whole and pickles it for the parent
+  (about 190 B per sample twice, beside the DataFrame's 80 B: within the same bound);
 * for a flat MPC of horizon N and order p (n = p + 3 states): the condensed QP's N x N matrices
   (``QP_MATRICES`` of them at the peak of the construction: prediction, Hessian and its Cholesky factor and
   inverses, the plan gains, PIQP's copy and factorisation, the temporaries), the exact active set's tail matrices

@@ -2,7 +2,7 @@
 
 A command only defines its folders (:class:`FolderPlan`: a name under ``OUT``, the scenario written as
 ``config.yaml``, one :class:`PlannedTask` per unit of work with its fingerprint, a writer for its tables and,
-optionally, a plot job); :func:`execute` does the rest, the same way for every command:
+optionally, its plot jobs); :func:`execute` does the rest, the same way for every command:
 
 1. Safety (before anything is written): a folder ``OUT/<name>`` that exists is replaced only if it is a
    results folder of the same kind whose every finished task is part of this run with the same fingerprint
@@ -13,11 +13,13 @@ optionally, a plot job); :func:`execute` does the rest, the same way for every c
    is reused (``results.ScenarioStore.completed``) unless ``force``.
 3. Run the remaining tasks on the executor (inline, process pool, Dask), longest first; every finished task is
    staged at once (``OUT/.staging/<name>/tasks/``), so Ctrl-C or a crash loses only the running tasks.
-4. When a folder's last task has finished, its plot job (if plots are on) is submitted to the same executor,
-   so the figures of one folder are drawn while the tasks of the others still run; a plot job renders into a
-   temporary folder of its worker, in every format of ``formats`` (``--format``; PNG by default), and returns
-   the files' bytes (workers never write results). Then the folder
-   is assembled complete in a temporary sibling and swapped into place (``ScenarioStore.publish``).
+4. When a folder's last task has finished, its plot jobs (if plots are on; one per figure or group of figures,
+   so that every worker draws) are submitted to the same executor, so the figures of one folder are drawn while
+   the tasks of the others still run; a plot job renders into a temporary folder of its worker, in every format
+   of ``formats`` (``--format``; PNG by default), and returns the files' bytes (workers never write results).
+   The series a task just returned go to the plot jobs from memory (up to ``SERIES_IN_MEMORY`` per run; past
+   it, and for resumed tasks, the staged CSV). When its last plot job is back, the folder is assembled complete
+   in a temporary sibling and swapped into place (``ScenarioStore.publish``).
 5. One summary table (one row per task), then: ``TaskFailed`` if a task failed (everything else written),
    :class:`PlotsIncomplete` (exit 1) if a plot job failed: the results are written and the manifest lists the
    figures that were drawn and ``plots_error``; a failure to write (disk full, permissions) stops the run with
@@ -74,6 +76,9 @@ __all__ = [
     "progress_bar",
     "run_job",
 ]
+
+#: Bytes of time series a run keeps in memory for its plot jobs (past it, a plot job reads the staged CSV).
+SERIES_IN_MEMORY = 256 * 2**20
 
 #: The command that writes each kind of folder (for messages).
 COMMANDS = {"run": "motorbench run", "sweep": "motorbench sweep", "order_sweep": "motorbench sweep-order"}
@@ -156,8 +161,9 @@ class FolderPlan:
     ``write(folder, records)`` writes the folder's tables (records in plan order, ok or failed; a failed one has
     an empty ``record``) and returns the manifest's ``files`` entries; ``series_name(record)`` names a successful
     task's kept time series ``timeseries/<name>`` (None: the series are not kept); ``plots(records, series)``
-    returns the folder's :class:`PlotJob` (``series`` maps a task's file to its staged series: a path, or the
-    table itself where the workers cannot read the parent's files) or None.
+    returns the folder's :class:`PlotJob`, a list of them (drawn in parallel; the folder's figures are all their
+    files) or None (``series`` maps a successful task's key to its series: the table itself, or the path of its
+    staged CSV where the workers can read the parent's files and the table is not in memory).
     """
 
     name: str
@@ -165,7 +171,7 @@ class FolderPlan:
     scenario: Scenario
     tasks: list[PlannedTask]
     write: Callable[[Path, Sequence[TaskRecord]], Mapping[str, Any]]
-    plots: Callable[[Sequence[TaskRecord], Mapping[str, Any]], PlotJob | None] | None = None
+    plots: Callable[[Sequence[TaskRecord], Mapping[str, Any]], PlotJob | Sequence[PlotJob] | None] | None = None
     series_name: Callable[[TaskRecord], str] | None = None
     manifest: Mapping[str, Any] = field(default_factory=dict)
 
@@ -305,6 +311,9 @@ class _Folder:
     store: ScenarioStore
     records: dict[str, TaskRecord] = field(default_factory=dict)
     result: FolderResult | None = None
+    series: dict[str, Any] = field(default_factory=dict)  # task file -> its series, kept for the plot jobs
+    drawn: dict[int, PlotOutput] = field(default_factory=dict)  # plot job number -> what it drew
+    plot_jobs: int = 0
 
     @property
     def complete(self) -> bool:
@@ -372,48 +381,70 @@ def execute(
 
     shares_files = getattr(engine, "local", True)  # a remote Dask cluster cannot read the staged series
     run_info: dict[str, Any] = {"date": date, "command": command_line()}
+    machine = provenance()  # once per run (git, package versions), not once per folder
     # tasks of a folder with the same file are the same work (e.g. a controller that a grid point does not
     # change): run once, one record for all of them
     todo = list({(id(f), t.file): (f, t) for f in folders for t in f.plan.tasks if t.file not in f.records}.values())
     todo.sort(key=lambda ft: -ft[1].cost)  # longest first: no long task starts last while the others idle
     units: list[Any] = [t for _, t in todo]
     owner: list[_Folder] = [f for f, _ in todo]
+    plot_number: dict[int, int] = {}  # unit index of a plot job -> its number among its folder's plot jobs
     total = sum(len({t.file for t in f.plan.tasks}) for f in folders) + (len(folders) if plots else 0)
 
     def assemble(f: _Folder, drawn: PlotOutput | None) -> None:
         info = {**run_info, "wall_time": time.perf_counter() - t_start, "finished": now_iso()}
-        f.result = _assemble(f, info, drawn)
+        f.result = _assemble(f, info, drawn, machine)
+
+    held = {"bytes": 0}  # series kept in memory for plot jobs (they stay referenced until the run ends)
+
+    def keep(f: _Folder, file: str, series: Any) -> None:
+        """Keep a finished task's series for its folder's plot jobs, up to ``SERIES_IN_MEMORY`` per run."""
+        if not (plots and f.plan.plots is not None and f.plan.series_name is not None and series is not None):
+            return
+        size = int(series.memory_usage(index=False).sum()) if hasattr(series, "memory_usage") else 0
+        if held["bytes"] + size <= SERIES_IN_MEMORY:
+            held["bytes"] += size
+            f.series[file] = series
 
     def after(f: _Folder) -> list[Any]:
-        """A folder whose tasks are all done: its plot job to submit, or the folder assembled now."""
-        job = None
+        """A folder whose tasks are all done: its plot jobs to submit, or the folder assembled now."""
+        jobs: list[PlotJob] = []
         if plots and any(r.ok for r in f.records.values()) and f.plan.plots is not None:
             ordered = f.ordered()
-            series = {r.key: _series_ref(f.store, r, shares_files) for r in ordered if r.ok and r.timeseries}
-            job = f.plan.plots(ordered, series)
-            if job is not None:
-                job = replace(job, formats=figure_formats)
-        if job is None:
+            series = {r.key: f.series[t.file] if t.file in f.series else _series_ref(f.store, r, shares_files)
+                      for t, r in zip(f.plan.tasks, ordered, strict=True) if r.ok and r.timeseries}
+            made = f.plan.plots(ordered, series)
+            f.series.clear()
+            jobs = [] if made is None else [made] if isinstance(made, PlotJob) else list(made)
+            jobs = [replace(job, formats=figure_formats) for job in jobs]
+        if not jobs:
             assemble(f, None)
             if plots:
                 bar.advance(bar_id)
             return []
-        units.append(job)
-        owner.append(f)
-        return [job]
+        f.plot_jobs = len(jobs)
+        for number, job in enumerate(jobs):
+            units.append(job)
+            owner.append(f)
+            plot_number[len(units) - 1] = number
+        return jobs
 
     def handle(outcome: Outcome[Any, Any]) -> list[Any]:
         f = owner[outcome.index]
         unit = units[outcome.index]
         if isinstance(unit, PlotJob):
-            drawn = outcome.result if isinstance(outcome.result, PlotOutput) else PlotOutput(
-                {}, str(outcome.error) if outcome.error is not None else "the plot job returned nothing")
-            assemble(f, drawn)
-            bar.advance(bar_id)
+            f.drawn[plot_number[outcome.index]] = outcome.result if isinstance(outcome.result, PlotOutput) else \
+                PlotOutput({}, str(outcome.error) if outcome.error is not None else "the plot job returned nothing")
+            if len(f.drawn) == f.plot_jobs:  # the folder's last plot job
+                assemble(f, _merged(f.drawn))
+                bar.advance(bar_id)
             return []
         record = _record(unit, outcome)
         if record.ok and isinstance(outcome.result, TaskOutput):
-            record = f.store.save(record, outcome.result.series, file=unit.file)
+            out = outcome.result
+            kept = f.plan.series_name is not None  # a folder that keeps no series does not stage them either
+            record = f.store.save(record, out.series if kept else None, file=unit.file, csv=out.csv)
+            keep(f, unit.file, out.series)
         f.records[unit.file] = record
         bar.advance(bar_id)
         return after(f) if f.complete else []
@@ -457,6 +488,16 @@ def execute(
     return result
 
 
+def _merged(drawn: Mapping[int, PlotOutput]) -> PlotOutput:
+    """The plot jobs of one folder as one output: every file drawn (by name), the first error (in job order)."""
+    files = {name: data for _, out in sorted(drawn.items()) for name, data in out.files.items()}
+    errors = [out.error for _, out in sorted(drawn.items()) if out.error]
+    error = None
+    if errors:
+        error = errors[0] + (f" (and {len(errors) - 1} other plot job(s) failed)" if len(errors) > 1 else "")
+    return PlotOutput(dict(sorted(files.items())), error)
+
+
 def _series_ref(store: ScenarioStore, record: TaskRecord, shares_files: bool) -> Any:
     path = store.staging / str(record.timeseries)
     return str(path) if shares_files else read_timeseries(path)
@@ -485,7 +526,8 @@ def _raise_failures(result: PipelineResult) -> None:
 # ----------------------------------------------------------------------------------------------------------
 
 
-def _assemble(f: _Folder, run: Mapping[str, Any], drawn: PlotOutput | None) -> FolderResult:
+def _assemble(f: _Folder, run: Mapping[str, Any], drawn: PlotOutput | None,
+              machine: Mapping[str, Any]) -> FolderResult:
     plan, store = f.plan, f.store
     records = f.ordered()
     outcome: dict[str, Any] = {}
@@ -520,7 +562,7 @@ def _assemble(f: _Folder, run: Mapping[str, Any], drawn: PlotOutput | None) -> F
             "kind": plan.kind,
             "scenario": plan.scenario.name,
             "source": plan.scenario.source,
-            **provenance(),
+            **dict(machine),
             **dict(run),
             **dict(plan.manifest),
             "seeds": list(plan.scenario.seed_list),

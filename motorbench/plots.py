@@ -40,6 +40,7 @@ from motorbench.figure_files import save_figure
 __all__ = [
     "DEFAULT_METRICS",
     "ESTIMATION_METRICS",
+    "SCENARIO_FIGURES",
     "auto_inset_windows",
     "controller_colors",
     "display_label",
@@ -1425,6 +1426,11 @@ def plot_sensitivity(
 # one scenario's figure set
 
 
+#: The figures of one scenario (:func:`write_scenario_plots`), by name (the file's stem).
+SCENARIO_FIGURES: tuple[str, ...] = ("responses", "tracking", "inputs", "disturbance", "limits", "radar", "bars",
+                                     "seeds")
+
+
 def write_scenario_plots(
     series: Mapping[str, pd.DataFrame],
     metrics: pd.DataFrame,
@@ -1432,31 +1438,45 @@ def write_scenario_plots(
     *,
     title: str = "",
     limits: Mapping[str, float | None] | None = None,
+    figures: Sequence[str] | None = None,
 ) -> list[Path]:
-    """All figures of one scenario into ``out_dir``; returns the written paths.
+    """All figures of one scenario (or only those named in ``figures``, of :data:`SCENARIO_FIGURES`) into
+    ``out_dir``; returns the written paths.
 
     responses.png, tracking.png, inputs.png, disturbance.png (only if some controller estimates the load),
     limits.png (when ``limits`` is given, :func:`plot_limits`), radar.png, bars.png, and seeds.png when some
-    label has metrics for more than one seed.
+    label has metrics for more than one seed. ``series`` is not used by radar, bars and seeds.
     """
+    wanted = SCENARIO_FIGURES if figures is None else tuple(figures)
+    unknown = [name for name in wanted if name not in SCENARIO_FIGURES]
+    if unknown:
+        raise ParameterError(f"figures: unknown figure {unknown[0]!r}; allowed: {', '.join(SCENARIO_FIGURES)}")
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    paths = [
-        plot_responses(series, out / "responses.png", title=title),
-        plot_tracking(series, out / "tracking.png", title=title),
-        plot_inputs(series, out / "inputs.png", title=title),
-    ]
-    disturbance = plot_disturbance_estimates(series, out / "disturbance.png", title=title)
-    if disturbance is not None:
-        paths.append(disturbance)
-    if limits is not None:
-        paths.append(plot_limits(series, out / "limits.png", limits=limits, title=title))
+    paths: list[Path] = []
+    drawn: dict[str, Callable[[], Path | None]] = {
+        "responses": lambda: plot_responses(series, out / "responses.png", title=title),
+        "tracking": lambda: plot_tracking(series, out / "tracking.png", title=title),
+        "inputs": lambda: plot_inputs(series, out / "inputs.png", title=title),
+        "disturbance": lambda: plot_disturbance_estimates(series, out / "disturbance.png", title=title),
+        "limits": lambda: None if limits is None else plot_limits(series, out / "limits.png", limits=limits,
+                                                                  title=title),
+    }
+    for name in SCENARIO_FIGURES[:5]:
+        if name in wanted:
+            path = drawn[name]()
+            if path is not None:
+                paths.append(path)
+    if not {"radar", "bars", "seeds"} & set(wanted):
+        return paths
     cols = [c for c in DEFAULT_METRICS if c in metrics.columns]
     usable = _usable_cols(metrics, cols)
-    if len(usable) >= 3:
+    if len(usable) >= 3 and "radar" in wanted:
         paths.append(plot_radar(metrics, out / "radar.png", metrics_cols=usable, title=title))
     if usable:
-        paths.append(plot_normalised_bars(metrics, out / "bars.png", metrics_cols=usable, title=title))
-        if "seed" in metrics.columns and (metrics.groupby("label")["seed"].nunique() > 1).any():
+        if "bars" in wanted:
+            paths.append(plot_normalised_bars(metrics, out / "bars.png", metrics_cols=usable, title=title))
+        several = "seed" in metrics.columns and (metrics.groupby("label")["seed"].nunique() > 1).any()
+        if several and "seeds" in wanted:
             paths.append(plot_seed_spread(metrics, out / "seeds.png", metrics_cols=usable, title=title))
     return paths

@@ -279,15 +279,16 @@ class ScenarioStore:
     def clear_staging(self) -> None:
         shutil.rmtree(self.staging, ignore_errors=True)
 
-    def save(self, record: TaskRecord, series: pd.DataFrame | None, *, file: str | None = None) -> TaskRecord:
+    def save(self, record: TaskRecord, series: pd.DataFrame | None, *, file: str | None = None,
+             csv: Sequence[str] | None = None) -> TaskRecord:
         """Write a finished task to staging as ``tasks/<file>`` (default: its key): the time series first (if
-        any), then the record (each atomically)."""
+        any; ``csv``: its CSV already formatted, ``timeseries.csv_chunks``), then the record (each atomically)."""
         file = file or record.key
         self.staging_tasks.mkdir(parents=True, exist_ok=True)
         if series is not None:
-            csv = self.staging_tasks / f"{file}.csv"
-            write_timeseries_csv(series, csv)
-            record.timeseries = f"tasks/{csv.name}"
+            csv_path = self.staging_tasks / f"{file}.csv"
+            write_timeseries_csv(series, csv_path, chunks=csv)
+            record.timeseries = f"tasks/{csv_path.name}"
         atomic_write_text(self.staging_tasks / f"{file}.json", record.to_json())
         return record
 

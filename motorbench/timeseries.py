@@ -11,7 +11,7 @@ comes back identical (pandas parses with round-trip precision), ``tests/test_tim
 from __future__ import annotations
 
 import os
-from collections.abc import Iterator
+from collections.abc import Iterator, Sequence
 from pathlib import Path
 
 import numpy as np
@@ -73,10 +73,12 @@ def format_csv(frame: pd.DataFrame) -> str:
     return "".join(csv_chunks(frame))
 
 
-def write_timeseries_csv(frame: pd.DataFrame, path: str | os.PathLike[str]) -> Path:
-    """Write the time series to ``path`` as CSV, atomically (complete or absent), piece by piece."""
+def write_timeseries_csv(frame: pd.DataFrame, path: str | os.PathLike[str], *,
+                         chunks: Sequence[str] | None = None) -> Path:
+    """Write the time series to ``path`` as CSV, atomically (complete or absent), piece by piece; ``chunks``:
+    the frame's ``csv_chunks`` formatted before (in the worker that ran the task), written as they are."""
     out = Path(path)
-    atomic_write_chunks(out, csv_chunks(frame))
+    atomic_write_chunks(out, csv_chunks(frame) if chunks is None else chunks)
     return out
 
 

@@ -16,6 +16,7 @@ from motorbench.closed_loop import Task
 from motorbench.errors import PlotsIncomplete, ResultsConflict, WriteFailed
 from motorbench.pipeline import FolderPlan, PlannedTask, PlotJob, execute
 from motorbench.results import task_fingerprint
+from motorbench.runner import RUN_FIGURE_JOBS, run_configs
 from motorbench.scenario import load_scenario
 
 from .test_cli import invoke, one_line_error
@@ -148,7 +149,7 @@ def test_a_full_disk_while_assembling_keeps_the_old_folder_and_the_staged_tasks(
 def test_a_write_permission_error_is_one_line(tmp_path, monkeypatch):
     config = write_config(tmp_path, controllers=LQI_PID)
 
-    def denied(self, record, series, *, file=None):
+    def denied(self, record, series, *, file=None, csv=None):
         raise PermissionError(errno.EACCES, os.strerror(errno.EACCES), str(self.staging_tasks / f"{file}.json"))
 
     monkeypatch.setattr(results.ScenarioStore, "save", denied)
@@ -163,28 +164,65 @@ def test_a_write_permission_error_is_one_line(tmp_path, monkeypatch):
 
 
 def test_a_partial_plot_set_is_reported_and_exits_1(tmp_path, monkeypatch):
+    """One of a run folder's plot jobs fails (the disk fills while it writes tracking.png): the others' figures
+    are written and listed, the manifest says why the set is incomplete, the command exits 1."""
     import motorbench.plots as plots
 
-    def one_then_full(series, metrics, out_dir, **kwargs):
-        (Path(out_dir) / "responses.png").write_bytes(b"\x89PNG fake")
-        raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC), str(Path(out_dir) / "tracking.png"))
+    def full_at_tracking(series, metrics, out_dir, *, figures, **kwargs):
+        for name in figures:
+            if name == "tracking":
+                raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC), str(Path(out_dir) / "tracking.png"))
+            (Path(out_dir) / f"{name}.png").write_bytes(b"\x89PNG fake")
 
-    monkeypatch.setattr(plots, "write_scenario_plots", one_then_full)
+    monkeypatch.setattr(plots, "write_scenario_plots", full_at_tracking)
     out = tmp_path / "r"
     result = invoke("run", write_config(tmp_path, controllers=LQI_PID), "--out", out, "--executor", "inline")
     assert result.exit_code == 1
-    one_line_error(result, "plots incomplete in", "1 figure(s) written", "No space left on device",
+    drawn = sorted(f"{name}.png" for job in RUN_FIGURE_JOBS for name in job if name not in ("limits", "tracking"))
+    one_line_error(result, "plots incomplete in", f"{len(drawn)} figure(s) written", "No space left on device",
                    "the results themselves were written")
     assert "wrote " not in result.stdout and "plots incomplete" in result.stdout
     manifest = json.loads((out / "tiny" / "manifest.json").read_text())
-    assert manifest["files"]["plots"] == ["plots/responses.png"] and "No space left" in manifest["plots_error"]
+    assert manifest["files"]["plots"] == [f"plots/{name}" for name in drawn]
+    assert "No space left" in manifest["plots_error"] and "other plot job" not in manifest["plots_error"]
     assert manifest["status"] == "ok" and len(pd.read_csv(out / "tiny" / "metrics.csv")) == 2
-    assert sorted(p.name for p in (out / "tiny" / "plots").iterdir()) == ["responses.png"]
+    assert sorted(p.name for p in (out / "tiny" / "plots").iterdir()) == drawn
 
 
-def pid_plot(out_dir: Path, *, label: str) -> None:
-    """A plot job's render function: names its figure by the process that drew it."""
+def test_a_run_folders_figures_are_split_over_plot_jobs_that_cover_every_figure_once():
+    import motorbench.plots as plots
+
+    names = [name for job in RUN_FIGURE_JOBS for name in job]
+    assert sorted(names) == sorted(plots.SCENARIO_FIGURES) and len(RUN_FIGURE_JOBS) > 1
+
+
+def test_plot_jobs_get_the_series_from_memory_and_the_same_figures_from_the_staged_csv(tmp_path, monkeypatch):
+    """The series a task returned reach the plot jobs without a CSV round trip; past ``SERIES_IN_MEMORY`` the jobs
+    read the staged CSV, which holds the same floats: the figures are byte-identical."""
+    from motorbench import runner
+
+    reads = []
+    real_read = runner.read_timeseries
+    monkeypatch.setattr(runner, "read_timeseries", lambda path: reads.append(path) or real_read(path))
+    config = write_config(tmp_path, controllers=LQI_PID)
+    run_configs(configs=[config], out=tmp_path / "memory", executor="inline", progress=False, summary=False)
+    assert reads == []
+    monkeypatch.setattr(pipeline, "SERIES_IN_MEMORY", 0)
+    run_configs(configs=[config], out=tmp_path / "csv", executor="inline", progress=False, summary=False)
+    assert len(reads) == 2 * sum(1 for job in RUN_FIGURE_JOBS if set(job) & {"responses", "tracking", "inputs",
+                                                                             "disturbance"})
+    figures = sorted(p.name for p in (tmp_path / "memory" / "tiny" / "plots").iterdir())
+    assert figures and figures == sorted(p.name for p in (tmp_path / "csv" / "tiny" / "plots").iterdir())
+    for name in figures:
+        assert (tmp_path / "memory" / "tiny" / "plots" / name).read_bytes() == (
+            tmp_path / "csv" / "tiny" / "plots" / name).read_bytes(), name
+
+
+def pid_plot(out_dir: Path, *, label: str, fail: bool = False) -> None:
+    """A plot job's render function: names its figure by the process that drew it (and then fails if asked)."""
     (out_dir / f"{label}-{os.getpid()}.png").write_bytes(b"png")
+    if fail:
+        raise RuntimeError(f"{label} broke")
 
 
 def _plan(scenario, name: str) -> FolderPlan:
@@ -206,6 +244,32 @@ def test_plots_are_drawn_in_the_worker_pool_while_other_tasks_run(tmp_path):
         assert int(Path(png).stem.split("-")[1]) != os.getpid()  # not drawn in this process
     manifest = json.loads((tmp_path / "r" / "a" / "manifest.json").read_text())
     assert manifest["plots_error"] is None and len(manifest["files"]["plots"]) == 1
+
+
+def test_a_folder_with_several_plot_jobs_is_assembled_once_with_every_job_s_figures(tmp_path):
+    """Plot jobs of one folder run in parallel on the pool; the folder waits for the last and lists every file
+    (sorted), and the first failing job's error (in job order) with a count of the others."""
+    scenario = load_scenario(write_config(tmp_path, controllers=LQI_PID))
+
+    def plan(name: str, failing: tuple[str, ...] = ()) -> FolderPlan:
+        base = _plan(scenario, name)
+        base.plots = lambda records, series: [PlotJob(pid_plot, {"label": f"{name}-{fig}", "fail": fig in failing},
+                                                      name=f"{name}: {fig}") for fig in ("c", "a", "b")]
+        return base
+
+    with pytest.raises(PlotsIncomplete, match="3 figure"):
+        execute([plan("ok"), plan("bad", failing=("b", "a"))], out=tmp_path / "r", executor="process", workers=2,
+                progress=False, summary=False)
+    for name in ("ok", "bad"):
+        manifest = json.loads((tmp_path / "r" / name / "manifest.json").read_text())
+        files = manifest["files"]["plots"]
+        assert [f.split("/")[1].rsplit("-", 1)[0] for f in files] == [f"{name}-a", f"{name}-b", f"{name}-c"]
+        assert files == sorted(files)
+        assert all(int(Path(f).stem.rsplit("-", 1)[1]) != os.getpid() for f in files)
+        assert sorted(p.name for p in (tmp_path / "r" / name / "plots").iterdir()) == [Path(f).name for f in files]
+    assert json.loads((tmp_path / "r" / "ok" / "manifest.json").read_text())["plots_error"] is None
+    error = json.loads((tmp_path / "r" / "bad" / "manifest.json").read_text())["plots_error"]
+    assert error == "RuntimeError: bad-a broke (and 1 other plot job(s) failed)"
 
 
 def test_resumed_folders_still_get_their_plots_from_the_pool(tmp_path):

@@ -407,6 +407,23 @@ def test_write_scenario_plots(tmp_path: Path) -> None:
     assert sorted(x.name for x in out.iterdir()) == sorted(names)  # no temporary files left behind
 
 
+def test_write_scenario_plots_draws_only_the_figures_asked_for(tmp_path: Path) -> None:
+    """The pipeline's plot jobs each draw a group of figures; together they are the full set, no figure twice."""
+    full = {p.name for p in plots.write_scenario_plots(_series(), _metrics(seeds=(0, 1)), tmp_path / "all")}
+    parts: list[str] = []
+    for group in (("responses",), ("tracking", "inputs"), ("disturbance", "limits"), ("radar", "bars", "seeds")):
+        out = tmp_path / "-".join(group)
+        written = [p.name for p in plots.write_scenario_plots(_series(), _metrics(seeds=(0, 1)), out, figures=group)]
+        assert sorted(x.name for x in out.iterdir()) == sorted(written)
+        assert all(name.removesuffix(".png") in group for name in written)
+        parts += written
+    assert sorted(parts) == sorted(full) and len(parts) == len(set(parts))
+    assert [p.name for p in plots.write_scenario_plots({}, _metrics(), tmp_path / "m", figures=("bars",))] == [
+        "bars.png"]  # the metric figures need no series
+    with pytest.raises(ParameterError, match="unknown figure 'response'"):
+        plots.write_scenario_plots(_series(), _metrics(), tmp_path / "bad", figures=("response",))
+
+
 def test_write_scenario_plots_seeds_and_no_estimate(tmp_path: Path) -> None:
     paths = plots.write_scenario_plots(_series(estimators=()), _metrics(seeds=(0, 1, 2)), tmp_path)
     names = {p.name for p in paths}

@@ -79,3 +79,25 @@ def test_write_is_atomic_and_bad_frames_are_refused(tmp_path):
     with pytest.raises(ParameterError):
         write_timeseries_csv(pd.DataFrame({"a": ["x"]}), path)
     assert path.read_text() == "old\n" and [p.name for p in tmp_path.iterdir()] == ["series.csv"]
+
+
+def test_a_task_formats_its_csv_where_it_runs_and_the_store_writes_that_text(tmp_path, monkeypatch):
+    """``Task(csv=True)`` returns the CSV text pandas would write (formatted in the worker, in parallel); the store
+    writes it unchanged. Past ``CSV_IN_TASK_MAX_ROWS`` (and without ``csv``) the task leaves it to the writer."""
+    from motorbench import closed_loop
+    from motorbench.closed_loop import Task
+    from motorbench.results import ScenarioStore, TaskRecord
+
+    data = parse_scenario({
+        "name": "ts", "sampling_time": 0.01, "duration": 1.0, "measurement_noise": {"speed_std": 0.015},
+        "reference": {"initial": 0.0, "transitions": [{"start": 0.2, "end": 0.8, "to": 2.0}]},
+        "controllers": [{"label": "PID", "type": "pid"}]}, source="ts.yaml").to_dict()
+    out = Task(scenario=data, source="ts.yaml", label="PID", seed=1, csv=True).run()
+    assert out.csv is not None and "".join(out.csv) == pandas_csv(out.series)
+    store = ScenarioStore(tmp_path, "ts")
+    record = store.save(TaskRecord(key="PID@seed1", label="PID", type="pid", seed=1, status="ok"), out.series,
+                        csv=out.csv)
+    assert (store.staging / str(record.timeseries)).read_text() == pandas_csv(out.series)
+    assert Task(scenario=data, source="ts.yaml", label="PID", seed=1).run().csv is None
+    monkeypatch.setattr(closed_loop, "CSV_IN_TASK_MAX_ROWS", len(out.series) - 1)
+    assert Task(scenario=data, source="ts.yaml", label="PID", seed=1, csv=True).run().csv is None
