@@ -396,7 +396,7 @@ def report(
         typer.Argument(help="Scenario result folders, or results roots holding them (default: ./results).",
                        show_default=False),
     ] = None,
-    out: Annotated[Path, typer.Option("--out", help="The report file (+ .csv and .tex beside it).")] = (
+    out: Annotated[Path, typer.Option("--out", help="The report file (+ .csv, .tex and <stem>-tables/ beside it).")] = (
         RESULTS / "report.md"),
 ) -> None:
     """Tables in the paper's layout from result folders, with provenance; prints the files it wrote.
@@ -419,8 +419,8 @@ def report(
         write_report = _lazy("motorbench.report", "write_report", "report")
         written = write_report(results=folders, out=out)
     path = Path(written) if isinstance(written, (str, Path)) else out
-    typer.echo(f"wrote {path} (+ {path.with_suffix('.csv').name}, {path.with_suffix('.tex').name}) from "
-               f"{len(folders)} folder(s)")
+    typer.echo(f"wrote {path} (+ {path.with_suffix('.csv').name}, {path.with_suffix('.tex').name}, "
+               f"{path.stem}-tables/: one .tex per table and main.tex) from {len(folders)} folder(s)")
 
 
 @app.command()

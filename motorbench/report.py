@@ -11,8 +11,11 @@
               ``table`` is the folder's ``paper_table`` or empty, ``order_sweep_closed_loop`` for the
               closed-loop order sweep).
 ``FILE.tex``  every table of the report as a booktabs ``tabular`` (needs ``\\usepackage{booktabs}``).
-``FILE-tables/<scenario>.tex``  one file per metrics table, with a ``\\label``, one number of decimals per column,
-              mean +- std over seeds, the best value of each column in bold (``write_metric_tables``).
+``FILE-tables/``  every table of the report once more, one file each to ``\\input`` one at a time, with a
+              ``\\caption`` and a ``\\label``, one number of decimals per numeric column, mean +- std over seeds,
+              the best value of each column in bold (``latex_tables.py``; ``<scenario>.tex`` is a folder's metrics
+              table, ``tab:<scenario>``), and ``main.tex``, a document that inputs them all
+              (``write_latex_tables``).
 
 A results folder is either a comparison folder (``metrics.csv``, ``results.py`` layout) or an order-sweep
 folder (``order_sweep.csv`` with columns ``order, rmse_tau, mae_tau, emax_tau, std_tau``, optionally
@@ -37,9 +40,8 @@ import datetime as _dt
 import json
 import math
 import os
-import re
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -58,6 +60,14 @@ from .errors import ConfigError
 from .fitted import FITTED, PREDICTED, cell_roles, values_of
 from .formatting import DASH, fmt_number, to_float
 from .grid import swept_columns
+from .latex_tables import (
+    Numbers,
+    latex_escape,
+    main_document,
+    slug,
+    table_label,
+    table_tex,
+)
 from .metrics import ESTIMATION_METRICS
 from .paper import ALL_METRICS, CASE_TABLES, REFERENCE, SWEEP_TABLE, TABLE_METRICS, paper_table, paper_tables
 from .results import load_results, provenance
@@ -72,22 +82,21 @@ __all__ = [
     "independence_blocks",
     "load_folder",
     "long_results",
+    "metrics_latex",
     "metrics_table",
     "render_latex",
     "render_markdown",
     "side_by_side",
     "sweep_table",
+    "table_latex",
     "timing_table",
+    "write_latex_tables",
     "write_report",
 ]
 
 HEADERS = {
     "nrmse": "NRMSE", "iae": "IAE", "u_l2": "‖u‖₂", "du_l2": "‖Δu‖₂", "itae": "ITAE",
     "rmse_tau": "RMSE_τ", "mae_tau": "MAE_τ", "emax_tau": "e_max,τ", "std_tau": "STD_τ",
-}
-LATEX_HEADERS = {
-    "‖u‖₂": r"$\|u\|_2$", "‖Δu‖₂": r"$\|\Delta u\|_2$", "RMSE_τ": r"RMSE$_\tau$", "MAE_τ": r"MAE$_\tau$",
-    "e_max,τ": r"$e_{\max,\tau}$", "STD_τ": r"STD$_\tau$", "MPC_p": r"MPC$_p$", "MPC_o": r"MPC$_o$",
 }
 
 # ----------------------------------------------------------------------------------------------------------
@@ -336,6 +345,8 @@ class Table:
     frame: pd.DataFrame
     align: str = ""  # one letter per column (l, r, or a LaTeX p{...} spec); default: first l, the others r
     note: str = ""
+    key: str = ""  # its file and label in FILE-tables/ (default: from the title)
+    numbers: Mapping[str, Numbers] = field(default_factory=dict)  # column -> the numbers its LaTeX is set from
 
     def alignment(self) -> list[str]:
         if self.align:
@@ -346,12 +357,43 @@ class Table:
 Block = Heading | Text | Table
 
 
-def _table_block(title: str, table: pd.DataFrame, index_name: str, *, note: str = "") -> Table:
-    """Format a numeric table (index = rows, columns = metrics) with the paper's decimals."""
+def _table_block(title: str, table: pd.DataFrame, index_name: str, *, note: str = "", key: str = "",
+                 std: pd.DataFrame | None = None) -> Table:
+    """Format a numeric table (index = rows, columns = metrics) with the paper's decimals; in LaTeX from the
+    numbers (with ``std`` beside the means, the lowest value of each metric column marked)."""
     frame = pd.DataFrame({index_name: [str(i) for i in table.index]})
+    numbers = {}
     for metric in table.columns:
-        frame[HEADERS.get(metric, metric)] = [fmt_number(v, decimals_of(metric)) for v in table[metric]]
-    return Table(title, frame, note=note)
+        header = HEADERS.get(metric, metric)
+        frame[header] = [fmt_number(v, decimals_of(metric)) for v in table[metric]]
+        numbers[header] = Numbers(_floats(table[metric]), _floats(std[metric]) if std is not None else None,
+                                  best="min" if metric in ALL_METRICS else None, min_decimals=decimals_of(metric))
+    return Table(title, frame, note=note, key=key, numbers=numbers)
+
+
+def _floats(values: Any) -> tuple[float, ...]:
+    return tuple(to_float(v) for v in values)
+
+
+def _percent_diff(ours: Any, paper: Any) -> Numbers:
+    """100 (ours/paper - 1) per cell (NaN where the paper's value is 0 or missing), a signed % column."""
+    pairs = zip(_floats(ours), _floats(paper), strict=True)
+    return Numbers(tuple(100 * (o / p - 1) if p != 0 and math.isfinite(p) else math.nan for o, p in pairs),
+                   signed=True, unit="%", decimals=2)
+
+
+def _by_metric(metrics: Any) -> dict[str, Any]:
+    """``Numbers`` arguments of a column in a table with one row per metric: decimals per metric, at least the
+    paper's (``decimals_of``)."""
+    names = [str(m) for m in metrics]
+    return {"groups": names, "min_decimals": {m: decimals_of(m) for m in names}}
+
+
+def _seed_std(frame: pd.DataFrame, by: str, table: pd.DataFrame) -> pd.DataFrame | None:
+    """The sample standard deviation over seeds (ddof = 1) of ``table``'s columns per ``by``, None with one seed."""
+    if "seed" not in frame.columns or len(frame) == 0 or int(frame.groupby(by)["seed"].nunique().max()) < 2:
+        return None
+    return frame.groupby(by, sort=False)[list(table.columns)].std(ddof=1).reindex(table.index)
 
 
 def metrics_block(folder: FolderResults) -> Table:
@@ -359,7 +401,8 @@ def metrics_block(folder: FolderResults) -> Table:
     table = metrics_table(metrics, folder.labels)
     seeds = int(metrics["seed"].nunique()) if len(metrics) else 0
     how = f"mean over {seeds} seeds" if several_seeds(metrics) else f"seed {_seed_text(metrics)}"
-    return _table_block(f"Metrics of {folder.name} ({how})", table, "Controller")
+    return _table_block(f"Metrics of {folder.name} ({how})", table, "Controller", key=slug(folder.name),
+                        std=_seed_std(metrics, "label", table))
 
 
 def _seed_text(metrics: pd.DataFrame) -> str:
@@ -383,8 +426,12 @@ def timing_block(folder: FolderResults) -> Table | None:
         "fast path": [_fmt_int(v) for v in table["qp_fast_path"]],
         "fallbacks": [_fmt_int(v) for v in table["qp_fallbacks"]],
     })
+    numbers = {header: Numbers(_floats(table[column]), best="min") for header, column in (
+        ("median [µs]", "median_us"), ("p99 [µs]", "p99_us"), ("max [µs]", "max_us"),
+        ("real-time factor", "real_time_factor"))}
     return Table(f"Controller step time of {folder.name} (median of seed medians, max of p99 and max; "
-                 "real-time factor = p99 / Ts; counters summed over seeds)", frame)
+                 "real-time factor = p99 / Ts; counters summed over seeds)", frame, key=f"{slug(folder.name)}-timing",
+                 numbers=numbers)
 
 
 def side_by_side_block(name: str, table_name: str, comparison: pd.DataFrame,
@@ -412,7 +459,13 @@ def side_by_side_block(name: str, table_name: str, comparison: pd.DataFrame,
         note += (" \"cell\": fitted = a value of this variant was inferred from or fitted to this published cell "
                  "(data/fitted_values.yaml), so its agreement is not independent evidence; predicted = no value "
                  "was taken from it.")
-    return Table(f"{name} beside the paper's {table_name}", frame, align=align, note=note)
+    by_metric = _by_metric(comparison["metric"])
+    numbers = {"ours": Numbers(_floats(comparison["ours"]), **by_metric),
+               "paper": Numbers(_floats(comparison["paper"]), **by_metric),
+               "ours/paper − 1": Numbers(tuple(100 * to_float(v) for v in comparison["rel_diff"]), signed=True,
+                                         unit="%", decimals=2)}
+    return Table(f"{name} beside the paper's {table_name}", frame, align=align, note=note,
+                 key=f"{slug(name)}-vs-paper", numbers=numbers)
 
 
 def _role_text(role: str, fitted_by: str) -> str:
@@ -441,7 +494,10 @@ def seed_statistics_block(name: str, metrics: pd.DataFrame) -> Table:
         "std": [fmt_number(v, k) for v, k in zip(stats["std"], d, strict=True)],
         "95 % CI": _ci_cells(stats, d),
     })
-    return Table(f"Monte Carlo statistics of {name} (over seeds; 95 % CI of the mean, t-distribution)", frame)
+    return Table(f"Monte Carlo statistics of {name} (over seeds; 95 % CI of the mean, t-distribution)", frame,
+                 key=f"{slug(name)}-seed-statistics",
+                 numbers={"mean": Numbers(_floats(stats["mean"]), **_by_metric(stats["metric"])),
+                          "std": Numbers(_floats(stats["std"]), **_by_metric(stats["metric"]))})
 
 
 def paired_block(name: str, metrics: pd.DataFrame, reference: str = REFERENCE) -> Table | None:
@@ -459,7 +515,9 @@ def paired_block(name: str, metrics: pd.DataFrame, reference: str = REFERENCE) -
                                for f, n in zip(paired["frac_better"], paired["n"], strict=True)],
     })
     return Table(f"Paired comparison of {reference} with each controller in {name} (common seeds; "
-                 f"negative difference = {reference} lower)", frame)
+                 f"negative difference = {reference} lower)", frame, key=f"{slug(name)}-paired",
+                 numbers={f"{reference} − other": Numbers(_floats(paired["mean_diff"]), signed=True,
+                                                          **_by_metric(paired["metric"]))})
 
 
 def grid_table(grid: pd.DataFrame, keys: Sequence[str]) -> pd.DataFrame:
@@ -484,11 +542,20 @@ def grid_block(folder: FolderResults) -> Table:
     frame = pd.DataFrame({key: [str(v) for v in table[key]] for key in columns if key in table.columns})
     frame["Controller"] = list(table["label"])
     frame["n"] = [str(int(n)) for n in table["n"]]
+    several = bool(len(grid)) and "seed" in grid.columns and int(grid.groupby(["point", "label"])["seed"]
+                                                                 .nunique().max()) > 1
+    std = grid.groupby(["point", "label"], sort=False).std(numeric_only=True, ddof=1) if several else None
+    numbers = {}
     for metric in (c for c in table.columns if c not in ("point", "label", "n", *columns)):
-        frame[HEADERS.get(metric, metric)] = [fmt_number(v, decimals_of(metric)) for v in table[metric]]
+        header = HEADERS.get(metric, metric)
+        frame[header] = [fmt_number(v, decimals_of(metric)) for v in table[metric]]
+        spread = (None if std is None else
+                  _floats(std[metric].reindex(list(zip(table["point"], table["label"], strict=True)))))
+        numbers[header] = Numbers(_floats(table[metric]), spread, best="min", min_decimals=decimals_of(metric))
     return Table(f"Sweep of {folder.name}: mean over seeds per grid point and controller (sweep.csv; "
                  "statistics in summary.csv)", frame, align=" ".join(["l"] * (len(columns) + 1)
-                                                                   + ["r"] * (len(frame.columns) - len(columns) - 1)))
+                                                                   + ["r"] * (len(frame.columns) - len(columns) - 1)),
+                 key=f"{slug(folder.name)}-grid", numbers=numbers)
 
 
 def _folder_title(folder: FolderResults) -> str:
@@ -538,7 +605,8 @@ def folder_blocks(folder: FolderResults, paper: pd.DataFrame) -> list[Block]:
     if folder.sweep is not None:
         table = sweep_table(folder.sweep)
         blocks.append(_table_block(f"Disturbance-estimation error of {folder.name} by polynomial order "
-                                   "(Table 1 layout)", table, "p"))
+                                   "(Table 1 layout)", table, "p", key=f"{slug(folder.name)}-by-order",
+                                   std=_seed_std(folder.sweep, "order", table)))
         if folder.paper_table == SWEEP_TABLE:
             comparison = side_by_side(table, paper_table(SWEEP_TABLE, paper))
             blocks.append(side_by_side_block(folder.name, SWEEP_TABLE, comparison, _roles(folder, paper)))
@@ -547,7 +615,8 @@ def folder_blocks(folder: FolderResults, paper: pd.DataFrame) -> list[Block]:
                                "no side-by-side."))
     if folder.sweep_closed_loop is not None:
         blocks.append(_table_block(f"Closed-loop order sweep of {folder.name} (the sweep controller with "
-                                   "each order p)", closed_loop_sweep_table(folder.sweep_closed_loop), "p"))
+                                   "each order p)", closed_loop_sweep_table(folder.sweep_closed_loop), "p",
+                                   key=f"{slug(folder.name)}-closed-loop-by-order"))
     if folder.grid is not None:
         blocks.append(grid_block(folder))
     timing = timing_block(folder)
@@ -579,7 +648,7 @@ def provenance_blocks(prov: Mapping[str, Any], date: str, folders: Sequence[Fold
             "status": [str(f.manifest.get("status") or DASH) for f in folders],
         })
         blocks.append(Table("Results folders and the runs that produced them (from manifest.json)", frame,
-                            align="l l l l l l l l"))
+                            align="l l l l l l l l", key="provenance"))
     else:
         blocks.append(Text("No results folders were given."))
     return blocks
@@ -628,7 +697,7 @@ def _claims_of(folders: Sequence[FolderResults], paper: pd.DataFrame, variant: s
              "there the claim's agreement is (partly) the fit's target, not a prediction.")
     return [Heading(f"Claims: {which}", level=3), Text(intro),
             Table(f"Claims of the paper, judged on {which}", frame,
-                  align="p{3.5cm} p{3.5cm} l p{5cm} p{5cm} p{3cm}")]
+                  align="p{3.5cm} p{3.5cm} l p{5cm} p{5cm} p{3cm}", key=f"claims-{slug(variant or 'no-variant')}")]
 
 
 def _settings(config: Mapping[str, Any]) -> dict[str, Any] | None:
@@ -714,10 +783,16 @@ def independence_blocks(folders: Sequence[FolderResults], paper: pd.DataFrame) -
         })
         blocks += [
             Heading(f"Variant {variant}", level=3),
-            Table(f"Values of variant {variant} taken from published cells", vframe, align="p{3cm} p{3cm} l p{6cm} r"),
-            Table(f"Agreement of variant {variant} on fitted and on predicted cells", agree),
+            Table(f"Values of variant {variant} taken from published cells", vframe, align="p{3cm} p{3cm} l p{6cm} r",
+                  key=f"fitted-values-{slug(variant)}"),
+            Table(f"Agreement of variant {variant} on fitted and on predicted cells", agree,
+                  key=f"agreement-{slug(variant)}"),
             Table(f"The predicted cells of variant {variant} (no value was taken from them)", pframe,
-                  align="l l l r r r"),
+                  align="l l l r r r", key=f"predicted-cells-{slug(variant)}", numbers={
+                      "ours": Numbers(_floats(predicted["ours"]), **_by_metric(predicted["metric"])),
+                      "paper": Numbers(_floats(predicted["paper"]), **_by_metric(predicted["metric"])),
+                      "ours/paper − 1": Numbers(tuple(100 * to_float(v) for v in predicted["rel_diff"]),
+                                                signed=True, unit="%", decimals=2)}),
         ]
     return blocks
 
@@ -758,14 +833,15 @@ def heldout_blocks(folders: Sequence[FolderResults]) -> list[Block]:
             blocks.append(Table(f"Split {name}: the values, refit on the fit cells", pd.DataFrame({
                 "value": list(values["value"]), "shipped": list(values["shipped"]), "refit": list(values["refit"]),
                 "fit on": [v or DASH for v in values["fit_cells"]], "status": list(values["status"])}),
-                align="p{3cm} p{3cm} p{4cm} p{3cm} p{4cm}"))
+                align="p{3cm} p{3cm} p{4cm} p{3cm} p{4cm}", key=f"heldout-{slug(str(name))}-values"))
             predicted = cells[cells["role"] == PREDICTED]
             agree = pd.DataFrame([
                 _agreement_row(f"held-out ({len(predicted)} predicted cells)",
                                predicted["heldout"] / predicted["paper"]),
                 _agreement_row(f"shipped, same cells ({len(predicted)})", predicted["shipped"] / predicted["paper"]),
             ])
-            blocks.append(Table(f"Split {name}: agreement on the cells it left out", agree))
+            blocks.append(Table(f"Split {name}: agreement on the cells it left out", agree,
+                                key=f"heldout-{slug(str(name))}-agreement"))
             decimals = [decimals_of(m) for m in predicted["metric"]]
             blocks.append(Table(f"Split {name}: every cell it left out", pd.DataFrame({
                 "Table": list(predicted["table"]),
@@ -779,7 +855,12 @@ def heldout_blocks(folders: Sequence[FolderResults]) -> list[Block]:
                 "shipped": [fmt_number(v, d) for v, d in zip(predicted["shipped"], decimals, strict=True)],
                 "shipped/paper − 1": [_fmt_rel(h / p - 1) for h, p in zip(predicted["shipped"], predicted["paper"],
                                                                             strict=True)],
-            }), align="l l l r r r r r"))
+            }), align="l l l r r r r r", key=f"heldout-{slug(str(name))}-cells", numbers={
+                "paper": Numbers(_floats(predicted["paper"]), **_by_metric(predicted["metric"])),
+                "held-out": Numbers(_floats(predicted["heldout"]), **_by_metric(predicted["metric"])),
+                "shipped": Numbers(_floats(predicted["shipped"]), **_by_metric(predicted["metric"])),
+                "held-out/paper − 1": _percent_diff(predicted["heldout"], predicted["paper"]),
+                "shipped/paper − 1": _percent_diff(predicted["shipped"], predicted["paper"])}))
     return blocks
 
 
@@ -861,22 +942,6 @@ def render_markdown(blocks: Sequence[Block]) -> str:
     return "\n".join(out)
 
 
-_LATEX_CHARS = {
-    "\\": r"\textbackslash{}", "&": r"\&", "%": r"\%", "$": r"\$", "#": r"\#", "_": r"\_",
-    "{": r"\{", "}": r"\}",
-    "~": r"\textasciitilde{}", "^": r"\textasciicircum{}", "–": "--", "−": "$-$", "·": r"$\cdot$",
-    "≥": r"$\geq$", "≤": r"$\leq$", "<": r"$<$", ">": r"$>$", "→": r"$\to$", "±": r"$\pm$", "µ": r"$\mu$",
-    "τ": r"$\tau$", "Δ": r"$\Delta$", "‖": r"$\|$", "₂": r"$_2$", "\"": "''",
-}
-
-
-def latex_escape(text: Any) -> str:
-    text = str(text)
-    if text in LATEX_HEADERS:
-        return LATEX_HEADERS[text]
-    return "".join(_LATEX_CHARS.get(ch, ch) for ch in text)
-
-
 def render_latex(blocks: Sequence[Block]) -> str:
     """Every table as a booktabs tabular in a table float (``\\usepackage{booktabs}`` to compile)."""
     out = ["% motorbench report tables; needs \\usepackage{booktabs}", ""]
@@ -896,91 +961,45 @@ def render_latex(blocks: Sequence[Block]) -> str:
 
 
 # ----------------------------------------------------------------------------------------------------------
-# Publication tables: one LaTeX file per metrics table
+# Publication tables: one LaTeX file per table (latex_tables.py), to ``\\input`` one at a time
 # ----------------------------------------------------------------------------------------------------------
-# Publication tables: one LaTeX file per metrics table, to ``\\input`` one at a time.
-#
-# For every comparison folder of a report, ``<dir>/<scenario>.tex`` holds a booktabs ``table`` float with
-# ``\\label{tab:<scenario>}`` (the name reduced to letters, digits and dashes): one row per controller, one column
-# per metric (Tables 3-5 order, the estimation metrics where defined). Every column has one number of decimals, the
-# smallest that shows the column's smallest non-zero magnitude with three significant digits (at most 6), so that
-# values line up. With several seeds a cell is ``mean $\\pm$ std`` (sample standard deviation over the seeds, ddof
-# = 1) and the caption says how many seeds. The best (lowest) mean of each column is bold; ties are all bold.
-# Needs ``\\usepackage{booktabs}``.
-
-MAX_DECIMALS = 6
 
 
-def table_label(name: str) -> str:
-    """``tab:`` and the name reduced to lower-case letters, digits and dashes."""
-    return "tab:" + (re.sub(r"[^a-z0-9]+", "-", name.lower()).strip("-") or "table")
-
-
-def column_decimals(values: Sequence[float], sig: int = 3) -> int:
-    """Decimals that give the smallest non-zero finite |value| ``sig`` significant digits (0 .. MAX_DECIMALS)."""
-    finite = [abs(v) for v in values if math.isfinite(v) and v != 0]
-    if not finite:
-        return 0
-    return int(min(MAX_DECIMALS, max(0, sig - 1 - math.floor(math.log10(min(finite))))))
+def table_latex(block: Table, label: str) -> str:
+    """One report table as its own LaTeX file (``latex_tables.table_tex``)."""
+    return table_tex(title=block.title, header=[str(c) for c in block.frame.columns],
+                     rows=list(block.frame.itertuples(index=False)), align=block.alignment(), label=label,
+                     numbers=block.numbers, note=block.note)
 
 
 def metrics_latex(folder: FolderResults) -> str:
-    """The table of one comparison folder (module docstring)."""
-    metrics = folder.metrics if folder.metrics is not None else pd.DataFrame(columns=["label", "seed"])
-    means = metrics_table(metrics, folder.labels)
-    seeds = int(metrics["seed"].nunique()) if len(metrics) else 0
-    several = seeds > 1
-    stds = metrics.groupby("label", sort=False)[list(means.columns)].std(ddof=1).reindex(means.index) \
-        if several else None
-    header = ["Controller"]
-    columns: list[list[str]] = []
-    for metric in means.columns:
-        col = means[metric].to_numpy(dtype=float)
-        d = column_decimals(list(col))
-        best = np.nanmin(col) if np.any(np.isfinite(col)) else math.nan
-        cells = []
-        for i, value in enumerate(col):
-            if not math.isfinite(value):
-                cells.append("--")
-                continue
-            text = f"{value:.{d}f}"
-            if stds is not None:
-                s = float(stds[metric].iloc[i])
-                text += f" $\\pm$ {s:.{d}f}" if math.isfinite(s) else ""
-            if value == best:
-                text = f"\\textbf{{{text}}}"
-            cells.append(text)
-        columns.append(cells)
-        header.append(latex_escape(HEADERS.get(metric, metric)))
-    how = f"mean $\\pm$ std over {seeds} seeds" if several else f"seed {_seed(metrics)}"
-    caption = f"Metrics of {latex_escape(folder.name)} ({how}); best of each column in bold."
-    spec = "l" + "r" * len(columns)
-    lines = [f"% motorbench: {folder.name}; needs \\usepackage{{booktabs}}", r"\begin{table}[htbp]", r"  \centering",
-             f"  \\caption{{{caption}}}", f"  \\label{{{table_label(folder.name)}}}",
-             f"  \\begin{{tabular}}{{{spec}}}", r"    \toprule", "    " + " & ".join(header) + r" \\", r"    \midrule"]
-    for i, label in enumerate(means.index):
-        row = [latex_escape(str(label))] + [c[i] for c in columns]
-        lines.append("    " + " & ".join(row) + r" \\")
-    lines += [r"    \bottomrule", r"  \end{tabular}", r"\end{table}", ""]
-    return "\n".join(lines)
+    """The metrics table of one comparison folder, labelled ``tab:<scenario>``."""
+    return table_latex(metrics_block(folder), table_label(folder.name))
 
 
-def _seed(metrics: pd.DataFrame) -> str:
-    return ", ".join(str(int(s)) for s in sorted(metrics["seed"].unique())) if len(metrics) else "-"
-
-
-def write_metric_tables(folders: Sequence[FolderResults], out_dir: str | os.PathLike[str]) -> list[Path]:
-    """One ``<scenario>.tex`` per comparison folder into ``out_dir`` (created); returns the files."""
+def write_latex_tables(blocks: Sequence[Block], out_dir: str | os.PathLike[str]) -> list[Path]:
+    """Every table of ``blocks`` as ``<out_dir>/<key>.tex`` (label ``tab:<key>``; a key taken twice gets -2, -3,
+    ...) and ``main.tex``, which inputs them in order under the report's headings; returns the files (main last)."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    written = []
-    for folder in folders:
-        if folder.metrics is None:
+    used, written = {"main"}, []
+    items: list[str | tuple[int, str]] = []
+    for block in blocks:
+        if isinstance(block, Heading) and block.level > 1:
+            items.append((block.level, block.text))
+        if not isinstance(block, Table):
             continue
-        path = out / f"{table_label(folder.name)[4:]}.tex"
-        atomic_write_text(path, metrics_latex(folder))
+        base = slug(block.key or block.title)[:60].strip("-")
+        stem, n = base, 2
+        while stem in used:
+            stem, n = f"{base}-{n}", n + 1
+        used.add(stem)
+        path = out / f"{stem}.tex"
+        atomic_write_text(path, table_latex(block, f"tab:{stem}"))
         written.append(path)
-    return written
+        items.append(stem)
+    atomic_write_text(out / "main.tex", main_document(items))
+    return [*written, out / "main.tex"]
 
 
 # ----------------------------------------------------------------------------------------------------------
@@ -990,7 +1009,7 @@ def write_metric_tables(folders: Sequence[FolderResults], out_dir: str | os.Path
 
 def write_report(*, results: Sequence[Path], out: Path) -> Path:
     """Read the results folders; write ``out`` (Markdown) and beside it ``<stem>.csv``, ``<stem>.tex`` and
-    ``<stem>-tables/``: one LaTeX file per metrics table (``write_metric_tables``)."""
+    ``<stem>-tables/``: one LaTeX file per table and ``main.tex`` (``write_latex_tables``)."""
     out = Path(out)
     if out.suffix.lower() in (".csv", ".tex"):
         raise ConfigError("the report is Markdown; its .csv and .tex are written beside it", file=str(out))
@@ -1002,5 +1021,5 @@ def write_report(*, results: Sequence[Path], out: Path) -> Path:
     out.write_text(render_markdown(blocks), encoding="utf-8")
     long_results(folders, paper).to_csv(out.with_suffix(".csv"), index=False, lineterminator="\n")
     out.with_suffix(".tex").write_text(render_latex(blocks), encoding="utf-8")
-    write_metric_tables(folders, out.with_name(f"{out.stem}-tables"))
+    write_latex_tables(blocks, out.with_name(f"{out.stem}-tables"))
     return out

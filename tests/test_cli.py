@@ -420,7 +420,8 @@ def test_report_prints_what_it_wrote(tmp_path):
     invoke("run", write_config(tmp_path, controllers=[{"label": "LQI", "type": "lqi"}]), "--out", out, "--no-plots")
     result = invoke("report", out, "--out", tmp_path / "rep.md")
     assert result.exit_code == 0, result.output
-    assert result.stdout.strip() == f"wrote {tmp_path / 'rep.md'} (+ rep.csv, rep.tex) from 1 folder(s)"
+    assert result.stdout.strip() == (f"wrote {tmp_path / 'rep.md'} (+ rep.csv, rep.tex, rep-tables/: one .tex per "
+                                     "table and main.tex) from 1 folder(s)")
 
 
 def test_sweep_order_resumes_takes_seeds_and_prints_its_table(tmp_path):

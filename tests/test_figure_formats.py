@@ -126,3 +126,22 @@ def test_a_bad_format_is_one_line_exit_2_and_nothing_written(tmp_path, command, 
     if value != "png,png":
         one_line_error(result, "png, pdf, svg")
     assert not out.exists()
+
+
+def test_analyze_and_tune_write_their_figures_in_the_formats_asked_for(tmp_path):
+    configs = Path(__file__).resolve().parents[1] / "configs"
+    result = invoke("analyze", configs / "case2.yaml", "--only", "PID", "--out", tmp_path / "a", "--format", "pdf,svg")
+    assert result.exit_code == 0, result.output
+    folder = tmp_path / "a" / "case2-analysis"
+    figures = sorted(p.name for p in folder.iterdir() if p.suffix != ".csv")
+    assert figures == ["bode.pdf", "bode.svg", "sensitivity.pdf", "sensitivity.svg"]
+    for name in figures:
+        check_file(folder / name)
+    config = tmp_path / "short.yaml"
+    config.write_text(f"extends: {configs / 'case2.yaml'}\noverrides: {{duration: 6.0}}\n")
+    result = invoke("tune", config, "--label", "PID", "--free", "controllers.PID.params.kp=0.001:1",
+                    "--max-evaluations", "2", "--seeds", "1-1", "--out", tmp_path / "t", "--format", "svg")
+    assert result.exit_code == 0, result.output
+    folder = next((tmp_path / "t").iterdir())
+    assert sorted(p.name for p in folder.iterdir()) == ["best.yaml", "history.csv", "history.svg"]
+    check_file(folder / "history.svg")
