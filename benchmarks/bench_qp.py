@@ -25,9 +25,11 @@ where the API allows):
 Sequences with rows (input increment and armature current, constrained_qp.ConstrainedTrackingQP): the flat MPC's
 lean loop is run with the limits and every ``solve_from_unconstrained(U_unc, x0, u_prev)`` is captured; each step's
 QP in z = [U; s] is ``min 1/2 z'H_z z + q'z s.t. G z <= h``. Contenders (ROW_CONTENDERS):
-    QP layer (active set)  ConstrainedTrackingQP(solver="active_set"): fast path, dual active set from the previous
-                         step's working set shifted by one sample, KKT-certified; PIQP + polish last (counted)
-    QP layer (PIQP)      ConstrainedTrackingQP(solver="piqp"), the default: fast path, else PIQP, polished, certified
+    QP layer (active set)  ConstrainedTrackingQP(solver="active_set"): fast path, exact dual active set from the
+                         previous step's working set shifted by one sample (vertex sets by two triangular solves),
+                         up to 60 working-set changes, KKT-certified; PIQP + polish last (counted)
+    QP layer (PIQP)      ConstrainedTrackingQP(solver="piqp"), the default: fast path, the same exact active set
+                         bounded to 30 changes, else PIQP polished to its active set; KKT-certified
     PIQP dense (tight) / (default)  PIQP every step on (H_z, q, G, h), TrackingQP's / PIQP's default tolerances
     DAQP                 daqp.Model, rows and bounds updated, working set kept from the previous solve
     OSQP, ProxQP dense   as above, with the rows
@@ -500,8 +502,10 @@ ROW_CONTENDERS: dict[str, Callable] = {
     "ProxQP dense": r_proxqp,
     "quadprog": r_quadprog,
 }
-WARM.update({"QP layer (active set)": "working set of the previous step, shifted by one sample; factor grown per row",
-             "QP layer (PIQP)": "no (interior point; fast path first, then polished to the exact active set)"})
+WARM.update({"QP layer (active set)": "working set of the previous step, shifted by one sample (vertex: two triangular "
+                                      "solves; else dual active set, factor grown per row); up to 60 changes",
+             "QP layer (PIQP)": "the same exact active set first, bounded to 30 changes; else PIQP (interior point, "
+                                "no warm start) polished to its exact active set"})
 
 
 # ----------------------------------------------------------------------------------------------------------

@@ -21,23 +21,28 @@ multipliers lambda* on that kind's rows, the soft QP has the same unique optimum
 slack's bound multiplier ``rho - ||lambda*||`` >= 0 satisfies the soft QP's KKT conditions. ``stats()`` reports
 the largest such norm met on the steps without slack, the margin actually used.
 
-Solution paths, each counted in ``stats()``:
+Solution paths, each counted in ``stats()`` (they sum to the steps):
 
     fast_path       the unconstrained plan satisfies every row: it is the optimum (all multipliers zero)
-    shifted_set     ``solver="piqp"``: the previous step's working set shifted by one sample, solved once (the dual
-                    solve below) and KKT-certified, each multiplier >= -LAMBDA_PLAN_TOL / max|(H_z^-1 G')_:i|
-                    (a wrong sign may stand for at most 1e-10 V of plan): the exact optimum without PIQP
-    active_set      ``solver="active_set"``: the dual active-set solve below, started from the previous step's
-                    working set shifted by one sample, KKT-certified
-    piqp_polished   PIQP (dense, with the rows), then the active set its multipliers identify solved exactly
-                    (the dual solve below) and KKT-certified: exact to rounding
+    active_set      the exact dual active set (:mod:`dual_active_set`), started from the previous step's working
+                    set shifted by one sample, KKT-certified. Both solvers take it first: ``solver="active_set"``
+                    with up to ``max_iter`` working-set changes, the default ``solver="piqp"`` with at most
+                    ``DEFAULT_PATH_STEPS`` (a bounded, cheap exact step; PIQP takes the steps where it does not
+                    settle)
+    piqp_polished   ``solver="piqp"``, the active set did not settle: PIQP (dense, with the rows; the default
+                    general solver), then the active set its multipliers identify solved exactly (the dual active
+                    set from there) and KKT-certified: exact to rounding
     piqp            PIQP's own iterate, KKT-certified with ``KKT_PIQP`` (when polishing did not certify)
-    last_resort     ``solver="active_set"`` did not settle in ``max_iter`` sets: PIQP as above
+    last_resort     ``solver="active_set"`` did not settle in ``max_iter`` changes: PIQP + polishing as above
 
-Dual solve: all rows one-sided, ``G z <= h`` on ``z = [U; s]``, ``H_z = diag(H, rho I)``. For a working set A,
+Exact solve: all rows one-sided, ``G z <= h`` on ``z = [U; s]``, ``H_z = diag(H, rho I)``. For a working set A,
 ``lambda_A = (G_A H_z^-1 G_A')^-1 (G_A z_unc - h_A)`` and ``z = z_unc - H_z^-1 G_A' lambda_A`` (z_unc the
-unconstrained minimiser); ``M = G H_z^-1 G'`` is built once. A primal-dual active-set update (Hintermueller, Ito,
-Kunisch 2003) moves violated rows in and negative multipliers out. Whatever the path, a plan the loop may apply is
+unconstrained minimiser); ``M = G H_z^-1 G'`` is built once and the dual active set updates a Cholesky factor of
+``M_AA`` row by row. A working set with exactly one row per sample (and the slack's bound) is a vertex: sorted by
+sample its rows on U are lower triangular (the row of sample j involves u(k..k+j) only), so the plan and the
+multipliers are two triangular solves, no factorisation (:meth:`ConstrainedTrackingQP._vertex`); on the recorded
+limits-case3 sequence most shifted working sets are such vertices. A multiplier may be wrong-signed by at most
+``LAMBDA_PLAN_TOL / max|(H_z^-1 G')_:i|`` (at most 1e-10 V of plan). Whatever the path, a plan the loop may apply is
 either the fast-path optimum or KKT-certified (``kkt.check_kkt``); a hard QP that is infeasible, or a plan that
 cannot be certified, raises ``SolverError`` (never a non-finite or out-of-bound input).
 """
@@ -52,17 +57,22 @@ import piqp
 import scipy.linalg
 
 from .constraints import SLACK_NORMS
+from .dual_active_set import DualActiveSet
 from .errors import ParameterError, SolverError
 from .kkt import KKT_EXACT, KKT_PIQP, KKTReport, check_kkt
 from .plant import MotorParameters
 from .qp import TrackingQP, condense
+
+_trtrs = scipy.linalg.lapack.get_lapack_funcs("trtrs", (np.empty(1),))
 
 __all__ = ["KKT_EXACT", "KKT_PIQP", "ConstrainedSolution", "ConstrainedTrackingQP", "current_row"]
 
 SOLVERS = ("piqp", "active_set")
 #: Largest plan move [V] a wrong-signed multiplier of an exact (active-set) solve may stand for (see _lam_tol).
 LAMBDA_PLAN_TOL = 1e-10
-PATHS = ("fast_path", "shifted_set", "active_set", "piqp_polished", "piqp", "last_resort")
+PATHS = ("fast_path", "active_set", "piqp_polished", "piqp", "last_resort")
+#: Working-set changes the default solver (PIQP) lets the exact active set make before PIQP takes the step.
+DEFAULT_PATH_STEPS = 30
 
 
 def current_row(p: MotorParameters, n: int) -> np.ndarray:
@@ -225,6 +235,15 @@ class ConstrainedTrackingQP:
                 self._shift.extend(slice(r + j * N, r + (j + 1) * N) for j in range(len(soft_kinds)))
             r += self.ns
         self._soft_rows = np.r_[self._soft_rows, np.zeros(self.ns, dtype=bool)]
+        self._soft_index = np.flatnonzero(self._soft_rows)
+        # per soft kind: the positions of its rows within _soft_index
+        kind_of = np.full(r, -1)
+        for i, (fam, rows) in enumerate(zip(fams, self._fam_rows, strict=True)):
+            for sl in rows:
+                if fam.soft and sl is not None:
+                    kind_of[sl] = i
+        kind_of = kind_of[self._soft_index]
+        self._soft_kind_index = [np.flatnonzero(kind_of == i) for i in np.unique(kind_of)]
         self.m = r
         self.G = np.ascontiguousarray(np.vstack(rows_G))
         self._h0 = np.concatenate(rows_h0)
@@ -249,6 +268,19 @@ class ConstrainedTrackingQP:
         M = self.G @ self._W
         self._M = np.ascontiguousarray(0.5 * (M + M.T))
         self._lam_min = float(min(np.linalg.eigvalsh(H)[0], self.rho))
+        self._H = np.ascontiguousarray(H)
+        self._Gu = np.ascontiguousarray(self.G[:, :N])  # the rows on U (the slacks' columns dropped)
+        self._gs = np.ascontiguousarray(self.G[:, N:].sum(axis=1))  # G [0; 1]
+        self._das = DualActiveSet(self._M, self._WT, self.G)
+        # warm start: row i of a per-sample block takes row i + 1 of the previous step's set (the last keeps its own)
+        src = np.arange(self.m)
+        for sl in self._shift:
+            src[sl.start:sl.stop - 1] += 1
+        self._src = src
+        self._sample = np.full(self.m, -1)  # the sample of each per-sample row (-1: the slacks' bound rows)
+        for sl in self._shift:
+            self._sample[sl] = np.arange(N)
+        self._samples = np.arange(N)
 
         self._active = np.zeros(self.m, dtype=bool)
         self._warm = False
@@ -321,135 +353,99 @@ class ConstrainedTrackingQP:
         """As :meth:`solve`, from the unconstrained plan ``u_unc = -H^-1 g`` (the lean loop's gains)."""
         u_unc = np.asarray(u_unc, dtype=float)
         x0 = np.asarray(x0, dtype=float).reshape(self.n)
-        if not (np.all(np.isfinite(u_unc)) and np.all(np.isfinite(x0)) and math.isfinite(u_prev)):
+        # a NaN or inf anywhere makes the sums non-finite (finite entries would overflow only beyond ~1e307)
+        if not math.isfinite(float(np.sum(u_unc)) + float(np.sum(x0)) + u_prev):
             raise SolverError(f"{self._pre}the QP data are non-finite (state estimate or plan)")
-        if self.rows_satisfied(u_unc, x0, u_prev):
+        h = self.rhs(x0, u_prev)
+        b0 = self._Gu @ u_unc - h  # G z - h at z = [u_unc; 0]: every row, box included
+        if float(np.max(b0)) <= 0.0:  # the unconstrained plan with zero slacks satisfies every row: the optimum
             self.counts["fast_path"] += 1
             self._warm = False
             return ConstrainedSolution(u=u_unc.copy(), s=np.zeros(self.ns), lam=np.zeros(0), status="fast_path",
                                        iterations=0, kkt=None)
-        h = self.rhs(x0, u_prev)
-        z_unc = np.r_[u_unc, -np.ones(self.ns)]
-        g = -(self.base.hessian @ u_unc)
-        q = np.r_[g, np.full(self.ns, self.rho)]
-        sol = None
-        if self.solver == "active_set":
-            a = self._start(z_unc, h)
-            sol = self._pdas(z_unc, h, q, a, "active_set")
-        elif self._warm:  # the previous step's working set, shifted: one solve, then the certificate decides
-            sol = self._shifted(z_unc, h, q)
+        N = self.horizon
+        z_unc = np.full(self.nz, -1.0)  # the slacks' unconstrained minimiser: rho (s + s^2/2) at s = -1
+        z_unc[:N] = u_unc
+        b = b0 - self._gs  # G z_unc - h
+        q = np.full(self.nz, self.rho)
+        np.negative(self._H @ u_unc, out=q[:N])
+        steps = self.max_iter if self.solver == "active_set" else min(self.max_iter, DEFAULT_PATH_STEPS)
+        sol = self._exact(z_unc, h, q, b, self._start(b0), "active_set", 0, steps)
         if sol is None:
-            sol = self._piqp(q, h, z_unc, last_resort=self.solver == "active_set")
+            sol = self._piqp(q, h, z_unc, b, last_resort=self.solver == "active_set")
         self._record(sol)
         return sol
 
     # ------------------------------------------------------------------------------------------------------
-    def _start(self, z_unc: np.ndarray, h: np.ndarray) -> np.ndarray:
-        a = self._active
-        if self._warm:  # receding horizon: row j now is row j + 1 of the previous step
-            for sl in self._shift:
-                seg = a[sl]
-                seg[:-1] = seg[1:].copy()
-        else:
-            z0 = z_unc.copy()
-            z0[self.horizon:] = 0.0
-            np.greater(self.G @ z0, h, out=a)
-            a[self.m - self.ns:] = True
-        return a.copy()
+    def _start(self, b0: np.ndarray) -> np.ndarray:
+        """The start working set: the previous step's, shifted by one sample (row j now is row j + 1 of the
+        previous step; index arithmetic on the per-sample blocks), else the rows the unconstrained plan with zero
+        slacks violates (``b0 > 0``) and the slacks' bounds."""
+        if self._warm:
+            return np.flatnonzero(self._active[self._src])
+        a = b0 > 0.0
+        a[self.m - self.ns:] = True
+        return np.flatnonzero(a)
 
-    def _shifted(self, z_unc, h, q) -> ConstrainedSolution | None:
-        a = self._start(z_unc, h)
-        out = self._dual_solve(z_unc, h, a)
-        if out is None:
-            return None
-        z, lam = out
-        sol = self._certify(z, lam, q, h, "shifted_set", 1, KKT_EXACT)
-        if sol is not None:
-            self._active[:] = a
-        return sol
-
-    def _dual_solve(self, z_unc, h, a) -> tuple[np.ndarray, np.ndarray] | None:
-        A = np.flatnonzero(a)
-        lam = np.zeros(self.m)
-        if A.size == 0:
-            return z_unc.copy(), lam
-        rhs = self.G[A] @ z_unc - h[A]
-        MA = self._M[np.ix_(A, A)]
-        try:
-            c = scipy.linalg.cho_factor(MA, lower=True, check_finite=False)
-        except np.linalg.LinAlgError:
-            # linearly dependent working rows (e.g. both bounds of u(j-1), u(j) and the rate row between them, as
-            # the unconstrained plan's violations can propose): a tiny ridge picks one set of multipliers; the
-            # update below drops the superfluous rows and the KKT check decides
-            MA[np.diag_indices(A.size)] += 1e-10 * float(np.max(np.diag(MA)))
-            try:
-                c = scipy.linalg.cho_factor(MA, lower=True, check_finite=False)
-            except np.linalg.LinAlgError:
+    def _vertex(self, A: np.ndarray, h: np.ndarray, u_unc: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
+        """The plan and multipliers of a working set with one row per sample (and the slack's bound, if there is
+        one slack): sorted by sample, the rows on U form a lower-triangular matrix (row j involves u(k..k+j)), so
+        ``G_A u = h_A`` and ``G_A' lambda_A = H (u_unc - u)`` are two triangular solves (no factorisation); the
+        slack's bound takes ``rho - sum of the soft rows' multipliers`` (stationarity in s at s = 0). None for any
+        other working set."""
+        N, m = self.horizon, self.m
+        if self.ns:
+            if A.size != N + 1 or A[-1] != m - 1:
                 return None
-        lamA = scipy.linalg.cho_solve(c, rhs, check_finite=False)
-        lam[A] = lamA
-        z = z_unc - lamA @ self._WT[A]
+            rows = A[:-1]
+        elif A.size == N:
+            rows = A
+        else:
+            return None
+        samp = self._sample[rows]
+        order = np.argsort(samp, kind="stable")
+        if not np.array_equal(samp[order], self._samples):
+            return None
+        rows = rows[order]
+        GT = self._Gu[rows].T  # Fortran-ordered view of G_A (upper triangular as G_A')
+        u, info = _trtrs(GT, h[rows], lower=0, trans=1)
+        if info != 0:
+            return None
+        lamU, info = _trtrs(GT, self._H @ (u_unc - u), lower=0)
+        if info != 0:
+            return None
+        lam = np.zeros(m)
+        lam[rows] = lamU
+        z = np.zeros(self.nz)
+        z[:N] = u
+        if self.ns:
+            lam[m - 1] = self.rho - float(lamU @ self._soft_rows[rows])
         return z, lam
 
-    def _pdas(self, z_unc, h, q, a, status: str, tries: int = 0) -> ConstrainedSolution | None:
-        """The exact solve: an active-set method on the dual ``min_{lambda >= 0} 1/2 lambda' M lambda - b' lambda``
-        (``b = G z_unc - h``, only bounds: Lawson-Hanson's scheme), started from the working set ``a``: negative
-        multipliers of the start leave it one solve at a time; then the most violated row (scaled by 1 + |h|)
-        joins, and a multiplier that would turn negative stops the step at zero and leaves (monotone in the dual
-        objective, so no cycling). The Cholesky factor of ``M_AA`` grows by one row per joining row (no
-        refactorisation) and is rebuilt when a row leaves. Settled = every row within 1e-10 (1 + |h_i|) and every
-        multiplier >= 0; then certified by the KKT check. ``max_iter`` solves at most, else None."""
-        row_scale = 1.0 + np.abs(h)
-        tol = 1e-10
-        b = self.G @ z_unc - h
-        fac = _Factor(self._M)
-        if not fac.reset(list(np.flatnonzero(a))):
-            return None
-        solves = 1
-        lamF = fac.solve(b)
-        # phase 1: a working set with non-negative multipliers
-        while lamF.size and lamF.min() < 0.0:
-            solves += 1
-            if solves > self.max_iter or not fac.drop(int(np.argmin(lamF))):
-                return None
-            lamF = fac.solve(b)
-        # phase 2: add the most violated row, keep the multipliers non-negative
-        while True:
-            idx = np.asarray(fac.idx, dtype=np.intp)
-            viol = b - (lamF @ self._M[idx] if idx.size else 0.0)  # G z - h, z = z_unc - W_F lambda_F (M symmetric)
-            viol /= row_scale
-            viol[idx] = -np.inf
-            j = int(np.argmax(viol))
-            if viol[j] <= tol:
-                lam = np.zeros(self.m)
-                lam[idx] = lamF
-                z = z_unc - lamF @ self._WT[idx] if idx.size else z_unc.copy()
-                sol = self._certify(z, lam, q, h, status, tries + solves, KKT_EXACT)
+    def _exact(self, z_unc, h, q, b, start, status: str, tries: int, max_steps: int) -> ConstrainedSolution | None:
+        """The dual active-set solve (dual_active_set) from ``start``, KKT-certified; None if it did not settle in
+        ``max_steps`` working-set changes or its plan fails the certificate. A start with one row per sample is
+        first solved as a vertex (:meth:`_vertex`) and accepted if it passes the certificate."""
+        if self._warm and self.ns <= 1:
+            vert = self._vertex(start, h, z_unc[:self.horizon])
+            if vert is not None:
+                sol = self._certify(vert[0], vert[1], q, h, status, tries + 1, KKT_EXACT)
                 if sol is not None:
                     self._active[:] = False
-                    self._active[idx] = True
+                    self._active[start] = True
                     self._warm = True
-                return sol
-            if not fac.add(j):
-                return None
-            lam_old = np.r_[lamF, 0.0]
-            while True:
-                solves += 1
-                if solves > self.max_iter:
-                    return None
-                trial = fac.solve(b)
-                bad = trial < 0.0
-                bad[-1] = False if fac.idx[-1] == j else bad[-1]
-                if not bad.any():
-                    lamF = trial
-                    break
-                pos = np.flatnonzero(bad)
-                steps = lam_old[pos] / (lam_old[pos] - trial[pos])
-                k = int(np.argmin(steps))
-                lam_old = lam_old + float(steps[k]) * (trial - lam_old)
-                lam_old = np.delete(lam_old, pos[k])
-                if not fac.drop(int(pos[k])):
-                    return None
+                    return sol
+        res = self._das.solve(b, z_unc, start, 1.0 + np.abs(h), max_steps=max_steps)
+        if res is None:
+            return None
+        lam = np.zeros(self.m)
+        lam[res.idx] = res.lam
+        sol = self._certify(res.z, lam, q, h, status, tries + res.steps + 1, KKT_EXACT)
+        if sol is not None:
+            self._active[:] = False
+            self._active[res.idx] = True
+            self._warm = True
+        return sol
 
     def _certify(self, z, lam, q, h, status, iterations, tol) -> ConstrainedSolution | None:
         if tol is KKT_EXACT and np.any(lam < -self._lam_tol):
@@ -462,7 +458,7 @@ class ConstrainedTrackingQP:
         return ConstrainedSolution(u=u, s=np.maximum(z[N:], 0.0), lam=lam, status=status, iterations=iterations,
                                    kkt=rep)
 
-    def _piqp(self, q, h, z_unc, *, last_resort: bool) -> ConstrainedSolution:
+    def _piqp(self, q, h, z_unc, b, *, last_resort: bool) -> ConstrainedSolution:
         N, nb = self.horizon, self._nb
         if self._has_g_rows:
             self._solver.update(c=q, h_u=np.ascontiguousarray(h[nb]))
@@ -488,9 +484,9 @@ class ConstrainedTrackingQP:
             lam[self.m - self.ns:] = zbl[N:]
         resid = h - self.G @ z
         scale = max(1.0, float(np.max(np.abs(lam))))
-        guess = lam / scale > resid / (1.0 + np.abs(h))
-        sol = self._pdas(z_unc, h, q, guess, "last_resort" if last_resort else "piqp_polished",
-                         int(res.info.iter))
+        guess = np.flatnonzero(lam / scale > resid / (1.0 + np.abs(h)))
+        sol = self._exact(z_unc, h, q, b, guess, "last_resort" if last_resort else "piqp_polished",
+                          int(res.info.iter), self.max_iter)
         if sol is not None:
             return sol
         sol = self._certify(z, np.maximum(lam, 0.0), q, h, "last_resort" if last_resort else "piqp",
@@ -508,65 +504,10 @@ class ConstrainedTrackingQP:
         if float(np.max(sol.s)) > 1e-9:
             self.soft_steps += 1
             return
-        lam = sol.lam[self._soft_rows]
-        if lam.size:
-            norm = float(np.max(lam)) if self.slack_norm == "sum" else self._max_kind_sum(sol.lam)
+        if self._soft_index.size:
+            lam = sol.lam[self._soft_index]
+            if self.slack_norm == "sum":
+                norm = float(np.max(lam))
+            else:  # the largest sum over one soft kind's rows
+                norm = max(float(np.sum(lam[k])) for k in self._soft_kind_index)
             self.soft_multiplier_max = max(self.soft_multiplier_max, norm)
-
-    def _max_kind_sum(self, lam: np.ndarray) -> float:
-        best = 0.0
-        for fam, rows in zip(self.families, self._fam_rows, strict=True):
-            if fam.soft:
-                best = max(best, sum(float(np.sum(lam[sl])) for sl in rows if sl is not None))
-        return best
-
-
-class _Factor:
-    """Cholesky factor of ``M[idx][:, idx]`` for a working set ``idx`` that grows by one row at a time."""
-
-    def __init__(self, M: np.ndarray) -> None:
-        self.M = M
-        self.idx: list[int] = []
-        self.L = np.zeros((0, 0))
-
-    def reset(self, idx: list[int]) -> bool:
-        self.idx = list(idx)
-        if not self.idx:
-            self.L = np.zeros((0, 0))
-            return True
-        MA = self.M[np.ix_(self.idx, self.idx)]
-        try:
-            self.L = np.linalg.cholesky(MA)
-        except np.linalg.LinAlgError:
-            # linearly dependent rows (e.g. both bounds of u(j-1), u(j) and the rate row between them, as the
-            # unconstrained plan's violations can propose): a tiny ridge; the KKT check decides
-            MA[np.diag_indices(len(self.idx))] += 1e-10 * float(np.max(np.diag(MA)))
-            try:
-                self.L = np.linalg.cholesky(MA)
-            except np.linalg.LinAlgError:
-                return False
-        return True
-
-    def add(self, j: int) -> bool:
-        k = len(self.idx)
-        col = self.M[self.idx, j] if k else np.zeros(0)
-        row = scipy.linalg.solve_triangular(self.L, col, lower=True, check_finite=False) if k else col
-        d2 = float(self.M[j, j] - row @ row)
-        if not d2 > 1e-12 * float(self.M[j, j]):  # j depends on the working rows: refactor with the ridge
-            return self.reset([*self.idx, j])
-        L = np.zeros((k + 1, k + 1))
-        L[:k, :k] = self.L
-        L[k, :k] = row
-        L[k, k] = math.sqrt(d2)
-        self.L = L
-        self.idx.append(j)
-        return True
-
-    def drop(self, pos: int) -> bool:
-        return self.reset(self.idx[:pos] + self.idx[pos + 1:])
-
-    def solve(self, b: np.ndarray) -> np.ndarray:
-        if not self.idx:
-            return np.zeros(0)
-        y = scipy.linalg.solve_triangular(self.L, b[self.idx], lower=True, check_finite=False)
-        return scipy.linalg.solve_triangular(self.L.T, y, lower=False, check_finite=False)

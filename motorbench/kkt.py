@@ -20,6 +20,8 @@ import numpy as np
 
 __all__ = ["KKT_EXACT", "KKT_PIQP", "KKTReport", "KKTTolerances", "check_kkt"]
 
+_max, _min = np.maximum.reduce, np.minimum.reduce
+
 
 @dataclass(frozen=True)
 class KKTTolerances:
@@ -59,20 +61,21 @@ def check_kkt(H: np.ndarray, q: np.ndarray, G: np.ndarray, h: np.ndarray, z: np.
     tol = tol or KKTTolerances()
     z = np.asarray(z, dtype=float)
     lam = np.asarray(lam, dtype=float)
-    if not (np.all(np.isfinite(z)) and np.all(np.isfinite(lam))):
+    if not (np.isfinite(z).all() and np.isfinite(lam).all()):
         inf = float("inf")
         return KKTReport(inf, inf, inf, inf, False)
+    # np.maximum.reduce: the same maxima as np.max without its Python-level dispatch (this runs every MPC step)
     row_scale = 1.0 + np.abs(h)
     resid = h - G @ z  # >= 0 when feasible
-    primal = float(np.max(np.maximum(-resid, 0.0) / row_scale)) if h.size else 0.0
-    lam_scale = max(float(np.max(np.abs(lam))) if lam.size else 0.0, 1.0)
-    dual = float(np.max(np.maximum(-lam, 0.0))) / lam_scale if lam.size else 0.0
+    primal = max(float(_max(-resid / row_scale)), 0.0) if h.size else 0.0
+    lam_scale = max(float(_max(np.abs(lam))), 1.0) if lam.size else 1.0
+    dual = max(-float(_min(lam)), 0.0) / lam_scale if lam.size else 0.0
     Hz = H @ z
-    Gl = G.T @ lam
-    scale = max(float(np.max(np.abs(Hz))), float(np.max(np.abs(q))), float(np.max(np.abs(Gl))) if lam.size else 0.0,
+    Gl = lam @ G if lam.size else np.zeros_like(Hz)
+    scale = max(float(_max(np.abs(Hz))), float(_max(np.abs(q))), float(_max(np.abs(Gl))) if lam.size else 0.0,
                 1.0)
-    stationarity = float(np.max(np.abs(Hz + q + Gl))) / scale
-    comp = float(np.max(np.abs(lam) * np.abs(resid) / row_scale)) / lam_scale if lam.size else 0.0
+    stationarity = float(_max(np.abs(Hz + q + Gl))) / scale
+    comp = float(_max(np.abs(lam * resid) / row_scale)) / lam_scale if lam.size else 0.0
     ok = (primal <= tol.primal and dual <= tol.dual and stationarity <= tol.stationarity
           and comp <= tol.complementarity)
     return KKTReport(primal, dual, stationarity, comp, ok)

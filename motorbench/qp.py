@@ -49,6 +49,12 @@ first candidates are tails ``{m..N-1}`` at one bound, whose solves need no facto
 the Cholesky factor of H, cached per m); other shapes go through a primal-dual active-set iteration; PIQP is
 the last resort (status ``"solved"``). Measured in docs/performance.md.
 
+Polishing. Whenever PIQP solves a QP (the default ``constrained="piqp"``, or the active set's last resort), the
+bounds its multipliers identify as active are solved exactly by the same active-set iteration (status
+``"solved"``, counted in ``piqp_polished``): the applied plan is exact to rounding, not to PIQP's tolerance
+(~1e-7 V on u[0], ~1e-5 V at the far end of the plan, the study below). If that set does not settle, PIQP's own
+(KKT-checked) iterate is the plan.
+
 Fallback
 --------
 If PIQP does not report ``solved`` (or returns anything non-finite), the plan is ``clip(U_unc, u_min, u_max)``
@@ -373,6 +379,7 @@ class TrackingQP:
         self._box_h = np.r_[np.full(N, u_max), np.full(N, -u_min)]
         self.piqp_certified = 0  # PIQP plans whose KKT conditions passed kkt.KKT_PIQP
         self.piqp_uncertified = 0  # ... and those that did not (applied all the same, counted in the manifest)
+        self.piqp_polished = 0  # PIQP plans replaced by the exact solve of the active set PIQP identified
 
         # --- PIQP dense solver, set up once ----------------------------------------------------------------
         self._x_l = np.full(N, u_min)
@@ -514,6 +521,19 @@ class TrackingQP:
             self.piqp_certified += 1
         else:
             self.piqp_uncertified += 1
+        # Polishing: the bounds PIQP's multipliers identify as active, solved exactly (the active-set iteration of
+        # solve_from_unconstrained from there): the plan exact to rounding instead of to PIQP's tolerance.
+        N = self.horizon
+        scale = max(1.0, float(_max(np.abs(lam))))
+        up = lam[:N] / scale > (self.u_max - u) / (1.0 + abs(self.u_max))
+        low = (lam[N:] / scale > (u - self.u_min) / (1.0 + abs(self.u_min))) & ~up
+        self._as_up[:] = up
+        self._as_lo[:] = low
+        pol = self._pdas(u_unc, iterations, "given", self._as_max_iter)
+        if pol is not None:
+            self.piqp_polished += 1
+            self._as_warm = True
+            return QPSolution(u=pol.u, status="solved", fallback=False, iterations=pol.iterations)
         return QPSolution(u=u, status="solved", fallback=False, iterations=iterations)
 
     # ------------------------------------------------------------------------------------------------------
@@ -528,7 +548,8 @@ class TrackingQP:
         active-set iteration (below) runs, warm-started from the active set of the previous call shifted by one
         sample (the receding horizon) when the previous call was constrained; status ``"active_set"``,
         ``iterations`` = the number of active sets tried. If it does not settle within ``max(20, N // 5)``
-        active sets, PIQP solves the QP as in :meth:`solve` (status ``"solved"`` or ``"fallback:..."``).
+        active sets, PIQP solves the QP as in :meth:`solve` (status ``"solved"``, polished as the module docstring
+        says, or ``"fallback:..."``).
 
         Active-set step: for a guess ``A`` of the bounds that hold with equality (``b_A`` their values) and the
         free entries ``F``, the minimiser of the QP with ``U_A = b_A`` is, with ``delta = u_unc - U``,
@@ -673,7 +694,9 @@ class TrackingQP:
         lo, hi = self.u_min, self.u_max
         H, Hinv = self._Hc, self._Hinv
         up, low = self._as_up, self._as_lo
-        if start == "shifted":  # receding horizon: entry i now is entry i + 1 of the previous plan
+        if start == "given":  # the masks as the caller set them (PIQP's active bounds)
+            pass
+        elif start == "shifted":  # receding horizon: entry i now is entry i + 1 of the previous plan
             up[:-1] = up[1:].copy()
             low[:-1] = low[1:].copy()
         elif start == "tail" and self._as_tail is not None:

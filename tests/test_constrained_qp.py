@@ -134,7 +134,7 @@ def test_warm_started_paths_along_a_closed_loop(solver, soft):
         assert sol.s.size == 0 or sol.s.max() < 1e-12
         u_prev = float(sol.u[0])
         x = A @ x + B * u_prev
-    warm = qp.counts["active_set" if solver == "active_set" else "shifted_set"]
+    warm = qp.counts["active_set"]
     assert warm >= 20 and qp.counts["last_resort"] <= 2
 
 

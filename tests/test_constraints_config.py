@@ -77,5 +77,5 @@ def test_default_and_active_set_solvers_apply_the_same_inputs_in_the_shipped_sce
     sc = load_scenario(CONFIGS / "limits-case3.yaml").with_overrides({"duration": 1.3})
     runs = [run_scenario_controller(sc.with_overrides({"controllers.MPC_p.params.qp_solver": solver}), "MPC_p",
                                     sc.seed) for solver in ("piqp", "active_set")]
-    assert runs[0].stats["qp_shifted_set"] > 50 and runs[1].stats["qp_active_set"] > 50
+    assert runs[0].stats["qp_active_set"] > 50 and runs[1].stats["qp_active_set"] > 50
     np.testing.assert_allclose(runs[0].series.u, runs[1].series.u, rtol=0, atol=1e-8)

@@ -322,6 +322,23 @@ def test_piqp_agrees_with_exact_active_set_solvers(motor_qp, sequence):
     assert 30 <= n_active <= len(sequence) - 30  # both kinds of QP are in the sequence
 
 
+def test_default_piqp_plans_are_polished_to_the_exact_optimum(motor, sequence):
+    """The default solver (PIQP) polishes its plan to the exact solve of the bounds it identifies: every plan of the
+    recorded sequence within 1e-9 V of quadprog's on every entry (PIQP alone: ~1e-5 V at the far end)."""
+    A, B, C = motor
+    qp = TrackingQP(A, B, C, horizon=100, qy=1e5, qu=1.0, u_min=-U_MAX, u_max=U_MAX)  # constrained="piqp"
+    solved = 0
+    for x0, r in sequence:
+        U = qp.unconstrained(x0, r, 0.0)
+        sol = qp.solve_from_unconstrained(U)
+        if sol.status == "fast_path":
+            continue
+        solved += 1
+        u_qp = quadprog_box(qp.hessian, qp.gradient(x0, r, 0.0), -U_MAX, U_MAX)
+        assert sol.status == "solved" and np.max(np.abs(sol.u - u_qp)) <= 1e-9
+    assert solved >= 30 and qp.piqp_polished == solved
+
+
 def test_piqp_with_input_increment_weight_agrees_with_quadprog():
     A, B, C = motor_model(0.001)
     N = 60

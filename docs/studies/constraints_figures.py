@@ -39,11 +39,11 @@ def main() -> None:
     out.metrics.update(limit_metrics(out.series["current"].to_numpy(), out.series["u"].to_numpy(), sc.sampling_time,
                                      u_min=sc.input_limits.min, u_max=sc.input_limits.max,
                                      current_max=limits["current_max"]))
-    print("| controller | " + " | ".join(COLUMNS) + " | QP steps: fast / shifted set / PIQP polished |")
+    print("| controller | " + " | ".join(COLUMNS) + " | QP steps: fast / active set / PIQP polished |")
     print("|---" * (len(COLUMNS) + 2) + "|")
     for label, out in runs.items():
         m = out.metrics
-        qp = (f"{out.stats.get('qp_fast_path', '')} / {out.stats.get('qp_shifted_set', '-')} / "
+        qp = (f"{out.stats.get('qp_fast_path', '')} / {out.stats.get('qp_active_set', '-')} / "
               f"{out.stats.get('qp_piqp_polished', '-')}" if "qp_fast_path" in out.stats else "-")
         cells = [f"{m[c]:.4g}" for c in COLUMNS]
         print(f"| {label} | " + " | ".join(cells) + f" | {qp} |")

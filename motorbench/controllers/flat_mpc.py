@@ -147,7 +147,7 @@ class FlatMPC(Controller):
     _fallbacks: int
     _fast: int
     _active_set: int
-    _cert0: tuple[int, int]
+    _cert0: tuple[int, int, int]
     _xbuf: np.ndarray
 
     def __init__(self, context: ControlContext, *, label: str = "", **params: object) -> None:
@@ -435,7 +435,8 @@ class FlatMPC(Controller):
         self._active_set = 0
         self._fused = False
         self._pending = [0.0] * self._delay  # inputs sent but not yet applied: u(k-d) .. u(k-1)
-        self._cert0 = (self.qp.piqp_certified, self.qp.piqp_uncertified)  # the QP's counters at the run's start
+        # the QP's counters at the run's start
+        self._cert0 = (self.qp.piqp_certified, self.qp.piqp_uncertified, self.qp.piqp_polished)
         if self.cqp is not None:
             self.cqp.reset()
 
@@ -493,7 +494,8 @@ class FlatMPC(Controller):
                     "qp_fallbacks": 0, **out}
         return {"qp_fast_path": self._fast, "qp_solves": self._solves, "qp_fallbacks": self._fallbacks,
                 "qp_active_set": self._active_set, "qp_piqp_certified": self.qp.piqp_certified - self._cert0[0],
-                "qp_piqp_uncertified": self.qp.piqp_uncertified - self._cert0[1]}
+                "qp_piqp_uncertified": self.qp.piqp_uncertified - self._cert0[1],
+                "qp_piqp_polished": self.qp.piqp_polished - self._cert0[2]}
 
 
 def _diagonal(label: str, name: str, values: tuple[float, ...], n: int) -> np.ndarray:

@@ -1,0 +1,146 @@
+"""Tests of motorbench.dual_active_set and the exact paths of constrained_qp that use it: random strictly convex QPs
+against quadprog and DAQP (seeded), warm starts and the one-row-per-sample (vertex) solve equal to a cold solve, a
+wrong working set rejected by the KKT certificate, path counts summing to the steps."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from motorbench.constrained_qp import PATHS, ConstrainedTrackingQP, current_row
+from motorbench.dual_active_set import DualActiveSet
+from motorbench.kkt import KKT_EXACT, check_kkt
+from motorbench.plant import MotorParameters
+
+from .test_qp import motor_model
+
+quadprog = pytest.importorskip("quadprog")
+daqp = pytest.importorskip("daqp")
+TOL = 1e-8
+
+
+def random_qp(rng, n, m, *, dependent=False):
+    X = rng.normal(size=(n, n))
+    H = X @ X.T + 0.1 * np.eye(n)
+    q = rng.normal(size=n) * 5
+    G = rng.normal(size=(m, n))
+    if dependent:  # repeated and combined rows: the start set and joining rows can be linearly dependent
+        G[1] = G[0]
+        G[2] = G[0] + G[3]
+    h = rng.uniform(0.1, 1.0, size=m)  # z = 0 is feasible
+    return H, q, G, h
+
+
+def dual_data(H, q, G):
+    Hinv = np.linalg.inv(H)
+    W = Hinv @ G.T
+    M = G @ W
+    return DualActiveSet(0.5 * (M + M.T), W.T, G), -Hinv @ q
+
+
+@pytest.mark.parametrize("dependent", [False, True])
+def test_random_qps_match_quadprog_and_daqp_from_any_start(dependent):
+    rng = np.random.default_rng(11)
+    for trial in range(60):
+        n, m = int(rng.integers(3, 12)), int(rng.integers(4, 30))
+        H, q, G, h = random_qp(rng, n, m, dependent=dependent and m >= 4)
+        das, z_unc = dual_data(H, q, G)
+        ref = quadprog.solve_qp(H, -q, -G.T, -h, 0)[0]
+        ref2 = daqp.solve(H, q, G, h, np.full(m, -1e30))[0]
+        np.testing.assert_allclose(ref, ref2, atol=1e-8)
+        b = G @ z_unc - h
+        for start in (np.zeros(0, dtype=int), np.flatnonzero(b > 0), rng.choice(m, size=min(m, n), replace=False)):
+            res = das.solve(b, z_unc, np.sort(start), 1.0 + np.abs(h), max_steps=200)
+            assert res is not None, (trial, start)
+            lam = np.zeros(m)
+            lam[res.idx] = res.lam
+            assert check_kkt(H, q, G, h, res.z, lam, KKT_EXACT).ok
+            assert np.max(np.abs(res.z - ref)) < TOL * max(1.0, np.max(np.abs(ref)))
+
+
+def test_infeasible_rows_are_reported_as_none():
+    H = np.eye(2)
+    G = np.array([[1.0, 0.0], [-1.0, 0.0]])
+    h = np.array([-1.0, -1.0])  # z0 <= -1 and z0 >= 1
+    das, z_unc = dual_data(H, np.zeros(2), G)
+    assert das.solve(G @ z_unc - h, z_unc, np.zeros(0, dtype=int), 1.0 + np.abs(h), max_steps=50) is None
+
+
+MODEL = motor_model(Ts=0.001, p=4)
+
+
+def closed_loop(qp: ConstrainedTrackingQP, steps=80, seed=5):
+    """A closed loop through a reference step and a disturbance: the (u_unc, x0, u_prev) of every step."""
+    A, B, _ = MODEL
+    rng = np.random.default_rng(seed)
+    N = qp.horizon
+    x, u_prev = np.zeros(A.shape[0]), 0.0
+    out = []
+    for k in range(steps):
+        if k == 40:
+            x[2:5] = [-2e3, -50.0, -1.0]
+        U = qp.base.unconstrained(x, np.full(N, 2.0), 0.0, u_prev)
+        out.append((U, x.copy(), u_prev))
+        sol = qp.solve_from_unconstrained(U, x, u_prev)
+        u_prev = float(sol.u[0])
+        x = A @ x + B * u_prev + rng.normal(size=A.shape[0]) * 1e-4
+    return out
+
+
+def make(solver="active_set", soft=True):
+    A, B, C = MODEL
+    c_i = current_row(MotorParameters(), A.shape[0])
+    return ConstrainedTrackingQP(A, B, C, horizon=50, qy=1e5, qu=1.0, u_min=-20.0, u_max=20.0, rate_max=0.5,
+                                 current=(c_i, 3.0), current_soft=soft, solver=solver)
+
+
+@pytest.mark.parametrize("solver", ["active_set", "piqp"])
+@pytest.mark.parametrize("soft", [False, True])
+def test_warm_started_and_vertex_solves_equal_a_cold_solve(solver, soft):
+    """Every step of a closed loop, solved warm (the previous working set shifted by one sample; one-row-per-sample
+    sets as a triangular vertex solve), equals the same QP solved by a fresh instance (cold start)."""
+    qp = make(solver, soft)
+    vertex = []
+    original = qp._vertex
+    qp._vertex = lambda *a: vertex.append(original(*a)) or vertex[-1]  # count the vertex solves the loop takes
+    for U, x, u_prev in closed_loop(make(solver, soft)):
+        warm = qp.solve_from_unconstrained(U, x, u_prev)
+        cold = make(solver, soft).solve_from_unconstrained(U, x, u_prev)
+        assert warm.status == "fast_path" or (warm.kkt is not None and warm.kkt.ok)
+        np.testing.assert_allclose(warm.u, cold.u, rtol=0, atol=1e-9)
+    assert qp.counts["active_set"] >= 20
+    assert sum(v is not None for v in vertex) >= 5  # the vertex solve was taken
+
+
+def test_a_wrong_vertex_working_set_is_rejected_and_the_solve_recovers():
+    """A one-row-per-sample working set that is not optimal (every sample at the upper voltage bound) is solved as a
+    vertex, fails the KKT certificate, and the dual active set then finds the cold solve's optimum."""
+    steps = closed_loop(make(), steps=45)
+    probe = make()
+    U, x, u_prev = next(s for s in steps if not probe.rows_satisfied(*s))
+    ref = make().solve_from_unconstrained(U, x, u_prev)
+    qp = make()
+    N = qp.horizon
+    h = qp.rhs(x, u_prev)
+    wrong = np.r_[np.arange(N), qp.m - 1]  # u <= u_max held everywhere, slack at zero
+    z, lam = qp._vertex(wrong, h, U)
+    q = np.r_[-(qp.base.hessian @ U), np.full(qp.ns, qp.rho)]
+    np.testing.assert_allclose(z[:N], qp.u_max, rtol=0, atol=1e-9)
+    assert not check_kkt(qp.Hz, q, qp.G, h, z, lam, KKT_EXACT).ok
+    qp._warm = True  # the wrong set as this step's warm start
+    qp._start = lambda b0: wrong
+    sol = qp.solve_from_unconstrained(U, x, u_prev)
+    # from a start this far off the dual active set may need more than max_iter changes: then PIQP + polishing
+    assert sol.status in ("active_set", "last_resort") and sol.kkt is not None and sol.kkt.ok
+    np.testing.assert_allclose(sol.u, ref.u, rtol=0, atol=1e-9)
+    assert qp._das.solve(qp.G @ np.r_[U, -1.0] - h, np.r_[U, -1.0], wrong, 1.0 + np.abs(h), max_steps=10_000) \
+        is not None  # and it does settle given the steps
+
+
+@pytest.mark.parametrize("solver", ["active_set", "piqp"])
+def test_path_counts_sum_to_the_steps_and_name_every_path(solver):
+    qp = make(solver, soft=True)
+    steps = closed_loop(qp, steps=60)
+    st = qp.stats()
+    assert sum(st[f"qp_{p}"] for p in PATHS) == len(steps)
+    assert st["qp_active_set"] > 0
