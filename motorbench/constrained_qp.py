@@ -64,6 +64,7 @@ from .plant import MotorParameters
 from .qp import TrackingQP, condense
 
 _trtrs = scipy.linalg.lapack.get_lapack_funcs("trtrs", (np.empty(1),))
+_max, _min = np.maximum.reduce, np.minimum.reduce
 
 __all__ = ["KKT_EXACT", "KKT_PIQP", "ConstrainedSolution", "ConstrainedTrackingQP", "current_row"]
 
@@ -176,6 +177,12 @@ class ConstrainedTrackingQP:
             fams.append(_Family("speed", psi / scale, phi / scale, np.zeros(N), lo / scale, hi / scale,
                                 bool(speed_soft)))
         self.families = fams
+        if fams:  # the families' rows stacked, for the fast-path test
+            self._P_st = np.ascontiguousarray(np.vstack([f.P for f in fams]))
+            self._F_st = np.ascontiguousarray(np.vstack([f.F for f in fams]))
+            self._f_st = np.concatenate([f.f for f in fams])
+            self._lo_st = np.concatenate([np.full(N, f.lo) for f in fams])
+            self._hi_st = np.concatenate([np.full(N, f.hi) for f in fams])
         self.kinds = tuple(f.kind for f in fams)
 
         # slack columns: one per soft kind ("max") or one per sample and soft kind ("sum")
@@ -281,6 +288,12 @@ class ConstrainedTrackingQP:
         for sl in self._shift:
             self._sample[sl] = np.arange(N)
         self._samples = np.arange(N)
+        last = np.zeros(self.m, dtype=bool)
+        for fam, rows in zip(fams, self._fam_rows, strict=True):
+            for sl in rows:
+                if fam.kind == "rate" and sl is not None:
+                    last[sl] = True
+        self._order = np.r_[np.flatnonzero(~last), np.flatnonzero(last)]
 
         self._active = np.zeros(self.m, dtype=bool)
         self._warm = False
@@ -344,6 +357,17 @@ class ConstrainedTrackingQP:
                 return False
         return True
 
+    def _satisfied(self, U: np.ndarray, x0: np.ndarray, u_prev: float) -> bool:
+        """:meth:`rows_satisfied` with the families' rows stacked (one mat-vec; the fast-path test of every step)."""
+        if not (_min(U) >= self.u_min and _max(U) <= self.u_max):
+            return False
+        if not self.families:
+            return True
+        v = self._P_st @ U
+        v += self._F_st @ x0
+        v += self._f_st * u_prev
+        return bool(_min(v - self._lo_st) >= 0.0 and _max(v - self._hi_st) <= 0.0)
+
     def solve(self, x0, r, ustar, u_prev: float = 0.0) -> ConstrainedSolution:
         """The QP for state x0, references r (N,), input target u* and the input applied at k-1."""
         U = self.base.unconstrained(x0, r, ustar, u_prev)
@@ -356,13 +380,13 @@ class ConstrainedTrackingQP:
         # a NaN or inf anywhere makes the sums non-finite (finite entries would overflow only beyond ~1e307)
         if not math.isfinite(float(np.sum(u_unc)) + float(np.sum(x0)) + u_prev):
             raise SolverError(f"{self._pre}the QP data are non-finite (state estimate or plan)")
-        h = self.rhs(x0, u_prev)
-        b0 = self._Gu @ u_unc - h  # G z - h at z = [u_unc; 0]: every row, box included
-        if float(np.max(b0)) <= 0.0:  # the unconstrained plan with zero slacks satisfies every row: the optimum
+        if self._satisfied(u_unc, x0, u_prev):  # with zero slacks every row holds: the optimum
             self.counts["fast_path"] += 1
             self._warm = False
             return ConstrainedSolution(u=u_unc.copy(), s=np.zeros(self.ns), lam=np.zeros(0), status="fast_path",
                                        iterations=0, kkt=None)
+        h = self.rhs(x0, u_prev)
+        b0 = self._Gu @ u_unc - h  # G z - h at z = [u_unc; 0]: every row, box included
         N = self.horizon
         z_unc = np.full(self.nz, -1.0)  # the slacks' unconstrained minimiser: rho (s + s^2/2) at s = -1
         z_unc[:N] = u_unc
@@ -382,10 +406,13 @@ class ConstrainedTrackingQP:
         previous step; index arithmetic on the per-sample blocks), else the rows the unconstrained plan with zero
         slacks violates (``b0 > 0``) and the slacks' bounds."""
         if self._warm:
-            return np.flatnonzero(self._active[self._src])
-        a = b0 > 0.0
-        a[self.m - self.ns:] = True
-        return np.flatnonzero(a)
+            a = self._active[self._src]
+        else:
+            a = b0 > 0.0
+            a[self.m - self.ns:] = True
+        # in the factor's order: the rate rows last, the ones a warm start most often gets wrong (their runs move);
+        # a leaving row then refactors only the short block behind it
+        return self._order[a[self._order]]
 
     def _vertex(self, A: np.ndarray, h: np.ndarray, u_unc: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
         """The plan and multipliers of a working set with one row per sample (and the slack's bound, if there is
@@ -395,9 +422,9 @@ class ConstrainedTrackingQP:
         other working set."""
         N, m = self.horizon, self.m
         if self.ns:
-            if A.size != N + 1 or A[-1] != m - 1:
+            rows = A[A != m - 1]
+            if A.size != N + 1 or rows.size != N:
                 return None
-            rows = A[:-1]
         elif A.size == N:
             rows = A
         else:

@@ -16,9 +16,11 @@ rows (``M_WW`` would be singular) takes a pure dual step instead, which drives o
 none can reach zero the QP is infeasible.
 
 Cost per step: the Cholesky factor ``L`` of ``M_WW`` is built once (LAPACK ``potrf``); a joining row grows it by
-one row (one triangular solve, no factorisation); only a leaving row refactors. Each solve is two triangular
-solves through LAPACK's ``trtrs`` (scipy.linalg.lapack, no argument checking), and the violation of every row is
-one mat-vec ``G (W_W lambda_W)``; ``M`` itself is only gathered on the working rows.
+one row (one triangular solve, no factorisation); a leaving row refactors only the block behind it (or the whole
+factor when that is cheaper). Each solve is two triangular solves through LAPACK's ``trtrs`` (scipy.linalg.lapack,
+no argument checking), and the violation of every row is one mat-vec ``G (W_W lambda_W)``; ``M`` itself is only
+gathered on the working rows. A warm start that is nearly right leaves phase 1 one row at a time (the most
+negative multiplier first).
 """
 
 from __future__ import annotations
@@ -82,6 +84,29 @@ class DualActiveSet:
                 return None
             idx = np.delete(idx, bad)
 
+    def _drop(self, L: np.ndarray, idx: np.ndarray, p: int) -> np.ndarray | None:
+        """The factor without row/column p (``idx``: the working set without it): the leading block and the rows
+        below it stay, the trailing block is refactored from ``L33 L33' + l l'`` (l = L[p+1:, p]), which costs
+        little when p is in the back half; else M[idx, idx] is factored afresh (fewer flops). None if rounding made
+        it indefinite."""
+        k = L.shape[0]
+        if 2 * (k - 1 - p) > k:
+            Lf, bad = self._factor(idx)
+            return None if bad >= 0 else Lf
+        Ln = np.zeros((k - 1, k - 1), order="F")
+        Ln[:p, :p] = L[:p, :p]
+        Ln[p:, :p] = L[p + 1:, :p]
+        if p < k - 1:
+            L33 = L[p + 1:, p + 1:]
+            lp = L[p + 1:, p]
+            S = L33 @ L33.T
+            S += np.outer(lp, lp)
+            T, info = _potrf(S, lower=1, clean=1, overwrite_a=1)
+            if info != 0:
+                return None
+            Ln[p:, p:] = T
+        return Ln
+
     @staticmethod
     def _solve(L: np.ndarray, rhs: np.ndarray) -> np.ndarray:
         y = _trtrs(L, rhs, lower=1)[0]
@@ -100,15 +125,18 @@ class DualActiveSet:
             return None
         L, idx, steps = got
         lam = self._solve(L, b[idx]) if idx.size else np.zeros(0)
-        # phase 1: a working set with non-negative multipliers (drop the negative ones, re-solve)
+        # phase 1: a working set with non-negative multipliers (the most negative leaves, one at a time: dropping
+        # them all at once can cascade through a nearly right warm start)
         while lam.size and float(lam.min()) < 0.0:
             steps += 1
             if steps > max_steps:
                 return None
-            idx = idx[lam >= 0.0]
-            L, bad = self._factor(idx)
-            if bad >= 0:  # cannot happen for a subset of independent rows, except by rounding
+            p = int(np.argmin(lam))
+            idx = np.delete(idx, p)
+            Ld = self._drop(L, idx, p)
+            if Ld is None:
                 return None
+            L = Ld
             lam = self._solve(L, b[idx]) if idx.size else np.zeros(0)
         # phase 2: the most violated row joins; multipliers stay non-negative
         while True:
@@ -144,9 +172,10 @@ class DualActiveSet:
                 lam_j += t
                 lam = np.delete(lam, p)
                 idx = np.delete(idx, p)
-                L, bad = self._factor(idx)
-                if bad >= 0:
+                Ld = self._drop(L, idx, p)
+                if Ld is None:
                     return None
+                L = Ld
             Ln = np.zeros((k + 1, k + 1), order="F")
             Ln[:k, :k] = L
             Ln[k, :k] = r
@@ -173,7 +202,8 @@ class DualActiveSet:
                 lam_old = lam_old + t * (trial - lam_old)
                 lam_old = np.delete(lam_old, p)
                 idx = np.delete(idx, p)
-                L, bad = self._factor(idx)
-                if bad >= 0:
+                Ld = self._drop(L, idx, p)
+                if Ld is None:
                     return None
+                L = Ld
                 trial = self._solve(L, b[idx]) if idx.size else np.zeros(0)
