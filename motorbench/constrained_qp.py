@@ -475,13 +475,13 @@ class ConstrainedTrackingQP:
         return sol
 
     def _certify(self, z, lam, q, h, status, iterations, tol) -> ConstrainedSolution | None:
-        if tol is KKT_EXACT and np.any(lam < -self._lam_tol):
+        if tol is KKT_EXACT and float(_min(lam)) < 0.0 and bool(np.any(lam < -self._lam_tol)):
             return None
         rep = check_kkt(self.Hz, q, self.G, h, z, lam, tol)
         if not rep.ok:
             return None
         N = self.horizon
-        u = np.clip(z[:N], self.u_min, self.u_max)  # within 1e-9 (1 + |u_max|) of the box by the check
+        u = z[:N].clip(self.u_min, self.u_max)  # within 1e-9 (1 + |u_max|) of the box by the check
         return ConstrainedSolution(u=u, s=np.maximum(z[N:], 0.0), lam=lam, status=status, iterations=iterations,
                                    kkt=rep)
 

@@ -71,7 +71,9 @@ def check_kkt(H: np.ndarray, q: np.ndarray, G: np.ndarray, h: np.ndarray, z: np.
     lam_scale = max(float(_max(np.abs(lam))), 1.0) if lam.size else 1.0
     dual = max(-float(_min(lam)), 0.0) / lam_scale if lam.size else 0.0
     Hz = H @ z
-    Gl = lam @ G if lam.size else np.zeros_like(Hz)
+    act = np.flatnonzero(lam)
+    # G' lambda over the rows with a multiplier (an active-set plan has few of them)
+    Gl = lam[act] @ G[act] if 3 * act.size < lam.size else (lam @ G if lam.size else np.zeros_like(Hz))
     scale = max(float(_max(np.abs(Hz))), float(_max(np.abs(q))), float(_max(np.abs(Gl))) if lam.size else 0.0,
                 1.0)
     stationarity = float(_max(np.abs(Hz + q + Gl))) / scale
