@@ -12,6 +12,7 @@ where the API allows):
     lean layer (active set)  TrackingQP(constrained="active_set").solve_from_unconstrained: fast path, exact
                          active set from the previous step's set shifted by one sample, PIQP last
     lean layer (PIQP)    TrackingQP(constrained="piqp").solve_from_unconstrained, the default: fast path, else PIQP
+                         polished to the exact solve of the bounds it identifies
     fast path + PIQP     fast path, else PIQP dense with TrackingQP's tolerances (called directly)
     PIQP dense (tight)   PIQP every step, TrackingQP's tightened tolerances (what fast_path=False does)
     PIQP dense (default) PIQP every step, PIQP's default tolerances
@@ -318,7 +319,8 @@ CONTENDERS: dict[str, Callable] = {
     "quadprog": c_quadprog,
 }
 WARM = {"lean layer (active set)": "active set of the previous step, shifted by one sample",
-        "lean layer (PIQP)": "no (interior point; fast path first)", "fast path + PIQP": "no (interior point)",
+        "lean layer (PIQP)": "no (interior point; fast path first, then polished to the exact active set)",
+        "fast path + PIQP": "no (interior point)",
         "PIQP dense (tight)": "no (interior point)", "PIQP dense (default)": "no (interior point)",
         "PIQP sparse (tight)": "no (interior point)", "DAQP": "yes (working set kept in the Model)",
         "OSQP": "yes (warm_starting)", "ProxQP dense": "yes (previous result)",
