@@ -97,8 +97,18 @@ def bench_end_to_end(quick: bool, repeats: int) -> dict[str, Any]:
     return out
 
 
-E2E_CHANGES = """What issue 14 changed around the controllers (each in its own module; the plots in the worker pool
-and one controller build per task are the pipeline's part):
+E2E_CHANGES = """What issue 14 changed around the controllers (each in its own module):
+
+* **Start-up and figures on every worker** (`blas_threads.py`, `executors.warm_up`, `pipeline.py`): the
+  command-line process uses one BLAS thread like the workers (it only builds and validates controllers: Case III
+  validation 0.5-0.65 s with OpenBLAS's default threads on the loaded 2-core machine, 0.1 s with one); the
+  process pool's forkserver, which imports numpy/scipy/pandas and the controllers (~0.7 s), starts as soon as
+  the command has checked `--executor`, while the configs are validated; `validate` imports neither pandas nor
+  matplotlib; a run folder's figures are six plot jobs (responses, disturbance, inputs, tracking, limits, and
+  radar/bars/seeds) drawn on both workers from the series in memory, instead of one job on one worker reading the
+  staged CSVs back; each task formats its time-series CSV text in its worker (the same bytes), so the parent only
+  writes it. Validation still builds each controller once in the parent (Case III's four: ~0.07 s with one BLAS
+  thread, while the forkserver starts) and the task builds it again in its worker.
 
 * **Kalman gain schedule in closed form** (`estimation.kalman_gain_schedule`): every gain of the time-varying
   filter from `P(k|k-1) = P + Ab^k D0 (I + O_k D0)^-1 Ab'^k` around the Riccati solution, in blocks of batched

@@ -3,7 +3,7 @@ once by ``motorbench run`` and recorded in manifest.json."""
 
 from __future__ import annotations
 
-from .controllers import build_controller
+from .controllers import get_controller_class
 from .defaults import design_warnings
 from .factory import build_context, design_parameters
 from .scenario import Scenario
@@ -16,9 +16,9 @@ def scenario_warnings(scenario: Scenario) -> list[str]:
     horizons: dict[str, int] = {}
     rvs: dict[str, float] = {}
     for spec in scenario.controllers:
-        if spec.type == "flat_mpc":
-            built = build_controller(spec.type, context, label=spec.label, params=spec.params_dict())
-            horizons[spec.label] = int(built.params.horizon)
-            rvs[spec.label] = float(built.params.rv)
+        if spec.type == "flat_mpc":  # the effective params only: the controller itself was built by validation
+            params = get_controller_class(spec.type).effective_params(context, spec.params_dict(), label=spec.label)
+            horizons[spec.label] = int(params.horizon)
+            rvs[spec.label] = float(params.rv)
     return design_warnings(design_parameters(scenario), scenario.sampling_time, scenario.n_steps,
                            speed_std=scenario.measurement_noise.speed_std, horizons=horizons, rvs=rvs)

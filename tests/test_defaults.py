@@ -137,6 +137,23 @@ def test_the_auto_preset_fills_only_what_the_config_does_not_give():
     assert (paper.params.kp, paper.params.ki) == (5.0, 50.0)
 
 
+def test_effective_params_are_the_params_a_built_controller_has():
+    """sanity.py reads the effective params without building the controller (validation built it already)."""
+    from dataclasses import replace
+
+    from motorbench.controllers import build_controller, get_controller_class
+
+    from .conftest import make_context
+
+    for defaults in ("paper", "auto"):
+        ctx = replace(make_context(Ts=1e-3, T=1.0, params=SMALL, u_limits=(-24.0, 24.0)), speed_std=0.05,
+                      defaults=defaults)
+        for type_name, given in (("pid", {"ki": 7.0}), ("lqi", {}), ("flat_mpc", {"horizon": 20}),
+                                 ("flat_mpc", {"qw_scale": 2.0, "horizon": 10})):
+            built = build_controller(type_name, ctx, label="X", params=dict(given))
+            assert get_controller_class(type_name).effective_params(ctx, given, label="X") == built.params
+
+
 def test_physical_covariances_are_the_filter_of_the_explicit_diagonals():
     from dataclasses import replace
 

@@ -86,12 +86,18 @@ class Controller(ABC):
     def __init__(self, context: ControlContext, *, label: str = "", **params: Any) -> None:
         self.context = context
         self.label = label or self.type_name
+        self.params = self.effective_params(context, params, label=self.label)
+
+    @classmethod
+    def effective_params(cls, context: ControlContext, params: Mapping[str, Any], *, label: str = "") -> Any:
+        """The checked ``Params`` a controller built from ``params`` in ``context`` has (with ``defaults: auto``,
+        the missing ones from ``defaults.auto_params``), without building the controller."""
         if context.defaults == "auto":
-            params = {**auto_params(self.type_name, context.params, context.sampling_time,
+            params = {**auto_params(cls.type_name, context.params, context.sampling_time,
                                     reference_span=span(context.reference_samples()),
                                     u_limit=max(abs(context.u_min), abs(context.u_max)),
-                                    speed_std=context.speed_std, given=params), **params}
-        self.params = parse_params(self.Params, params, label=self.label)
+                                    speed_std=context.speed_std, given=dict(params)), **params}
+        return parse_params(cls.Params, params, label=label or cls.type_name)
 
     @abstractmethod
     def reset(self) -> None:
