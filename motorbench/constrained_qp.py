@@ -277,7 +277,6 @@ class ConstrainedTrackingQP:
         self._lam_min = float(min(np.linalg.eigvalsh(H)[0], self.rho))
         self._H = np.ascontiguousarray(H)
         self._Gu = np.ascontiguousarray(self.G[:, :N])  # the rows on U (the slacks' columns dropped)
-        self._gs = np.ascontiguousarray(self.G[:, N:].sum(axis=1))  # G [0; 1]
         self._das = DualActiveSet(self._M, self._WT, self.G)
         # warm start: row i of a per-sample block takes row i + 1 of the previous step's set (the last keeps its own)
         src = np.arange(self.m)
@@ -386,29 +385,27 @@ class ConstrainedTrackingQP:
             return ConstrainedSolution(u=u_unc.copy(), s=np.zeros(self.ns), lam=np.zeros(0), status="fast_path",
                                        iterations=0, kkt=None)
         h = self.rhs(x0, u_prev)
-        b0 = self._Gu @ u_unc - h  # G z - h at z = [u_unc; 0]: every row, box included
         N = self.horizon
         z_unc = np.full(self.nz, -1.0)  # the slacks' unconstrained minimiser: rho (s + s^2/2) at s = -1
         z_unc[:N] = u_unc
-        b = b0 - self._gs  # G z_unc - h
         q = np.full(self.nz, self.rho)
         np.negative(self._H @ u_unc, out=q[:N])
         steps = self.max_iter if self.solver == "active_set" else min(self.max_iter, DEFAULT_PATH_STEPS)
-        sol = self._exact(z_unc, h, q, b, self._start(b0), "active_set", 0, steps)
+        sol = self._exact(z_unc, h, q, self._start(u_unc, h), "active_set", 0, steps)
         if sol is None:
-            sol = self._piqp(q, h, z_unc, b, last_resort=self.solver == "active_set")
+            sol = self._piqp(q, h, z_unc, last_resort=self.solver == "active_set")
         self._record(sol)
         return sol
 
     # ------------------------------------------------------------------------------------------------------
-    def _start(self, b0: np.ndarray) -> np.ndarray:
+    def _start(self, u_unc: np.ndarray, h: np.ndarray) -> np.ndarray:
         """The start working set: the previous step's, shifted by one sample (row j now is row j + 1 of the
         previous step; index arithmetic on the per-sample blocks), else the rows the unconstrained plan with zero
-        slacks violates (``b0 > 0``) and the slacks' bounds."""
+        slacks violates and the slacks' bounds."""
         if self._warm:
             a = self._active[self._src]
         else:
-            a = b0 > 0.0
+            a = self._Gu @ u_unc > h  # G z > h at z = [u_unc; 0]
             a[self.m - self.ns:] = True
         # in the factor's order: the rate rows last, the ones a warm start most often gets wrong (their runs move);
         # a leaving row then refactors only the short block behind it
@@ -449,7 +446,7 @@ class ConstrainedTrackingQP:
             lam[m - 1] = self.rho - float(lamU @ self._soft_rows[rows])
         return z, lam
 
-    def _exact(self, z_unc, h, q, b, start, status: str, tries: int, max_steps: int) -> ConstrainedSolution | None:
+    def _exact(self, z_unc, h, q, start, status: str, tries: int, max_steps: int) -> ConstrainedSolution | None:
         """The dual active-set solve (dual_active_set) from ``start``, KKT-certified; None if it did not settle in
         ``max_steps`` working-set changes or its plan fails the certificate. A start with one row per sample is
         first solved as a vertex (:meth:`_vertex`) and accepted if it passes the certificate."""
@@ -462,6 +459,7 @@ class ConstrainedTrackingQP:
                     self._active[start] = True
                     self._warm = True
                     return sol
+        b = self.G @ z_unc - h  # the dual's linear term (not needed when the vertex solve is accepted)
         res = self._das.solve(b, z_unc, start, 1.0 + np.abs(h), max_steps=max_steps)
         if res is None:
             return None
@@ -485,7 +483,7 @@ class ConstrainedTrackingQP:
         return ConstrainedSolution(u=u, s=np.maximum(z[N:], 0.0), lam=lam, status=status, iterations=iterations,
                                    kkt=rep)
 
-    def _piqp(self, q, h, z_unc, b, *, last_resort: bool) -> ConstrainedSolution:
+    def _piqp(self, q, h, z_unc, *, last_resort: bool) -> ConstrainedSolution:
         N, nb = self.horizon, self._nb
         if self._has_g_rows:
             self._solver.update(c=q, h_u=np.ascontiguousarray(h[nb]))
@@ -512,7 +510,7 @@ class ConstrainedTrackingQP:
         resid = h - self.G @ z
         scale = max(1.0, float(np.max(np.abs(lam))))
         guess = np.flatnonzero(lam / scale > resid / (1.0 + np.abs(h)))
-        sol = self._exact(z_unc, h, q, b, guess, "last_resort" if last_resort else "piqp_polished",
+        sol = self._exact(z_unc, h, q, guess, "last_resort" if last_resort else "piqp_polished",
                           int(res.info.iter), self.max_iter)
         if sol is not None:
             return sol

@@ -128,7 +128,7 @@ def test_a_wrong_vertex_working_set_is_rejected_and_the_solve_recovers():
     np.testing.assert_allclose(z[:N], qp.u_max, rtol=0, atol=1e-9)
     assert not check_kkt(qp.Hz, q, qp.G, h, z, lam, KKT_EXACT).ok
     qp._warm = True  # the wrong set as this step's warm start
-    qp._start = lambda b0: wrong
+    qp._start = lambda u_unc, h: wrong
     sol = qp.solve_from_unconstrained(U, x, u_prev)
     # from a start this far off the dual active set may need more than max_iter changes: then PIQP + polishing
     assert sol.status in ("active_set", "last_resort") and sol.kkt is not None and sol.kkt.ok
@@ -144,3 +144,20 @@ def test_path_counts_sum_to_the_steps_and_name_every_path(solver):
     st = qp.stats()
     assert sum(st[f"qp_{p}"] for p in PATHS) == len(steps)
     assert st["qp_active_set"] > 0
+
+
+def test_dropping_a_row_updates_the_factor_to_the_reduced_matrix():
+    """Both ways of removing a working row (trailing-block update behind it, or a fresh factor when that is cheaper)
+    give the Cholesky factor of the reduced matrix."""
+    rng = np.random.default_rng(4)
+    X = rng.normal(size=(12, 20))
+    M = X @ X.T
+    das = DualActiveSet(M, np.eye(12), np.eye(12))
+    idx = np.arange(12)
+    L, bad = das._factor(idx)
+    assert bad < 0
+    for p in range(12):
+        rest = np.delete(idx, p)
+        Ld = das._drop(L, rest, p)
+        assert Ld is not None
+        np.testing.assert_allclose(np.tril(Ld), np.linalg.cholesky(M[np.ix_(rest, rest)]), rtol=0, atol=1e-10)
