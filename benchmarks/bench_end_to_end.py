@@ -102,8 +102,9 @@ E2E_CHANGES = """What issue 14 changed around the controllers (each in its own m
 * **Start-up and figures on every worker** (`blas_threads.py`, `executors.warm_up`, `pipeline.py`): the
   command-line process uses one BLAS thread like the workers (it only builds and validates controllers: Case III
   validation 0.5-0.65 s with OpenBLAS's default threads on the loaded 2-core machine, 0.1 s with one); the
-  process pool's forkserver, which imports numpy/scipy/pandas and the controllers (~0.7 s), starts as soon as
-  the command has checked `--executor`, while the configs are validated; `validate` imports neither pandas nor
+  process pool's forkserver, which imports numpy/scipy/pandas and the controllers (~0.7 s; and matplotlib, once
+  for both workers, when the command draws), starts as soon as the command has checked `--executor`, while the
+  configs are validated; `validate` imports neither pandas nor
   matplotlib; a run folder's figures are six plot jobs (responses, disturbance, inputs, tracking, limits, and
   radar/bars/seeds) drawn on both workers from the series in memory, instead of one job on one worker reading the
   staged CSVs back; each task formats its time-series CSV text in its worker (the same bytes), so the parent only

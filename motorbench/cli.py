@@ -172,9 +172,10 @@ FormatOpt = Annotated[
 ProgressOpt = Annotated[bool, typer.Option("--progress/--no-progress", help="Show a progress bar (on a terminal).")]
 
 
-def _check_executor(executor: str, scheduler: str | None) -> None:
+def _check_executor(executor: str, scheduler: str | None, *, figures: bool = False) -> None:
     """--executor and --scheduler, as every command that runs tasks takes them; then the process executor's
-    forkserver is started, so that the workers' imports overlap the command's own imports and validation."""
+    forkserver is started (with the figure modules if the command draws), so that the workers' imports overlap
+    the command's own imports and validation."""
     from .executors import available_executors, warm_up
 
     if executor not in ("process", "inline", "dask"):
@@ -183,7 +184,7 @@ def _check_executor(executor: str, scheduler: str | None) -> None:
         raise ParameterError("--executor: 'dask' is not available in this version of motorbench; use process or inline")
     if scheduler is not None and executor != "dask":
         raise ParameterError("--scheduler: only allowed with --executor dask")
-    warm_up(executor)
+    warm_up(executor, figures=figures)
 
 
 def _seeds(text: str | None) -> Any:
@@ -231,7 +232,7 @@ def run(
     Example: motorbench run configs/case3.yaml --seeds 8 --set controllers.MPC_p.params.horizon=50 --format png,pdf
     """
     with _errors():
-        _check_executor(executor, scheduler)
+        _check_executor(executor, scheduler, figures=plots)
         from .runner import run_configs  # after the workers' forkserver has started
 
         figure_formats = _formats(formats)
@@ -378,7 +379,7 @@ def sweep_order(
     from .scenario import load_scenario
 
     with _errors():
-        _check_executor(executor, scheduler)
+        _check_executor(executor, scheduler, figures=plots)
         n_workers, figure_formats = _workers(workers), _formats(formats)
         chosen = parse_int_list(orders, option="--orders", what="orders") if orders is not None else None
         scenario = load_scenario(_resolve_config(config))
@@ -451,7 +452,7 @@ def sweep(
     with _errors():
         grid = parse_grid(assignments)
         n_workers, figure_formats = _workers(workers), _formats(formats)
-        _check_executor(executor, scheduler)
+        _check_executor(executor, scheduler, figures=plots)
         seed_spec = _seeds(seeds)
         scenario = load_scenario(_resolve_config(config))
         if only:
@@ -488,7 +489,7 @@ def reproduce(
     from .reproduce import reproduce as run_reproduction
 
     with _errors():
-        _check_executor(executor, scheduler)
+        _check_executor(executor, scheduler, figures=plots)
         figure_formats = _formats(formats)
         path = run_reproduction(configs_dir=_resolve_config(configs_dir), out=out, report=report_path,
                                 workers=_workers(workers), force=force, executor=executor, scheduler=scheduler,

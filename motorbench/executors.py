@@ -94,6 +94,8 @@ R = TypeVar("R")
 #: The modules every worker process imports up front (forkserver preload), in order: one BLAS thread per worker
 #: (set before numpy loads), then the worker.
 PRELOAD = ("motorbench.blas_threads", "motorbench.closed_loop")
+#: What :func:`warm_up` adds for a command that draws figures.
+FIGURE_PRELOAD = ("motorbench.plots",)
 
 
 class TaskError(Exception):
@@ -242,12 +244,16 @@ def default_context() -> MPContext:
     return multiprocessing.get_context("spawn")
 
 
-def warm_up(name: str) -> None:
+def warm_up(name: str, *, figures: bool = False) -> None:
     """Start what the workers of executor ``name`` fork from, in the background, and return at once: for
     ``process`` with ``forkserver``, the server process, which imports :data:`PRELOAD` (numpy, scipy, pandas,
     the controllers: ~0.7 s) while the caller validates its configs, instead of after the first task is
-    submitted. Idempotent; other executors and start methods need nothing."""
+    submitted; with ``figures``, also :data:`FIGURE_PRELOAD` (matplotlib, ~0.45 s), imported once there instead
+    of once in every worker that draws. Only the first call in a process starts the server; other executors
+    and start methods need nothing."""
     if name == "process" and default_context().get_start_method() == "forkserver":
+        if figures:
+            multiprocessing.get_context("forkserver").set_forkserver_preload([*PRELOAD, *FIGURE_PRELOAD])
         multiprocessing.forkserver.ensure_running()
 
 

@@ -203,3 +203,36 @@ def test_then_keeps_working_after_a_worker_died(tasks_module):
     with ProcessExecutor(2) as ex:
         outcomes = {o.item: o for o in ex.map_unordered(tasks_module.crashy, [1, 3, 4], then=then)}
     assert not outcomes[3].ok and outcomes[10].ok and outcomes[10].result == 100
+
+
+WARM_UP_PROBE = textwrap.dedent(
+    """
+    import json, sys
+    from motorbench.executors import ProcessExecutor, warm_up
+
+    def loaded(name):
+        return name in sys.modules
+
+    if __name__ == "__main__":
+        warm_up("process", figures=sys.argv[1] == "figures")
+        with ProcessExecutor(1) as ex:
+            (outcome,) = ex.map_unordered(loaded, ["matplotlib"])
+        print(json.dumps({"worker": outcome.result, "parent": "matplotlib" in sys.modules}))
+    """
+)
+
+
+@pytest.mark.skipif("forkserver" not in __import__("multiprocessing").get_all_start_methods(),
+                    reason="no forkserver on this platform")
+@pytest.mark.parametrize("mode", ["figures", "tasks"])
+def test_warm_up_starts_the_forkserver_with_the_figure_modules_only_when_asked(tmp_path, mode):
+    """A command that draws has matplotlib imported once in the forkserver (its workers inherit it); one that
+    does not keeps it out of the workers; the parent imports it in neither case."""
+    import json
+    import subprocess
+
+    (tmp_path / "probe.py").write_text(WARM_UP_PROBE)
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(tmp_path), *sys.path])}
+    done = subprocess.run([sys.executable, str(tmp_path / "probe.py"), mode], cwd=tmp_path, env=env,
+                          capture_output=True, text=True, timeout=120)
+    assert json.loads(done.stdout.strip().splitlines()[-1]) == {"worker": mode == "figures", "parent": False}, done
