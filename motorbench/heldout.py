@@ -373,6 +373,7 @@ class HeldoutPlan:
             refit.reference()
             self.state[split.name] = _SplitState(refit, time.perf_counter() - t0)
             self.jobs += [self._job(stage, split, refit.overrides) for stage in FIT_STAGES]
+        self.jobs.sort(key=lambda job: -self._fit_cost(job))  # longest first: they are the longest chains
         self.shipped: dict[str, pd.DataFrame] = {}
         self.shipped_seconds = 0.0
         self.jobs += self._reruns(None, {})
@@ -387,6 +388,18 @@ class HeldoutPlan:
     @property
     def done(self) -> bool:
         return self.running == 0
+
+    def _fit_cost(self, job: HeldoutJob) -> float:
+        """A rough cost of a fit (simulated samples), for ordering only: a baseline's fit runs its controller on
+        every fit table per evaluation; the Kalman fit is a few dozen order-sweep rows when Table 1 is fitted."""
+        if job.split is None:
+            return 0.0
+        refit = self.state[job.split.name].refit
+        if job.stage == "kalman":
+            rows = sum(job.split.in_fit("Table 1", str(p)) for p in range(6))
+            return 8.0 * rows * refit.sweep.n_steps
+        steps = sum(s.n_steps for t, s in refit.cases.items() if job.split.in_fit(t, job.stage))
+        return float(self.max_evaluations * steps)
 
     def _job(self, stage: str, split: Split | None, overrides: dict[str, Any],
              table: str | None = None) -> HeldoutJob:

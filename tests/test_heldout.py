@@ -198,6 +198,6 @@ def test_a_failed_fit_fails_the_validation_with_its_name(monkeypatch):
     plan = HeldoutPlan(configs=CONFIGS, splits=[SPLITS["A"]], max_evaluations=1)
     for job in list(plan.jobs):
         assert plan.finished(job, None, "ValueError: boom") == []
-    assert plan.done and "split A: PID: ValueError: boom" in plan.failures[0]
+    assert plan.done and any("split A: PID: ValueError: boom" in f for f in plan.failures)
     with pytest.raises(ConfigError, match="held-out validation failed"):
         plan.results()
