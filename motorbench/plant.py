@@ -231,6 +231,8 @@ class DiscretePlant:
             self._gap_A = gap.A.tolist()
             self._gap_B = gap.B[:, 0].tolist()
             self._gap_E = gap.E[:, 0].tolist()
+        if self.backlash == 0.0 and self.coulomb == 0.0 and substeps == 1:
+            self.step = self._step_linear  # type: ignore[method-assign]
         self.reset()
 
     def friction(self, omega: float) -> float:
@@ -277,6 +279,14 @@ class DiscretePlant:
                 self._a21 * omega + self._a22 * current + self._b2 * u + self._e2 * tau,
             )
         return omega, current
+
+    def _step_linear(self, omega: float, current: float, u: float, tau_load: float) -> tuple[float, float]:
+        """:meth:`step` of the linear plant (one sub-step, no friction, no backlash): the same arithmetic without the
+        loop and the friction call (the closed loops of the fits run it millions of times); + 0.0 is the friction
+        term, 0.0 / load_gain, so even a load of -0.0 gives the same bits."""
+        tau = tau_load + 0.0
+        return (self._a11 * omega + self._a12 * current + self._b1 * u + self._e1 * tau,
+                self._a21 * omega + self._a22 * current + self._b2 * u + self._e2 * tau)
 
     def _step_backlash(self, omega: float, current: float, u: float, tau_load: float) -> tuple[float, float]:
         if self._last != (omega, current):  # a state this plant did not produce: a new run

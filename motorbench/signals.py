@@ -152,6 +152,27 @@ def noise_stream(seed: int, source: str) -> np.random.Generator:
     return np.random.default_rng(np.random.SeedSequence(int(seed), spawn_key=(zlib.crc32(source.encode()),)))
 
 
+#: The last few AR(1) realisations of this process, by (n, alpha, sigma, seed): a calibration runs the same
+#: scenario's signals hundreds of times, and the AR(1) recursion is the costly part of them.
+_AR1_KEPT: dict[tuple[int, float, float, int], np.ndarray] = {}
+_AR1_KEEP = 8
+
+
+def seeded_ar1(n: int, *, alpha: float, sigma: float, seed: int) -> np.ndarray:
+    """``ar1_sequence`` on the seed's ``load_ar1`` stream (87), computed once per process for each (n, alpha,
+    sigma, seed), which is all it depends on; the array returned is read-only (shared by the callers)."""
+    rng = noise_stream(seed, "load_ar1")  # checks the seed
+    key = (int(n), float(alpha), float(sigma), int(seed))
+    hit = _AR1_KEPT.get(key)
+    if hit is None:
+        hit = ar1_sequence(n, alpha=alpha, sigma=sigma, rng=rng)
+        hit.setflags(write=False)
+        if len(_AR1_KEPT) >= _AR1_KEEP:
+            _AR1_KEPT.pop(next(iter(_AR1_KEPT)))
+        _AR1_KEPT[key] = hit
+    return hit
+
+
 # --- All signals of one scenario realisation -----------------------------------------------------------------------
 
 @dataclass(frozen=True)
@@ -191,7 +212,7 @@ def make_signals(
     if tau.shape != (n_steps,):
         raise ParameterError(f"deterministic load must have {n_steps} samples, got shape {tau.shape}")
     if ar1 is not None:
-        tau = tau + ar1_sequence(n_steps, alpha=ar1[0], sigma=ar1[1], rng=noise_stream(seed, "load_ar1"))
+        tau = tau + seeded_ar1(n_steps, alpha=ar1[0], sigma=ar1[1], seed=seed)
     check_positive("load_torque.scale", load_scale)
     sy = check_nonnegative("measurement_noise.speed_std", speed_std, unit="rad/s")
     si = check_nonnegative("measurement_noise.current_std", current_std, unit="A")

@@ -81,3 +81,14 @@ def test_bad_sampling_time_and_substeps():
         DiscretePlant(MotorParameters(), 0.01, substeps=0)
     with pytest.raises(ParameterError, match="unknown plant parameter 'Jm'"):
         MotorParameters().with_overrides({"Jm": 1.0})
+
+
+def test_the_linear_plants_step_is_the_general_step_bit_for_bit():
+    plant = DiscretePlant(MotorParameters(), 0.001)
+    assert plant.step == plant._step_linear  # no friction, no backlash, one sub-step
+    rng = np.random.default_rng(5)
+    for omega, current, u, tau in [*rng.normal(0.0, 30.0, (200, 4)), (0.0, 0.0, 0.0, -0.0), (1.0, -2.0, 3.0, -0.0)]:
+        fast, general = plant.step(omega, current, u, tau), DiscretePlant.step(plant, omega, current, u, tau)
+        assert np.array(fast).tobytes() == np.array(general).tobytes()  # the bits, the sign of zero included
+    assert DiscretePlant(MotorParameters(), 0.001, coulomb=0.1).step != DiscretePlant(MotorParameters(), 0.001,
+                                                                                      coulomb=0.1)._step_linear

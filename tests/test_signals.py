@@ -107,3 +107,15 @@ def test_bad_noise_inputs():
         make_signals(n_steps=10, sampling_time=0.01, reference=Reference(0.0), speed_std=-1.0)
     with pytest.raises(ParameterError, match="seed must be an integer >= 0"):
         noise_stream(-1, "speed_noise")
+
+
+def test_seeded_ar1_is_the_seeds_ar1_sequence_computed_once():
+    from motorbench.signals import ar1_sequence, noise_stream, seeded_ar1
+
+    first = seeded_ar1(500, alpha=0.9, sigma=0.2, seed=3)
+    expected = ar1_sequence(500, alpha=0.9, sigma=0.2, rng=noise_stream(3, "load_ar1"))
+    assert np.array_equal(first, expected)
+    assert seeded_ar1(500, alpha=0.9, sigma=0.2, seed=3) is first and not first.flags.writeable
+    assert not np.array_equal(seeded_ar1(500, alpha=0.9, sigma=0.2, seed=4), first)
+    with pytest.raises(ParameterError, match="seed"):
+        seeded_ar1(500, alpha=0.9, sigma=0.2, seed=True)

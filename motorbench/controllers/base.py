@@ -117,8 +117,10 @@ class Controller(ABC):
         return {}
 
     def saturate(self, u: float) -> float:
-        """Clip to the input limits (54)."""
-        return min(max(u, self.context.u_min), self.context.u_max)
+        """Clip to the input limits (54) (the value ``min(max(u, u_min), u_max)`` gives, NaN and -0.0 included,
+        without the two calls)."""
+        lo, hi = self.context.u_min, self.context.u_max
+        return lo if u < lo else hi if u > hi else u
 
 
 def param_names(params_type: type) -> list[str]:
