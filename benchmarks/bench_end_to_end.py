@@ -12,7 +12,9 @@ script is not beside the interpreter) with ``PYTHONPATH`` set to this checkout, 
   (median long - median short) / (50 000 - 10 000 steps): the whole process's cost of one more step (closed loop,
   time series, CSV, figures) without its fixed cost
 * ``motorbench reproduce`` (every shipped case and order-sweep config, the held-out check, the report; not with
-  ``--quick``)
+  ``--quick``), cold and warm: cold into a new results folder (every task runs, the held-out refit is computed),
+  then warm, the same command again into the same folder (every task resumed, the held-out result kept because its
+  fingerprint is unchanged; the figures and the report are drawn and written again)
 
 Standalone: ``python benchmarks/bench_end_to_end.py [--repeats N] [--quick]`` prints the table; ``python
 benchmarks/run.py`` puts it into docs/performance.md.
@@ -44,6 +46,7 @@ TARGETS = {
     "run": 4.0,
     "marginal": 15e-6,
     "reproduce": 30.0,
+    "reproduce_warm": 30.0,
 }
 LONG_S, SHORT_S = 50.0, 10.0
 STEPS_PER_S = 1000  # Case III: Ts = 1 ms
@@ -90,8 +93,9 @@ def bench_end_to_end(quick: bool, repeats: int) -> dict[str, Any]:
         out["short"] = _repeat(lambda i: ["run", str(short), "--only", "MPC_p", "--out", str(tmp / f"short{i}"),
                                           "--no-progress"], repeats, tmp)
         if not quick:
-            out["reproduce"] = _repeat(lambda i: ["reproduce", "--out", str(tmp / f"repro{i}"), "--report",
-                                                  str(tmp / f"repro{i}" / "report.md")], 1, tmp)
+            args = ["reproduce", "--out", str(tmp / "repro"), "--report", str(tmp / "repro" / "report.md")]
+            out["reproduce"] = [timed(args, tmp)]  # cold: a new folder
+            out["reproduce_warm"] = [timed(args, tmp)]  # warm: the same command again, into the same folder
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
     return out
@@ -150,7 +154,9 @@ def rows(d: dict[str, Any]) -> list[tuple[str, str, float | None, float, bool]]:
         "help": "`motorbench --help`",
         "validate": "`motorbench validate configs/case3.yaml`",
         "run": "`motorbench run configs/case3.yaml` (plots, all cores)",
-        "reproduce": "`motorbench reproduce`",
+        "reproduce": "`motorbench reproduce`, cold (new results folder: every task run, held-out refit computed)",
+        "reproduce_warm": "`motorbench reproduce`, warm (the same command again: tasks resumed, held-out result "
+                          "kept by its fingerprint, figures and report redone)",
     }
     out = []
     for key, label in labels.items():
@@ -176,7 +182,8 @@ def render_end_to_end(d: dict[str, Any], w: Any, targets: list[list[str]]) -> No
     w("")
     script = Path(e["command"]).name
     w(f"Fresh processes of `{script}` with this checkout on PYTHONPATH, wall time from the parent, a new "
-      "temporary results folder each time (nothing resumed); `benchmarks/bench_end_to_end.py` says exactly what "
+      "temporary results folder each time (nothing resumed; except the warm `reproduce`, the same command again "
+      "into the cold run's folder); `benchmarks/bench_end_to_end.py` says exactly what "
       "each row runs. The marginal cost per step is the difference of the medians of a 50 s and a 10 s Case III run "
       "of MPC_p alone (both with plots) over the 40 000 steps between them.")
     w("")
@@ -192,7 +199,7 @@ def render_end_to_end(d: dict[str, Any], w: Any, targets: list[list[str]]) -> No
     w("")
     w(E2E_CHANGES)
     w("")
-    keys = ("help", "validate", "run", "long", "short", "reproduce")
+    keys = ("help", "validate", "run", "long", "short", "reproduce", "reproduce_warm")
     loads = [r["load_before"] for key in keys for r in e.get(key, [])]
     if loads:
         w(f"1-min load average before the commands: {min(loads):.2f} .. {max(loads):.2f}.")

@@ -2,8 +2,8 @@
 
 Steps (each a fresh ``python -m motorbench.cli`` process, so the times include start-up and imports):
 ``run configs/*.yaml`` (every shipped config, default workers and plots), ``sweep-order`` (the default config),
-``report`` of the results; separately the one-command ``reproduce``. Commands that do not exist in this version
-are reported as such.
+``report`` of the results; separately the one-command ``reproduce``, cold (a new folder: every task runs and the
+held-out refit is computed). Commands that do not exist in this version are reported as such.
 """
 
 from __future__ import annotations

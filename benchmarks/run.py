@@ -512,7 +512,8 @@ def render_reproduction(d: dict[str, Any], w, targets: list[list[str]]) -> None:
     for k in names:
         walls = [x[k]["wall"] for x in r["runs"] if k in x]
         rcs = {x[k]["rc"] for x in r["runs"] if k in x}
-        body.append([k, ", ".join(f"{v:.1f}" for v in walls), sec(statistics.median(walls)),
+        name = "reproduce (cold: a new folder, held-out refit computed)" if k == "reproduce" else k
+        body.append([name, ", ".join(f"{v:.1f}" for v in walls), sec(statistics.median(walls)),
                      ",".join(str(c) for c in sorted(rcs))])
     missing = [k for k, v in r["have"].items() if not v]
     w(table(["command", "wall per repeat [s]", "median [s]", "exit code"], body))
@@ -544,7 +545,7 @@ def render_reproduction(d: dict[str, Any], w, targets: list[list[str]]) -> None:
     rep = [x["reproduce"]["wall"] for x in r["runs"] if "reproduce" in x]
     if rep:
         v = statistics.median(rep)
-        targets.append(["... `motorbench reproduce` (one command) <= 60 s", f"{v:.1f} s",
+        targets.append(["... `motorbench reproduce` (one command, cold: a new folder) <= 60 s", f"{v:.1f} s",
                         verdict(v <= TARGET_REPRODUCTION)])
 
 
