@@ -68,7 +68,7 @@ def test_order_sweep_is_pinned(config):
 
 def test_paper_literal_saturated_runs_equal_on_the_exact_active_set_and_on_piqp():
     """The paper-literal files solve their saturated QPs by the exact active set (PIQP the last resort); the same
-    run on PIQP (the default solver) gives the same metrics: PIQP approaches the same optimum to ~1e-4 V."""
+    run on PIQP (the default solver, its plans polished to the active set they identify) applies the same inputs."""
     scenario = load_scenario(ROOT / "configs" / "case2-paper-literal.yaml").with_overrides({"duration": 10.0})
     spec = next(c for c in scenario.controllers if c.label == "MPC_p")
     assert spec.params["qp_solver"] == "active_set"
@@ -80,4 +80,4 @@ def test_paper_literal_saturated_runs_equal_on_the_exact_active_set_and_on_piqp(
     assert piqp.stats["qp_piqp_certified"] == piqp.stats["qp_solves"]
     for metric in METRICS:
         assert exact.metrics[metric] == pytest.approx(piqp.metrics[metric], rel=1e-9), metric
-    assert abs(exact.series["u"] - piqp.series["u"]).max() < 1e-3
+    assert abs(exact.series["u"] - piqp.series["u"]).max() < 1e-9  # V
