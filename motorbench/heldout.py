@@ -24,7 +24,6 @@ from __future__ import annotations
 import hashlib
 import json
 import math
-import platform
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -39,6 +38,7 @@ from scipy.optimize import least_squares, minimize_scalar
 from .atomic import atomic_write_text, replace_folder
 from .calibration import TRACKING_TARGETS, FreeParameter, fit, ideal_input_norms, noise_floor
 from .closed_loop import run_scenario_controller
+from .codebase import current_code_fingerprint
 from .errors import ConfigError, ResultsConflict
 from .fitted import FITTED, PREDICTED
 from .order_sweep import order_sweep_table
@@ -48,7 +48,7 @@ from .results import now_iso, provenance
 from .scenario import Scenario, load_scenario
 
 __all__ = ["SPLITS", "HeldoutJob", "HeldoutPlan", "HeldoutResult", "HeldoutRun", "JobResult", "Split",
-           "code_fingerprint", "heldout_fit", "run_heldout", "run_heldout_job"]
+           "heldout_fit", "run_heldout", "run_heldout_job"]
 
 CASE_CONFIGS = {"Table 3": "case1.yaml", "Table 4": "case2.yaml", "Table 5": "case3.yaml"}
 SWEEP_CONFIG = "sweep-order.yaml"
@@ -493,37 +493,16 @@ def _cells(refit: _Refit, table: str, shipped: pd.DataFrame, held: pd.DataFrame)
 # ----------------------------------------------------------------------------------------------------------
 
 VALUES_FILE, CELLS_FILE = "heldout_values.csv", "heldout_cells.csv"
-#: The libraries whose numerics the result depends on (their versions join the fingerprint).
-LIBRARIES = ("numpy", "scipy", "pandas", "piqp")
-
-
-def code_fingerprint(root: Path | None = None) -> str:
-    """The package's code and data (every file under ``root``, default ``motorbench/``, by relative path and
-    content), Python's and the numerical libraries' versions: a held-out result of other code is never reused."""
-    from importlib.metadata import PackageNotFoundError, version
-
-    root = Path(__file__).resolve().parent if root is None else Path(root)
-    h = hashlib.sha256()
-    for path in sorted(p for p in root.rglob("*") if p.is_file() and "__pycache__" not in p.parts
-                       and p.suffix not in (".pyc", ".pyo")):
-        h.update(path.relative_to(root).as_posix().encode() + b"\0" + path.read_bytes() + b"\0")
-    for name in LIBRARIES:
-        try:
-            h.update(f"{name}={version(name)};".encode())
-        except PackageNotFoundError:
-            h.update(f"{name}=?;".encode())
-    h.update(platform.python_version().encode())
-    return h.hexdigest()[:16]
 
 
 def heldout_fingerprint(configs: Path, splits: Sequence[str], max_evaluations: int) -> str:
     """What the held-out result depends on: the split definitions, the configs, the published data and
-    :func:`code_fingerprint`."""
+    :func:`codebase.current_code_fingerprint`."""
     h = hashlib.sha256(repr((sorted(splits), max_evaluations, [SPLITS[s] for s in sorted(splits)])).encode())
     for name in [*CASE_CONFIGS.values(), SWEEP_CONFIG]:
         h.update((configs / name).read_bytes())
     h.update(paper_tables().to_csv(index=False).encode())
-    h.update(code_fingerprint().encode())
+    h.update(current_code_fingerprint().encode())
     return h.hexdigest()[:16]
 
 
@@ -598,7 +577,7 @@ class HeldoutRun:
         values = pd.concat([r.values.assign(split=r.split.name) for r in ordered], ignore_index=True)
         cells = pd.concat([r.cells for r in ordered], ignore_index=True)
         manifest = {
-            "kind": "heldout", "fingerprint": self.fingerprint, "code_fingerprint": code_fingerprint(),
+            "kind": "heldout", "fingerprint": self.fingerprint, "code_fingerprint": current_code_fingerprint(),
             "date": now_iso(),
             "splits": {r.split.name: {"description": r.split.description, "seconds": round(r.seconds, 1),
                                       "evaluations": r.evaluations, "overrides": r.overrides} for r in ordered},

@@ -47,6 +47,7 @@ from rich.table import Table
 
 from .atomic import atomic_write_text, current_umask
 from .closed_loop import TaskOutput
+from .codebase import current_code_fingerprint
 from .errors import ConfigError, ParameterError, PlotsIncomplete, ResultsConflict, TaskFailed, WriteFailed
 from .executors import Executor, Outcome, TaskError, make_executor
 from .figure_files import DEFAULT_FORMATS, drawing_formats
@@ -205,6 +206,11 @@ class PipelineResult:
     wall_time: float
     executor: str = ""
     workers: int = 1
+    code: str = ""  # codebase.code_fingerprint of this run's code
+
+    def other_code(self, folder: FolderResult) -> list[TaskRecord]:
+        """The folder's resumed tasks that other code computed (or whose code was not recorded)."""
+        return [r for r in folder.records if r.ok and r.resumed and r.code != self.code]
 
     @property
     def scenarios(self) -> list[FolderResult]:  # the folders of ``motorbench run``, one per scenario
@@ -323,14 +329,15 @@ class _Folder:
         return [self.records[t.file] for t in self.plan.tasks]
 
 
-def _record(task: PlannedTask, outcome: Outcome[Any, Any]) -> TaskRecord:
+def _record(task: PlannedTask, outcome: Outcome[Any, Any], code: str) -> TaskRecord:
     if outcome.ok and isinstance(outcome.result, TaskOutput):
         out = outcome.result
         return TaskRecord(key=task.key, label=task.label, type=out.type, seed=task.seed, status="ok",
-                          record=out.record(), stats=dict(out.stats), fingerprint=task.fingerprint)
+                          record=out.record(), stats=dict(out.stats), fingerprint=task.fingerprint, code=code)
     error = outcome.error if outcome.error is not None else TaskError(f"unexpected result {outcome.result!r}")
     return TaskRecord(key=task.key, label=task.label, type=task.type, seed=task.seed, status="failed",
-                      error=str(error), error_details=error.details or None, fingerprint=task.fingerprint)
+                      error=str(error), error_details=error.details or None, fingerprint=task.fingerprint,
+                      code=code)
 
 
 def execute(
@@ -382,6 +389,8 @@ def execute(
     shares_files = getattr(engine, "local", True)  # a remote Dask cluster cannot read the staged series
     run_info: dict[str, Any] = {"date": date, "command": command_line()}
     machine = provenance()  # once per run (git, package versions), not once per folder
+    code = current_code_fingerprint()
+    run_info["code"] = code
     # tasks of a folder with the same file are the same work (e.g. a controller that a grid point does not
     # change): run once, one record for all of them
     todo = list({(id(f), t.file): (f, t) for f in folders for t in f.plan.tasks if t.file not in f.records}.values())
@@ -439,7 +448,7 @@ def execute(
                 assemble(f, _merged(f.drawn))
                 bar.advance(bar_id)
             return []
-        record = _record(unit, outcome)
+        record = _record(unit, outcome, code)
         if record.ok and isinstance(outcome.result, TaskOutput):
             out = outcome.result
             kept = f.plan.series_name is not None  # a folder that keeps no series does not stage them either
@@ -481,6 +490,7 @@ def execute(
         wall_time=time.perf_counter() - t_start,
         executor=engine.name,
         workers=int(getattr(engine, "workers", workers or 1) or 1),
+        code=code,
     )
     if summary:
         print_summary(result, title=title)
@@ -569,6 +579,7 @@ def _assemble(f: _Folder, run: Mapping[str, Any], drawn: PlotOutput | None,
             "labels": list(plan.scenario.labels),
             "status": "ok" if all(r.ok for r in final) else "failed",
             "tasks": [_manifest_task(t, r) for t, r in zip(plan.tasks, final, strict=True)],
+            "resumed_from_other_code": [r.key for r in final if r.resumed and r.code != run["code"]],
             "controllers": controller_summary(final),
             "files": {"config": "config.yaml", **files,
                       **({"timeseries": timeseries} if plan.series_name is not None else {}), "plots": plot_files},
@@ -586,7 +597,7 @@ def _assemble(f: _Folder, run: Mapping[str, Any], drawn: PlotOutput | None,
 def _manifest_task(task: PlannedTask, rec: TaskRecord) -> dict[str, Any]:
     entry: dict[str, Any] = {"key": rec.key, **dict(task.info), "label": rec.label, "type": rec.type,
                              "seed": rec.seed, "status": rec.status, "resumed": rec.resumed,
-                             "fingerprint": rec.fingerprint}
+                             "fingerprint": rec.fingerprint, "code": rec.code or None}
     if not rec.ok:
         entry["error"] = rec.error
         entry["error_details"] = rec.error_details
@@ -632,8 +643,10 @@ def print_summary(result: PipelineResult, *, title: str = "motorbench", console:
             table.add_column(name, justify="left", overflow="fold", min_width=min(longest, 48))
         else:
             table.add_column(name, justify="left" if name == "status" else "right", no_wrap=name == "status")
+    stale = {id(r) for f in result.folders for r in result.other_code(f)}
     for f, rec, name in rows:
-        status = ("[green]ok[/green]" + (" (resumed)" if rec.resumed else "")) if rec.ok else "[red]FAILED[/red]"
+        resumed = " (resumed, other code)" if id(rec) in stale else " (resumed)" if rec.resumed else ""
+        status = f"[green]ok[/green]{resumed}" if rec.ok else "[red]FAILED[/red]"
         table.add_row(escape(f.name), escape(name), str(rec.seed), *(_num(rec.record.get(k)) for k, _ in shown),
                       *(_micro(rec.stats.get(k, rec.record.get(k))) for k in ("step_time_median", "step_time_p99")),
                       status)
@@ -643,6 +656,11 @@ def print_summary(result: PipelineResult, *, title: str = "motorbench", console:
             console.print(f"[red]failed[/red] {escape(f.name)}/{escape(name)}: {escape(str(rec.error))}",
                           highlight=False)
     for f in result.folders:
+        if others := result.other_code(f):
+            codes = ", ".join(sorted({r.code or "not recorded" for r in others}))
+            console.print(f"[yellow]note[/yellow] {escape(str(f.folder))}: {len(others)} task(s) resumed from "
+                          f"results that other code computed (code {codes}; this run's code {result.code}); "
+                          "--force computes them again", highlight=False)
         if f.plots_error:
             console.print(f"[yellow]plots incomplete[/yellow] {escape(str(f.folder))}: {len(f.plot_files)} "
                           f"figure(s) written; {escape(f.plots_error)}", highlight=False)

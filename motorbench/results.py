@@ -204,6 +204,7 @@ class TaskRecord:
     stats: dict[str, Any] = field(default_factory=dict)
     fingerprint: str = ""
     timeseries: str | None = None  # relative to the folder that holds tasks/ (scenario folder or staging)
+    code: str = ""  # codebase.code_fingerprint of the code that computed it ("" : recorded before it was kept)
 
     @property
     def ok(self) -> bool:

@@ -22,7 +22,6 @@ from motorbench.heldout import (
     JobResult,
     Split,
     _Refit,
-    code_fingerprint,
 )
 from motorbench.paper import paper_tables
 from motorbench.scenario import load_scenario
@@ -153,17 +152,6 @@ def test_a_folder_that_is_not_a_heldout_result_is_never_replaced(tmp_path):
     with pytest.raises(ResultsConflict, match="not a held-out folder"):
         HeldoutRun(configs=CONFIGS, out=out)
     assert (out / "notes.txt").read_text() == "mine"
-
-
-def test_the_code_fingerprint_follows_every_file_of_the_package(tmp_path):
-    (tmp_path / "sub").mkdir()
-    (tmp_path / "a.py").write_text("x = 1\n")
-    (tmp_path / "sub" / "table.csv").write_text("1,2\n")
-    before = code_fingerprint(tmp_path)
-    assert code_fingerprint(tmp_path) == before
-    (tmp_path / "sub" / "table.csv").write_text("1,3\n")
-    assert code_fingerprint(tmp_path) != before
-    assert code_fingerprint() != before and len(code_fingerprint()) == 16
 
 
 def test_the_plan_reruns_a_split_after_its_three_fits_with_their_values_in_order(monkeypatch):

@@ -296,3 +296,35 @@ def test_write_failed_and_plots_incomplete_are_motorbench_errors():
     assert issubclass(ResultsConflict, ConfigError)  # bad input: exit 2
     assert issubclass(WriteFailed, MotorbenchError) and not issubclass(WriteFailed, ConfigError)
     assert issubclass(PlotsIncomplete, MotorbenchError) and not issubclass(PlotsIncomplete, ConfigError)
+
+
+def test_a_task_resumed_from_other_code_is_named_in_the_manifest_and_the_summary(tmp_path, capsys):
+    from motorbench.codebase import current_code_fingerprint
+
+    scenario = load_scenario(write_config(tmp_path, controllers=LQI_PID))
+    out = tmp_path / "r"
+    first = execute([_plan(scenario, "a")], out=out, executor="inline", progress=False, summary=False, plots=False)
+    manifest = json.loads((out / "a" / "manifest.json").read_text())
+    assert manifest["code"] == first.code == current_code_fingerprint()
+    assert [t["code"] for t in manifest["tasks"]] == [first.code] * 2 and manifest["resumed_from_other_code"] == []
+
+    # resumed by the same code: nothing to say
+    again = execute([_plan(scenario, "a")], out=out, executor="inline", progress=False, plots=False)
+    assert again.counts["resumed"] == 2 and again.other_code(again.folders[0]) == []
+    assert "other code" not in capsys.readouterr().out
+
+    # one record computed by other code: still resumed (nothing is lost), and said so
+    task_file = sorted((out / "a" / "tasks").glob("*.json"))[0]
+    record = json.loads(task_file.read_text())
+    task_file.write_text(json.dumps({**record, "code": "0123456789abcdef"}))
+    stale = execute([_plan(scenario, "a")], out=out, executor="inline", progress=False, plots=False)
+    printed = capsys.readouterr().out
+    assert stale.counts["resumed"] == 2 and [r.key for r in stale.other_code(stale.folders[0])] == [record["key"]]
+    assert "1 task(s) resumed from results that other code computed (code 0123456789abcdef" in printed
+    assert "--force computes them again" in printed and "(resumed, other code)" in printed
+    manifest = json.loads((out / "a" / "manifest.json").read_text())
+    assert manifest["resumed_from_other_code"] == [record["key"]]
+
+    # --force computes it again with this code
+    forced = execute([_plan(scenario, "a")], out=out, executor="inline", progress=False, plots=False, force=True)
+    assert forced.counts["ran"] == 2 and forced.other_code(forced.folders[0]) == []
