@@ -9,7 +9,7 @@ seeds, ddof = 1); and, where lower is better (``best="min"``), the lowest value 
 that shows the lowest value at the column's decimals). In tables with one row per metric (the side-by-side
 comparison, the Monte Carlo statistics) the decimals are chosen per metric, the same in every row of that metric;
 relative differences have two decimals (%). Other columns are the report's text, escaped. ``main.tex`` is a
-complete document (``article``, ``booktabs``, ``geometry``: A4 landscape, the tables in ``\\footnotesize``) that
+complete document (``article``, ``booktabs``, ``geometry``: A4 landscape, the tables in ``\\scriptsize``) that
 ``\\input``s every table in the report's order under its section headings and compiles with pdflatex, lualatex
 or tectonic; the generated files are plain ASCII.
 """
@@ -175,9 +175,10 @@ def main_document(items: Sequence[str | tuple[int, str]], *, title: str = "motor
     stem, or ``(level, text)`` for a section heading (level 1-2: section, 3: subsection)."""
     lines = [f"% {latex_escape(title)}: every table of the report; compile with pdflatex main.tex",
              r"\documentclass{article}", r"\usepackage[T1]{fontenc}", r"\usepackage{booktabs}",
-             r"\usepackage[a4paper,landscape,margin=1.5cm]{geometry}",
-             "% the tables in a smaller font here (a table file itself leaves the font to the including document)",
-             r"\makeatletter\renewcommand\@floatboxreset{\reset@font\footnotesize\@setminipage}\makeatother",
+             r"\usepackage[a4paper,landscape,margin=1cm,vmargin=0.7cm]{geometry}",
+             "% the tables in a smaller font here (a table file itself leaves the font to the including document);"
+             " scriptsize: the longest tables (~45 rows) fit one page",
+             r"\makeatletter\renewcommand\@floatboxreset{\reset@font\scriptsize\@setminipage}\makeatother",
              r"\begin{document}", ""]
     pending = 0
     for item in items:
