@@ -175,17 +175,23 @@ def _split_values(text: str) -> list[str]:
     return parts
 
 
+def _assignment(item: str, allowed: str, seen: Mapping[str, Any]) -> tuple[str, str]:
+    """``"KEY=TEXT"`` -> (KEY, TEXT) for ``--set``; a malformed item or a key already in ``seen`` is an error."""
+    key, sep, text = item.partition("=")
+    key = key.strip()
+    if not sep or not key or not text.strip():
+        raise ParameterError(f"--set: must be {allowed}, got {item!r}")
+    if key in seen:
+        raise ParameterError(f"--set: key {key!r} is given twice")
+    return key, text
+
+
 def parse_grid(assignments: list[str]) -> dict[str, list[Any]]:
     """``["a.b=1,2", "c=[1,2],[3,4]"]`` -> ``{"a.b": [1, 2], "c": [[1, 2], [3, 4]]}`` (values as YAML)."""
     allowed = "KEY=V1,V2,... with a dotted config key, e.g. controllers.MPC_p.params.horizon=5,10,20"
     grid: dict[str, list[Any]] = {}
     for item in assignments:
-        key, sep, values = item.partition("=")
-        key = key.strip()
-        if not sep or not key or not values.strip():
-            raise ParameterError(f"--set: must be {allowed}, got {item!r}")
-        if key in grid:
-            raise ParameterError(f"--set: key {key!r} is given twice")
+        key, values = _assignment(item, allowed, grid)
         parsed = []
         for raw in _split_values(values):
             if not raw.strip():
@@ -210,12 +216,7 @@ def parse_overrides(assignments: Sequence[str]) -> dict[str, Any]:
     allowed = "KEY=VALUE with a dotted config key, e.g. controllers.MPC_p.params.horizon=50"
     overrides: dict[str, Any] = {}
     for item in assignments:
-        key, sep, value = item.partition("=")
-        key = key.strip()
-        if not sep or not key or not value.strip():
-            raise ParameterError(f"--set: must be {allowed}, got {item!r}")
-        if key in overrides:
-            raise ParameterError(f"--set: key {key!r} is given twice")
+        key, value = _assignment(item, allowed, overrides)
         if len(_split_values(value)) > 1:
             raise ParameterError(f"--set {key}: one value per key here (KEY=VALUE), got {value.strip()!r}; "
                                  "motorbench sweep runs several values (a list is one value: KEY=[1,2])")
