@@ -1,17 +1,19 @@
 """The report's tables as LaTeX, one file per table to ``\\input`` one at a time, and a main file that inputs them.
 
 Each table file holds one booktabs ``tabular`` in a ``table`` float with a ``\\caption`` and a unique
-``\\label{tab:<key>}``. A column backed by numbers (:class:`Numbers`) is typeset from the numbers, not from the
-Markdown text: one number of decimals for the whole column, the smallest that shows the column's smallest non-zero
-magnitude with three significant digits (at most :data:`MAX_DECIMALS`), so that values line up; ``mean $\\pm$
-std`` where the column carries standard deviations (Monte Carlo tables: the sample standard deviation over the
-seeds, ddof = 1); and, where lower is better (``best="min"``), the lowest value of the column in bold (every cell
-that shows the lowest value at the column's decimals). In tables with one row per metric (the side-by-side
-comparison, the Monte Carlo statistics) the decimals are chosen per metric, the same in every row of that metric;
-relative differences have two decimals (%). Other columns are the report's text, escaped. ``main.tex`` is a
+``\\label{tab:<key>}``; the tabular is the argument of :data:`TABULAR_BOX`, which the file defines as the identity
+unless the including document defined it already. A column backed by numbers (:class:`Numbers`) is typeset from the
+numbers, not from the Markdown text: one number of decimals for the whole column, the smallest that shows the
+column's smallest non-zero magnitude with three significant digits (at most :data:`MAX_DECIMALS`), so that values
+line up; ``mean $\\pm$ std`` where the column carries standard deviations (Monte Carlo tables: the sample standard
+deviation over the seeds, ddof = 1); and, where lower is better (``best="min"``), the lowest value of the column in
+bold (every cell that shows the lowest value at the column's decimals). In tables with one row per metric (the side-
+by-side comparison, the Monte Carlo statistics) the decimals are chosen per metric, the same in every row of that
+metric; relative differences have two decimals (%). Other columns are the report's text, escaped. ``main.tex`` is a
 complete document (``article``, ``booktabs``, ``geometry``: A4 landscape, the tables in ``\\scriptsize``) that
-``\\input``s every table in the report's order under its section headings and compiles with pdflatex, lualatex
-or tectonic; the generated files are plain ASCII.
+``\\input``s every table in the report's order under its section headings, scales a table wider than the page down
+to the page width (``graphicx``), and compiles with pdflatex, lualatex or tectonic; the generated files are plain
+ASCII.
 """
 
 from __future__ import annotations
@@ -22,11 +24,15 @@ from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass
 
 __all__ = [
-    "LATEX_HEADERS", "MAX_DECIMALS", "Numbers", "column_decimals", "format_column", "latex_escape", "main_document",
-    "slug", "table_label", "table_tex",
+    "LATEX_HEADERS", "MAX_DECIMALS", "TABULAR_BOX", "Numbers", "column_decimals", "format_column", "latex_escape",
+    "main_document", "slug", "table_label", "table_tex",
 ]
 
 MAX_DECIMALS = 6
+
+#: The macro around each tabular: the identity in a table file (``\\providecommand``), so a document that
+#: ``\\input``s it can define it first, as ``main.tex`` does to fit wide tables to the page.
+TABULAR_BOX = "motorbenchtabular"
 
 #: Display names of the report (report.HEADERS and the controller labels) in LaTeX.
 LATEX_HEADERS = {
@@ -163,10 +169,12 @@ def table_tex(*, title: str, header: Sequence[str], rows: Sequence[Sequence[obje
         caption += " " + latex_escape(note)
     lines = [f"% motorbench report: {latex_escape(title)}; needs \\usepackage{{booktabs}}",
              r"\begin{table}[htbp]", r"  \centering",
-             f"  \\caption{{{caption}}}", f"  \\label{{{label}}}", f"  \\begin{{tabular}}{{{''.join(align)}}}",
+             f"  \\caption{{{caption}}}", f"  \\label{{{label}}}",
+             f"  \\providecommand\\{TABULAR_BOX}[1]{{#1}}%", f"  \\{TABULAR_BOX}{{%",
+             f"  \\begin{{tabular}}{{{''.join(align)}}}",
              r"    \toprule", "    " + " & ".join(latex_escape(h) for h in header) + r" \\", r"    \midrule"]
     lines += ["    " + " & ".join(col[i] for col in columns) + r" \\" for i in range(len(rows))]
-    lines += [r"    \bottomrule", r"  \end{tabular}", r"\end{table}", ""]
+    lines += [r"    \bottomrule", r"  \end{tabular}}", r"\end{table}", ""]
     return "\n".join(lines)
 
 
@@ -179,6 +187,11 @@ def main_document(items: Sequence[str | tuple[int, str]], *, title: str = "motor
              "% the tables in a smaller font here (a table file itself leaves the font to the including document);"
              " scriptsize: the longest tables (~45 rows) fit one page",
              r"\makeatletter\renewcommand\@floatboxreset{\reset@font\scriptsize\@setminipage}\makeatother",
+             r"\usepackage{graphicx}",
+             "% a table wider than the page (the closed-loop order sweep's 22 columns) is scaled down to the page;"
+             " a narrower one keeps its size",
+             f"\\newcommand\\{TABULAR_BOX}[1]{{\\resizebox{{\\ifdim\\width>\\linewidth\\linewidth\\else\\width\\fi}}"
+             "{!}{#1}}",
              r"\begin{document}", ""]
     pending = 0
     for item in items:

@@ -16,7 +16,16 @@ import pandas as pd
 import pytest
 
 from motorbench import report
-from motorbench.latex_tables import Numbers, column_decimals, format_column, latex_escape, table_label
+from motorbench.latex_tables import (
+    TABULAR_BOX,
+    Numbers,
+    column_decimals,
+    format_column,
+    latex_escape,
+    main_document,
+    table_label,
+    table_tex,
+)
 from motorbench.report import FolderResults, metrics_latex, write_latex_tables
 
 from .test_report import results_root  # noqa: F401 - the fixture: three result folders (one- and three-seed cases)
@@ -179,3 +188,34 @@ def test_main_tex_compiles(results_root, tmp_path):  # noqa: F811
     done = subprocess.run(command, cwd=tables, capture_output=True, text=True, timeout=300, check=False)
     assert done.returncode == 0, done.stdout[-3000:] + done.stderr[-3000:]
     assert (tables / "main.pdf").read_bytes().startswith(b"%PDF")
+
+
+def test_tabular_is_boxed_by_a_macro_the_including_document_may_define():
+    tex = table_tex(title="T", header=["a"], rows=[["x"]], align=["l"], label="tab:t")
+    lines = tex.splitlines()
+    start = lines.index(r"  \begin{tabular}{l}")
+    assert lines[start - 2:start] == [f"  \\providecommand\\{TABULAR_BOX}[1]{{#1}}%", f"  \\{TABULAR_BOX}{{%"]
+    assert lines[-2] == r"  \end{tabular}}" and tex.count("{") == tex.count("}")
+    main = main_document(["t"])
+    assert main.index(f"\\newcommand\\{TABULAR_BOX}") < main.index(r"\begin{document}") < main.index(r"\input{t}")
+
+
+@pytest.mark.skipif(not ENGINES, reason="no LaTeX engine (pdflatex, lualatex, tectonic) on this machine")
+def test_main_tex_fits_a_table_wider_than_the_page(tmp_path):
+    header = [f"column {j}" for j in range(40)]
+    (tmp_path / "wide.tex").write_text(table_tex(title="Wide", header=header, rows=[[f"{j}.0000" for j in range(40)]],
+                                                 align=["r"] * 40, label="tab:wide"), encoding="ascii")
+    main = main_document(["wide"])
+    # the same document without main.tex's definition: the file's own identity box, so the table overflows
+    plain = main.replace(main[main.index(f"\\newcommand\\{TABULAR_BOX}"):].split("\n")[0], "")
+
+    def overfull(document: str, name: str) -> bool:
+        (tmp_path / f"{name}.tex").write_text(document, encoding="ascii")
+        engine = ENGINES[0]
+        command = [engine, f"{name}.tex"] if engine == "tectonic" else [engine, "-interaction=nonstopmode",
+                                                                        "-halt-on-error", f"{name}.tex"]
+        done = subprocess.run(command, cwd=tmp_path, capture_output=True, text=True, timeout=300, check=False)
+        assert done.returncode == 0, done.stdout[-3000:]
+        return "Overfull \\hbox" in done.stdout + (tmp_path / f"{name}.log").read_text(errors="replace")
+
+    assert overfull(plain, "plain") and not overfull(main, "main")
