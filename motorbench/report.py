@@ -10,7 +10,7 @@
               (``rel_diff`` is the fraction ours/paper - 1; ``paper`` is empty where the paper has no value;
               ``table`` is the folder's ``paper_table`` or empty, ``order_sweep_closed_loop`` for the
               closed-loop order sweep).
-``FILE.tex``  every table of the report as a booktabs ``tabular`` (needs ``\\usepackage{booktabs}``).
+``FILE.tex``  every table of the report in one file: the files of ``FILE-tables/`` one after the other.
 ``FILE-tables/``  every table of the report once more, one file each to ``\\input`` one at a time, with a
               ``\\caption`` and a ``\\label``, one number of decimals per numeric column, mean +- std over seeds,
               the best value of each column in bold (``latex_tables.py``; ``<scenario>.tex`` is a folder's metrics
@@ -62,7 +62,6 @@ from .formatting import DASH, fmt_number, to_float
 from .grid import swept_columns
 from .latex_tables import (
     Numbers,
-    latex_escape,
     main_document,
     slug,
     table_label,
@@ -80,6 +79,7 @@ __all__ = [
     "heldout_blocks",
     "heldout_provenance",
     "independence_blocks",
+    "latex_table_files",
     "load_folder",
     "long_results",
     "metrics_latex",
@@ -942,24 +942,6 @@ def render_markdown(blocks: Sequence[Block]) -> str:
     return "\n".join(out)
 
 
-def render_latex(blocks: Sequence[Block]) -> str:
-    """Every table as a booktabs tabular in a table float (``\\usepackage{booktabs}`` to compile)."""
-    out = ["% motorbench report tables; needs \\usepackage{booktabs}", ""]
-    for block in blocks:
-        if not isinstance(block, Table):
-            continue
-        spec = "".join(block.alignment())
-        lines = [f"% {block.title}", r"\begin{table}[htbp]", r"  \centering",
-                 f"  \\caption{{{latex_escape(block.title)}}}", f"  \\begin{{tabular}}{{{spec}}}",
-                 r"    \toprule",
-                 "    " + " & ".join(latex_escape(c) for c in block.frame.columns) + r" \\", r"    \midrule"]
-        lines += ["    " + " & ".join(latex_escape(v) for v in row) + r" \\"
-                  for row in block.frame.itertuples(index=False)]
-        lines += [r"    \bottomrule", r"  \end{tabular}", r"\end{table}", ""]
-        out.extend(lines)
-    return "\n".join(out)
-
-
 # ----------------------------------------------------------------------------------------------------------
 # Publication tables: one LaTeX file per table (latex_tables.py), to ``\\input`` one at a time
 # ----------------------------------------------------------------------------------------------------------
@@ -977,16 +959,11 @@ def metrics_latex(folder: FolderResults) -> str:
     return table_latex(metrics_block(folder), table_label(folder.name))
 
 
-def write_latex_tables(blocks: Sequence[Block], out_dir: str | os.PathLike[str]) -> list[Path]:
-    """Every table of ``blocks`` as ``<out_dir>/<key>.tex`` (label ``tab:<key>``; a key taken twice gets -2, -3,
-    ...) and ``main.tex``, which inputs them in order under the report's headings; returns the files (main last)."""
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    used, written = {"main"}, []
-    items: list[str | tuple[int, str]] = []
+def latex_table_files(blocks: Sequence[Block]) -> list[tuple[str, str]]:
+    """Every table of ``blocks`` as (stem, LaTeX) in order: the stem is the slug of the table's key (or title),
+    the label ``tab:<stem>``; a key taken twice gets -2, -3, ... (``main`` is the main document's)."""
+    used, files = {"main"}, []
     for block in blocks:
-        if isinstance(block, Heading) and block.level > 1:
-            items.append((block.level, block.text))
         if not isinstance(block, Table):
             continue
         base = slug(block.key or block.title)[:60].strip("-")
@@ -994,8 +971,33 @@ def write_latex_tables(blocks: Sequence[Block], out_dir: str | os.PathLike[str])
         while stem in used:
             stem, n = f"{base}-{n}", n + 1
         used.add(stem)
+        files.append((stem, table_latex(block, f"tab:{stem}")))
+    return files
+
+
+def render_latex(blocks: Sequence[Block]) -> str:
+    """Every table in one file: the table files of :func:`latex_table_files`, one after the other (each with its
+    caption and label; ``\\usepackage{booktabs}`` to compile)."""
+    head = "% motorbench report: every table in one file (the same as <stem>-tables/*.tex); needs booktabs\n"
+    return head + "\n".join(tex for _, tex in latex_table_files(blocks))
+
+
+def write_latex_tables(blocks: Sequence[Block], out_dir: str | os.PathLike[str]) -> list[Path]:
+    """Every table of ``blocks`` as ``<out_dir>/<stem>.tex`` (:func:`latex_table_files`) and ``main.tex``, which
+    inputs them in order under the report's headings; returns the files (main last)."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    tables = iter(latex_table_files(blocks))
+    written: list[Path] = []
+    items: list[str | tuple[int, str]] = []
+    for block in blocks:
+        if isinstance(block, Heading) and block.level > 1:
+            items.append((block.level, block.text))
+        if not isinstance(block, Table):
+            continue
+        stem, tex = next(tables)
         path = out / f"{stem}.tex"
-        atomic_write_text(path, table_latex(block, f"tab:{stem}"))
+        atomic_write_text(path, tex)
         written.append(path)
         items.append(stem)
     atomic_write_text(out / "main.tex", main_document(items))
@@ -1018,8 +1020,8 @@ def write_report(*, results: Sequence[Path], out: Path) -> Path:
     date = _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds")
     blocks = build_report(folders, prov=provenance(), date=date, paper=paper)
     out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(render_markdown(blocks), encoding="utf-8")
-    long_results(folders, paper).to_csv(out.with_suffix(".csv"), index=False, lineterminator="\n")
-    out.with_suffix(".tex").write_text(render_latex(blocks), encoding="utf-8")
+    atomic_write_text(out, render_markdown(blocks))
+    atomic_write_text(out.with_suffix(".csv"), long_results(folders, paper).to_csv(index=False, lineterminator="\n"))
+    atomic_write_text(out.with_suffix(".tex"), render_latex(blocks))
     write_latex_tables(blocks, out.with_name(f"{out.stem}-tables"))
     return out

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import json
 import math
+import re
 from pathlib import Path
 
 import numpy as np
@@ -399,8 +400,15 @@ def test_write_report_latex_uses_booktabs(results_root, tmp_path):
     assert n >= 8
     assert tex.count(r"\toprule") == tex.count(r"\midrule") == tex.count(r"\bottomrule") == n
     assert tex.count(r"\end{tabular}") == n
-    assert r"$\|u\|_2$" in tex and r"MPC$_p$" in tex and r"+10.0 \%" in tex
+    assert r"$\|u\|_2$" in tex and r"MPC$_p$" in tex and r"+10.00\,\%" in tex
     assert "‖" not in tex and "τ" not in tex and "–" not in tex
+    # the one-file version is the table files one after the other, in main.tex's order, each label once
+    tables = out.with_name("r-tables")
+    stems = re.findall(r"\\input\{([^}]*)\}", (tables / "main.tex").read_text(encoding="ascii"))
+    assert len(stems) == n
+    assert tex.split("\n", 1)[1] == "\n".join((tables / f"{stem}.tex").read_text(encoding="ascii") for stem in stems)
+    labels = re.findall(r"\\label\{([^}]*)\}", tex)
+    assert len(labels) == n == len(set(labels))
 
 
 def test_claims_judged_on_the_written_folders(tmp_path):
