@@ -11,8 +11,9 @@ Box-only sequences (the shipped configs' QP). Contenders (each set up once per s
 where the API allows):
     lean layer (active set)  TrackingQP(constrained="active_set").solve_from_unconstrained: fast path, exact
                          active set from the previous step's set shifted by one sample, PIQP last
-    lean layer (PIQP)    TrackingQP(constrained="piqp").solve_from_unconstrained, the default: fast path, else PIQP
-                         polished to the exact solve of the bounds it identifies
+    lean layer (default) TrackingQP(constrained="piqp").solve_from_unconstrained, the default: fast path, the same
+                         exact active set (at most min(max(20, N/5), 30) active sets), else PIQP polished to
+                         the exact solve of the bounds it identifies
     fast path + PIQP     fast path, else PIQP dense with TrackingQP's tolerances (called directly)
     PIQP dense (tight)   PIQP every step, TrackingQP's tightened tolerances (what fast_path=False does)
     PIQP dense (default) PIQP every step, PIQP's default tolerances
@@ -29,7 +30,7 @@ QP in z = [U; s] is ``min 1/2 z'H_z z + q'z s.t. G z <= h``. Contenders (ROW_CON
     QP layer (active set)  ConstrainedTrackingQP(solver="active_set"): fast path, exact dual active set from the
                          previous step's working set shifted by one sample (vertex sets by two triangular solves),
                          up to 60 working-set changes, KKT-certified; PIQP + polish last (counted)
-    QP layer (PIQP)      ConstrainedTrackingQP(solver="piqp"), the default: fast path, the same exact active set
+    QP layer (default)   ConstrainedTrackingQP(solver="piqp"), the default: fast path, the same exact active set
                          bounded to 30 changes, else PIQP polished to its active set; KKT-certified
     PIQP dense (tight) / (default)  PIQP every step on (H_z, q, G, h), TrackingQP's / PIQP's default tolerances
     DAQP                 daqp.Model, rows and bounds updated, working set kept from the previous solve
@@ -57,8 +58,8 @@ from motorbench.simulate import simulate
 
 #: A contender whose median solve takes longer than this [s] in the first pass is not repeated.
 SLOW_SOLVE = 5e-3
-FAST_SOLVERS = ("lean layer (active set)", "lean layer (PIQP)", "fast path + PIQP", "DAQP", "QP layer (active set)",
-                "QP layer (PIQP)")
+FAST_SOLVERS = ("lean layer (active set)", "lean layer (default)", "fast path + PIQP", "DAQP",
+                "QP layer (active set)", "QP layer (default)")
 
 
 # ----------------------------------------------------------------------------------------------------------
@@ -307,7 +308,7 @@ def c_quadprog(seq):
 
 CONTENDERS: dict[str, Callable] = {
     "lean layer (active set)": c_lean("active_set"),
-    "lean layer (PIQP)": c_lean("piqp"),
+    "lean layer (default)": c_lean("piqp"),
     "fast path + PIQP": c_fast_piqp,
     "PIQP dense (tight)": c_piqp_dense(True),
     "PIQP dense (default)": c_piqp_dense(False),
@@ -319,7 +320,8 @@ CONTENDERS: dict[str, Callable] = {
     "quadprog": c_quadprog,
 }
 WARM = {"lean layer (active set)": "active set of the previous step, shifted by one sample",
-        "lean layer (PIQP)": "no (interior point; fast path first, then polished to the exact active set)",
+        "lean layer (default)": "the same active set first (at most min(max(20, N/5), 30) sets); else PIQP "
+                                "(interior point, no warm start) polished to its exact active set",
         "fast path + PIQP": "no (interior point)",
         "PIQP dense (tight)": "no (interior point)", "PIQP dense (default)": "no (interior point)",
         "PIQP sparse (tight)": "no (interior point)", "DAQP": "yes (working set kept in the Model)",
@@ -496,7 +498,7 @@ def r_quadprog(seq):
 
 ROW_CONTENDERS: dict[str, Callable] = {
     "QP layer (active set)": r_layer("active_set"),
-    "QP layer (PIQP)": r_layer("piqp"),
+    "QP layer (default)": r_layer("piqp"),
     "PIQP dense (tight)": r_piqp(True),
     "PIQP dense (default)": r_piqp(False),
     "DAQP": r_daqp,
@@ -506,7 +508,7 @@ ROW_CONTENDERS: dict[str, Callable] = {
 }
 WARM.update({"QP layer (active set)": "working set of the previous step, shifted by one sample (vertex: two triangular "
                                       "solves; else dual active set, factor grown per row); up to 60 changes",
-             "QP layer (PIQP)": "the same exact active set first, bounded to 30 changes; else PIQP (interior point, "
+             "QP layer (default)": "the same exact active set first, bounded to 30 changes; else PIQP (interior point, "
                                 "no warm start) polished to its exact active set"})
 
 

@@ -441,7 +441,7 @@ def render_qp_rows(rows: Any, w, targets: list[list[str]]) -> None:
                                 f"{us(a['median'])} us vs {us(b['median'])} us", verdict(a["median"] <= b["median"])])
                 targets.append(["... p99 <= 1.5x DAQP's p99", f"{us(a['p99'])} us vs 1.5 x {us(b['p99'])} us",
                                 verdict(a["p99"] <= 1.5 * b["p99"])])
-            for name in ("QP layer (active set)", "QP layer (PIQP)"):
+            for name in ("QP layer (active set)", "QP layer (default)"):
                 v = full.get(name, {}).get("all")
                 if v:
                     targets.append([f"{s['title']}: {name} plans within 1e-8 V of DAQP (cold, tight)", sci(v["dU"]),

@@ -20,8 +20,8 @@ overrides:
   controllers.MPC_o.params.qw_steps: null
   controllers.MPC_p.params.kalman_start: posterior   # (70)-(72) from x(0|0) = 0, P(0|0) = P(0) as printed
   controllers.MPC_o.params.kalman_start: posterior
-  controllers.MPC_p.params.qp_solver: active_set   # the saturated steps' QP solved exactly (KKT-checked; PIQP
-  controllers.MPC_o.params.qp_solver: active_set   #   the last resort): PIQP's polished plan, without PIQP
+  # the saturated steps' QP: the default qp_solver, the exact active set first (KKT-certified), PIQP (polished)
+  #   only where it does not settle
   controllers.LQI.params: {q_speed: 0.2316, q_current: 0.1330, q_integral: 189.0, r: 1.0, feedforward: none}   # (45) as printed; weights CALIBRATED for it
   metrics.output: "true"                     # "the difference between the desired and real output"
   metrics.tau_hat: static                    # tau_hat = -(J_e L / R) xi_hat, dtau/dt neglected in (17)

@@ -12,8 +12,7 @@ overrides:
   controllers.MPC_p.params.reference_sampling_time: null
   controllers.MPC_p.params.qw_steps: null
   controllers.MPC_p.params.kalman_start: posterior   # (70)-(72) from x(0|0) = 0, P(0|0) = P(0) as printed
-  controllers.MPC_p.params.qp_solver: active_set   # as in case*-paper-literal.yaml: the saturated steps' QP solved
-                                                   #   exactly (KKT-checked; PIQP the last resort)
+  # the saturated steps' QP: the default qp_solver, as in case*-paper-literal.yaml
   metrics.tau_hat: static
   # No closed-loop variant: with the literal tuning at 1 ms the MPC saturates for p >= 3 and the six closed loops
   # take a minute; configs/case3-paper-literal.yaml shows the closed loop at p = 4.

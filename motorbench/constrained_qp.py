@@ -25,13 +25,14 @@ Solution paths, each counted in ``stats()`` (they sum to the steps):
 
     fast_path       the unconstrained plan satisfies every row: it is the optimum (all multipliers zero)
     active_set      the exact dual active set (:mod:`dual_active_set`), started from the previous step's working
-                    set shifted by one sample, KKT-certified. Both solvers take it first: ``solver="active_set"``
-                    with up to ``max_iter`` working-set changes, the default ``solver="piqp"`` with at most
-                    ``DEFAULT_PATH_STEPS`` (a bounded, cheap exact step; PIQP takes the steps where it does not
-                    settle)
-    piqp_polished   ``solver="piqp"``, the active set did not settle: PIQP (dense, with the rows; the default
-                    general solver), then the active set its multipliers identify solved exactly (the dual active
-                    set from there) and KKT-certified: exact to rounding
+                    set shifted by one sample, KKT-certified. Taken first by ``solver="active_set"`` with up to
+                    ``max_iter`` working-set changes and by the default ``solver="piqp"`` with at most
+                    ``qp.DEFAULT_PATH_STEPS`` (a bounded, cheap exact step; PIQP takes the steps where it does not
+                    settle), as ``qp.TrackingQP`` does for the box-only QP; skipped by ``solver="piqp_direct"``
+    piqp_polished   ``solver="piqp"``, the active set did not settle (``"piqp_direct"``: every step the fast path
+                    does not settle): PIQP (dense, with the rows; the default general solver), then the active set
+                    its multipliers identify solved exactly (the dual active set from there) and KKT-certified:
+                    exact to rounding
     piqp            PIQP's own iterate, KKT-certified with ``KKT_PIQP`` (when polishing did not certify)
     last_resort     ``solver="active_set"`` did not settle in ``max_iter`` changes: PIQP + polishing as above
 
@@ -61,19 +62,17 @@ from .dual_active_set import DualActiveSet
 from .errors import ParameterError, SolverError
 from .kkt import KKT_EXACT, KKT_PIQP, KKTReport, check_kkt
 from .plant import MotorParameters
-from .qp import TrackingQP, condense
+from .qp import CONSTRAINED_SOLVERS, DEFAULT_PATH_STEPS, TrackingQP, condense
 
 _trtrs = scipy.linalg.lapack.get_lapack_funcs("trtrs", (np.empty(1),))
 _max, _min = np.maximum.reduce, np.minimum.reduce
 
 __all__ = ["KKT_EXACT", "KKT_PIQP", "ConstrainedSolution", "ConstrainedTrackingQP", "current_row"]
 
-SOLVERS = ("piqp", "active_set")
+SOLVERS = CONSTRAINED_SOLVERS
 #: Largest plan move [V] a wrong-signed multiplier of an exact (active-set) solve may stand for (see _lam_tol).
 LAMBDA_PLAN_TOL = 1e-10
 PATHS = ("fast_path", "active_set", "piqp_polished", "piqp", "last_resort")
-#: Working-set changes the default solver (PIQP) lets the exact active set make before PIQP takes the step.
-DEFAULT_PATH_STEPS = 30
 
 
 def current_row(p: MotorParameters, n: int) -> np.ndarray:
@@ -126,7 +125,8 @@ class ConstrainedTrackingQP:
     ``A, B, C``, ``horizon``, ``qy``, ``qu``, ``qdu``, ``u_min``, ``u_max`` as ``qp.TrackingQP`` (which supplies H
     and the unconstrained gains). ``rate_max`` [V per sample], ``current`` = (c_i (n,), i_max [A]),
     ``speed`` = (y_min, y_max) [rad/s] (None for an open side); ``current_soft``, ``speed_soft``; ``slack_weight``
-    rho (cost units per unit relative violation), ``slack_norm``; ``solver`` "piqp" (default) or "active_set";
+    rho (cost units per unit relative violation), ``slack_norm``; ``solver`` "piqp" (default), "active_set" or
+    "piqp_direct" (``qp.CONSTRAINED_SOLVERS``);
     ``max_iter`` of the active-set iteration.
     """
 
@@ -390,8 +390,10 @@ class ConstrainedTrackingQP:
         z_unc[:N] = u_unc
         q = np.full(self.nz, self.rho)
         np.negative(self._H @ u_unc, out=q[:N])
-        steps = self.max_iter if self.solver == "active_set" else min(self.max_iter, DEFAULT_PATH_STEPS)
-        sol = self._exact(z_unc, h, q, self._start(u_unc, h), "active_set", 0, steps)
+        sol = None
+        if self.solver != "piqp_direct":
+            steps = self.max_iter if self.solver == "active_set" else min(self.max_iter, DEFAULT_PATH_STEPS)
+            sol = self._exact(z_unc, h, q, self._start(u_unc, h), "active_set", 0, steps)
         if sol is None:
             sol = self._piqp(q, h, z_unc, last_resort=self.solver == "active_set")
         self._record(sol)

@@ -18,7 +18,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["KKT_EXACT", "KKT_PIQP", "KKTReport", "KKTTolerances", "check_kkt"]
+__all__ = ["KKT_EXACT", "KKT_PIQP", "KKTReport", "KKTTolerances", "check_box_kkt", "check_kkt"]
 
 _max, _min = np.maximum.reduce, np.minimum.reduce
 
@@ -78,6 +78,35 @@ def check_kkt(H: np.ndarray, q: np.ndarray, G: np.ndarray, h: np.ndarray, z: np.
                 1.0)
     stationarity = float(_max(np.abs(Hz + q + Gl))) / scale
     comp = float(_max(np.abs(lam * resid) / row_scale)) / lam_scale if lam.size else 0.0
+    ok = (primal <= tol.primal and dual <= tol.dual and stationarity <= tol.stationarity
+          and comp <= tol.complementarity)
+    return KKTReport(primal, dual, stationarity, comp, ok)
+
+
+def check_box_kkt(H: np.ndarray, q: np.ndarray, lo: float, hi: float, z: np.ndarray, lam_upper: np.ndarray,
+                  lam_lower: np.ndarray, tol: KKTTolerances | None = None) -> KKTReport:
+    """:func:`check_kkt` for the box ``lo <= z <= hi`` (scalar bounds), i.e. ``G = [I; -I]``, ``h = [hi; -lo]`` with
+    ``lambda = [lam_upper; lam_lower]``, without forming G: the same residuals on the same scales (so the same
+    verdict), from slices instead of a (2n, n) mat-vec. ``G' lambda = lam_upper - lam_lower``."""
+    tol = tol or KKTTolerances()
+    z = np.asarray(z, dtype=float)
+    lu = np.asarray(lam_upper, dtype=float)
+    ll = np.asarray(lam_lower, dtype=float)
+    if not (np.isfinite(z).all() and np.isfinite(lu).all() and np.isfinite(ll).all()):
+        inf = float("inf")
+        return KKTReport(inf, inf, inf, inf, False)
+    su, sl = 1.0 + abs(hi), 1.0 + abs(lo)  # the row scales 1 + |h_i| of the upper and the lower rows
+    zmax, zmin = float(_max(z)), float(_min(z))
+    primal = max((zmax - hi) / su, (lo - zmin) / sl, 0.0)
+    lam_scale = max(float(_max(np.abs(lu))), float(_max(np.abs(ll))), 1.0)
+    dual = max(-float(_min(lu)), -float(_min(ll)), 0.0) / lam_scale
+    Gl = lu - ll
+    Hz = H @ z
+    scale = max(float(_max(np.abs(Hz))), float(_max(np.abs(q))), float(_max(np.abs(Gl))), 1.0)
+    Gl += Hz
+    Gl += q
+    stationarity = float(_max(np.abs(Gl))) / scale
+    comp = max(float(_max(np.abs(lu * (hi - z)))) / su, float(_max(np.abs(ll * (z - lo)))) / sl) / lam_scale
     ok = (primal <= tol.primal and dual <= tol.dual and stationarity <= tol.stationarity
           and comp <= tol.complementarity)
     return KKTReport(primal, dual, stationarity, comp, ok)

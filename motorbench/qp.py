@@ -1,4 +1,5 @@
-"""Condensed tracking QP of the linear MPC, eqs. (27)-(32), solved by PIQP's dense interface.
+"""Condensed tracking QP of the linear MPC, eqs. (27)-(32): exact fast path, exact active set, PIQP (dense) where
+that does not settle.
 
 Model and prediction, eq. (27)
 ------------------------------
@@ -34,26 +35,33 @@ The QP is ``min 1/2 U'HU + g'U`` s.t. ``u_min <= U <= u_max``. It is strictly co
 so its KKT conditions are necessary and sufficient. If ``U_unc`` lies in the box, it satisfies them with all
 bound multipliers zero (stationarity ``H U + g = 0``, primal feasibility, complementarity trivially), hence it
 *is* the optimum: :meth:`TrackingQP.solve` returns it without calling PIQP (status ``"fast_path"``).
-Otherwise the linear term of the PIQP ``DenseSolver`` set up once in ``__init__`` is updated and PIQP is
-called. The first entry of the plan is the applied input.
+Otherwise the exact active set below runs first and, where it does not settle, the linear term of the PIQP
+``DenseSolver`` set up once in ``__init__`` is updated and PIQP is called. The first entry of the plan is the
+applied input.
 
 Exact active set from the unconstrained plan
 --------------------------------------------
 The QP depends on the data only through ``U_unc`` (``g = -H U_unc``), so a caller that has ``U_unc`` from its
 own precomputed gains (the lean loop of ``controllers/flat_mpc.py``) calls
-:meth:`TrackingQP.solve_from_unconstrained`: the fast path as above, else an exact active-set solve (status
-``"active_set"``): for a guessed set ``A`` of bounds held with equality, the plan and the multipliers follow
-from one linear solve and the KKT conditions are checked; a set that passes is *the* optimum (to rounding, not to
-an interior-point tolerance). The receding-horizon plans of the flat MPC saturate at their far end, so the
-first candidates are tails ``{m..N-1}`` at one bound, whose solves need no factorisation (leading blocks of
-the Cholesky factor of H, cached per m); other shapes go through a primal-dual active-set iteration; PIQP is
-the last resort (status ``"solved"``). Measured in docs/performance.md.
+:meth:`TrackingQP.solve_from_unconstrained` (:meth:`TrackingQP.solve` forms ``U_unc`` and takes the same
+path): the fast path as above, else an exact active-set solve (status ``"active_set"``): for a guessed set ``A``
+of bounds held with equality, the plan and the multipliers follow from one linear solve, and the plan is accepted
+only with a KKT certificate (``kkt.check_box_kkt`` with ``KKT_EXACT``: primal feasibility, multiplier signs,
+stationarity ``H U + g + lambda = 0`` and complementarity, each to 1e-9 relative, and no multiplier wrong-signed
+by more than 1e-10 lambda_min(H)); a certified set is *the* optimum (to rounding, not to an interior-point
+tolerance). The receding-horizon plans of the flat MPC saturate at their far end, so the first candidates are
+tails ``{m..N-1}`` at one bound, whose solves need no factorisation (leading blocks of the Cholesky factor of H,
+cached per m); other shapes go through a primal-dual active-set iteration. Every solver option
+(``CONSTRAINED_SOLVERS``) runs it first except ``piqp_direct``: the default ``"piqp"`` with at most
+``min(max(20, N // 5), DEFAULT_PATH_STEPS)`` active sets of that iteration, ``"active_set"`` with
+``max(20, N // 5)`` (the same for N <= 150); PIQP solves the steps where it does not settle (status
+``"solved"``). Measured in docs/performance.md.
 
-Polishing. Whenever PIQP solves a QP (the default ``constrained="piqp"``, or the active set's last resort), the
-bounds its multipliers identify as active are solved exactly by the same active-set iteration (status
-``"solved"``, counted in ``piqp_polished``): the applied plan is exact to rounding, not to PIQP's tolerance
-(~1e-7 V on u[0], ~1e-5 V at the far end of the plan, the study below). If that set does not settle, PIQP's own
-(KKT-checked) iterate is the plan.
+Polishing. Whenever PIQP solves a QP (where the active set did not settle, or on every constrained step with
+``constrained="piqp_direct"``), the bounds its multipliers identify as active are solved exactly by the same
+active-set iteration and certified (status ``"solved"``, counted in ``piqp_polished``): the applied plan is exact
+to rounding, not to PIQP's tolerance (~1e-7 V on u[0], ~1e-5 V at the far end of the plan, the study below). If
+that set does not settle, PIQP's own (KKT-checked) iterate is the plan.
 
 Fallback
 --------
@@ -109,7 +117,7 @@ import piqp
 import scipy.linalg
 
 from motorbench.errors import ParameterError
-from motorbench.kkt import KKT_PIQP, check_kkt
+from motorbench.kkt import KKT_EXACT, KKT_PIQP, check_box_kkt, check_kkt
 
 __all__ = ["QPSolution", "TrackingQP", "condense"]
 
@@ -224,15 +232,19 @@ class QPSolution:
     """One solved QP: ``u`` (N,) is the optimal plan, ``u[0]`` the input to apply."""
 
     u: np.ndarray
-    status: str  # "fast_path" | "active_set" (solve_from_unconstrained only) | "solved" (PIQP) | "fallback:<reason>"
+    status: str  # "fast_path" | "active_set" | "solved" (PIQP, polished when it certifies) | "fallback:<reason>"
     fallback: bool  # True when PIQP failed (or the data were non-finite) and the clipped fallback was used
     iterations: int  # PIQP iterations (0 on the fast path and when PIQP was not called)
 
 
-#: Solvers for the steps where the unconstrained plan leaves the box: PIQP's dense interface (the default, as the
-#: design asks), or the exact active-set iteration of ``TrackingQP.solve_from_unconstrained`` (faster; PIQP then
-#: remains the last resort).
-CONSTRAINED_SOLVERS = ("piqp", "active_set")
+#: Solvers of the steps where the unconstrained plan leaves the box (or breaks a row of constrained_qp). ``piqp``
+#: (the default; PIQP is the general solver, as the design asks): the exact active set first, bounded to
+#: DEFAULT_PATH_STEPS active sets, PIQP (polished) where it does not settle. ``active_set``: the exact active set
+#: with its own, larger budget, PIQP the last resort. ``piqp_direct``: PIQP (polished) on every such step, the
+#: exact active set skipped (the path before it was the default; kept to cross-check it, ~0.5 ms per step).
+CONSTRAINED_SOLVERS = ("piqp", "active_set", "piqp_direct")
+#: Active sets (working-set changes) the default solver lets the exact active set try before PIQP takes the step.
+DEFAULT_PATH_STEPS = 30
 
 
 class TrackingQP:
@@ -247,7 +259,8 @@ class TrackingQP:
 
     Parameters: ``A`` (n, n), ``B`` (n,)/(n, 1), ``C`` (n,)/(1, n); ``horizon`` N >= 1; weights ``qy``,
     ``qu``, ``qdu`` >= 0 (H must be positive definite: ``qu > 0`` or ``qdu > 0`` guarantees it, otherwise it
-    is checked numerically); bounds ``u_min < u_max``; ``fast_path=False`` forces PIQP on every solve; PIQP's
+    is checked numerically); bounds ``u_min < u_max``; ``fast_path=False`` forces PIQP on every solve;
+    ``constrained``, one of ``CONSTRAINED_SOLVERS``, the solver of the steps the fast path does not settle; PIQP's
     tolerances and ``max_iter`` (defaults from the accuracy study in the module docstring); ``label``
     prefixes error messages.
     """
@@ -372,7 +385,10 @@ class TrackingQP:
         self._as_lo = np.zeros(N, dtype=bool)
         self._as_warm = False  # True while the previous call ended on an active set
         self._as_tail: tuple[int, bool] | None = None  # the tail set of the last bisection
-        self._as_max_iter = max(20, N // 5)
+        self._as_max_iter = max(20, N // 5)  # the active set's budget (qp_solver: active_set; also polishing)
+        # the default solver's: the same iteration, at most DEFAULT_PATH_STEPS active sets (as constrained_qp)
+        self._as_steps = self._as_max_iter if constrained == "active_set" else min(self._as_max_iter,
+                                                                                   DEFAULT_PATH_STEPS)
 
         # --- KKT certificate of PIQP's plans: rows [I; -I] U <= [u_max; -u_min] ---------------------------
         self._box_G = np.vstack([np.eye(N), -np.eye(N)])
@@ -498,6 +514,11 @@ class TrackingQP:
             return self._fallback(u_unc, "non_finite_data", 0)
         if not np.all(np.isfinite(g)):
             return self._fallback(u_unc, "non_finite_data", 0)
+        if self.fast_path and self.constrained != "piqp_direct":
+            sol = self._active_set(u_unc.copy())
+            if sol is not None:
+                return sol
+        self._as_warm = False
         return self._piqp(g, u_unc)
 
     def _piqp(self, g: np.ndarray, u_unc: np.ndarray) -> QPSolution:
@@ -543,13 +564,13 @@ class TrackingQP:
         """Solve the QP whose unconstrained minimiser is ``u_unc`` (= ``-H^-1 g``, e.g. from precomputed gains).
 
         The box QP depends on the data only through ``u_unc`` (``g = -H u_unc``). If ``u_unc`` is in the box it
-        is the optimum (status ``"fast_path"``, unless ``fast_path=False``). Otherwise PIQP solves it as in
-        :meth:`solve` (``constrained="piqp"``, the default), or (``constrained="active_set"``) an exact primal-dual
-        active-set iteration (below) runs, warm-started from the active set of the previous call shifted by one
-        sample (the receding horizon) when the previous call was constrained; status ``"active_set"``,
-        ``iterations`` = the number of active sets tried. If it does not settle within ``max(20, N // 5)``
-        active sets, PIQP solves the QP as in :meth:`solve` (status ``"solved"``, polished as the module docstring
-        says, or ``"fallback:..."``).
+        is the optimum (status ``"fast_path"``, unless ``fast_path=False``). Otherwise (every solver but
+        ``constrained="piqp_direct"``, and not with ``fast_path=False``) an exact primal-dual active-set iteration
+        (below) runs, warm-started from the active set of the previous call shifted by one sample (the receding
+        horizon) when the previous call was constrained; status ``"active_set"``, ``iterations`` = the number of
+        active sets tried. If it does not settle within its budget (``max(20, N // 5)`` active sets, capped at
+        ``DEFAULT_PATH_STEPS`` for the default ``"piqp"``) or its plan fails the KKT certificate, PIQP solves the
+        QP (status ``"solved"``, polished as the module docstring says, or ``"fallback:..."``).
 
         Active-set step: for a guess ``A`` of the bounds that hold with equality (``b_A`` their values) and the
         free entries ``F``, the minimiser of the QP with ``U_A = b_A`` is, with ``delta = u_unc - U``,
@@ -557,12 +578,12 @@ class TrackingQP:
         ``lambda_A = (H delta)_A`` (``lambda = -(H U + g)``; ``lambda_F = 0``). This is computed from a Cholesky
         factorisation of ``H_FF``, or of ``(H^-1)_AA`` (``lambda_A = (H^-1)_AA^-1 delta_A``,
         ``delta = (H^-1)_{:,A} lambda_A``) when fewer bounds are active than free. ``A`` is the optimal active
-        set, and ``U`` the optimum (KKT: stationarity by construction, primal feasibility, dual feasibility
-        ``lambda_i >= 0`` at an upper and ``<= 0`` at a lower bound, complementarity by construction), when no
-        free entry leaves the box by more than 1e-9 V (it is then clipped) and no multiplier has the wrong sign
-        by more than ``1e-10 lambda_min(H)`` (an error of at most ``1e-10 sqrt(N)`` V in the plan). Else the
-        violating free entries join ``A`` at the bound they cross and the wrong-signed bounds leave it
-        (the primal-dual active-set method of Hintermueller, Ito and Kunisch, 2003).
+        set, and ``U`` the optimum, when no free entry leaves the box by more than 1e-9 V (it is then clipped)
+        and no multiplier has the wrong sign by more than ``1e-10 lambda_min(H)`` (an error of at most
+        ``1e-10 sqrt(N)`` V in the plan); the plan is then accepted only if it passes the KKT certificate
+        (``kkt.check_box_kkt``, ``KKT_EXACT``: primal, dual, stationarity, complementarity measured, not assumed
+        from the construction). Else the violating free entries join ``A`` at the bound they cross and the
+        wrong-signed bounds leave it (the primal-dual active-set method of Hintermueller, Ito and Kunisch, 2003).
         """
         N = self.horizon
         u_unc = np.asarray(u_unc, dtype=np.float64)
@@ -576,7 +597,7 @@ class TrackingQP:
         if not (math.isfinite(umin) and math.isfinite(umax)):
             self._as_warm = False
             return self._fallback(u_unc, "non_finite_data", 0)
-        sol = self._active_set(u_unc) if self.fast_path and self.constrained == "active_set" else None
+        sol = self._active_set(u_unc) if self.fast_path and self.constrained != "piqp_direct" else None
         if sol is not None:
             return sol
         self._as_warm = False
@@ -594,9 +615,20 @@ class TrackingQP:
                 self._as_warm = False
                 return sol
         start = "tail" if self._as_tail is not None else ("shifted" if self._as_warm else "unconstrained")
-        sol = self._pdas(u_unc, tries, start, self._as_max_iter)
+        sol = self._pdas(u_unc, tries, start, self._as_steps)
         self._as_warm = sol is not None
         return sol
+
+    def _certified(self, U: np.ndarray, lam: np.ndarray, up: np.ndarray, low: np.ndarray,
+                   u_unc: np.ndarray) -> bool:
+        """The KKT certificate of an active-set plan (before clipping): ``kkt.check_box_kkt`` with ``KKT_EXACT``
+        on ``g = -H u_unc``, the signed multipliers ``lam`` split into the upper bounds' (``up``) and the lower
+        bounds' (``low``), zero on the free entries."""
+        lam_u = np.where(up, lam, 0.0)
+        lam_l = np.where(low, -lam, 0.0)
+        q = self._Hc @ u_unc
+        np.negative(q, out=q)
+        return check_box_kkt(self._Hc, q, self.u_min, self.u_max, U, lam_u, lam_l, KKT_EXACT).ok
 
     def _tail_matrices(self, m: int) -> tuple[np.ndarray, np.ndarray]:
         """For the active tail ``A = {m..N-1}`` clamped at b and the free head ``F = {0..m-1}``:
@@ -683,7 +715,16 @@ class TrackingQP:
         U = np.empty(N)
         U[m:] = b
         if m > 0:
-            np.clip(best, lo, hi, out=U[:m])
+            U[:m] = best
+        act = np.zeros(N, dtype=bool)
+        act[m:] = True
+        none = np.zeros(N, dtype=bool)
+        full = np.zeros(N)
+        full[m:] = lam
+        if not self._certified(U, full, act if upper else none, none if upper else act, u_unc):
+            return None, tries + 1
+        if m > 0:
+            np.clip(U[:m], lo, hi, out=U[:m])
         return QPSolution(u=U, status="active_set", fallback=False, iterations=tries + 1), tries + 1
 
     def _pdas(self, u_unc: np.ndarray, tries: int, start: str, max_iter: int) -> QPSolution | None:
@@ -746,6 +787,8 @@ class TrackingQP:
             keep_up = up & (lam >= -tol_l)
             keep_lo = low & (lam <= tol_l)
             if not (above.any() or below.any()) and np.array_equal(keep_up, up) and np.array_equal(keep_lo, low):
+                if not self._certified(U, lam, up, low, u_unc):
+                    return None
                 np.clip(U, lo, hi, out=U)
                 return QPSolution(u=U, status="active_set", fallback=False, iterations=tries + it)
             np.logical_or(keep_up, above, out=up)

@@ -137,13 +137,17 @@ def test_a_wrong_vertex_working_set_is_rejected_and_the_solve_recovers():
         is not None  # and it does settle given the steps
 
 
-@pytest.mark.parametrize("solver", ["active_set", "piqp"])
+@pytest.mark.parametrize("solver", ["active_set", "piqp", "piqp_direct"])
 def test_path_counts_sum_to_the_steps_and_name_every_path(solver):
     qp = make(solver, soft=True)
     steps = closed_loop(qp, steps=60)
     st = qp.stats()
     assert sum(st[f"qp_{p}"] for p in PATHS) == len(steps)
-    assert st["qp_active_set"] > 0
+    if solver == "piqp_direct":  # PIQP (polished) on every step off the fast path, the active set skipped
+        assert st["qp_active_set"] == 0 and st["qp_piqp_polished"] > 0
+        assert st["qp_piqp_polished"] + st["qp_piqp"] + st["qp_fast_path"] == len(steps)
+    else:
+        assert st["qp_active_set"] > 0
 
 
 def test_dropping_a_row_updates_the_factor_to_the_reduced_matrix():

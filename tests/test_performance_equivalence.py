@@ -322,10 +322,19 @@ def test_lean_loop_when_no_preview_window_is_ever_constant():
     assert_metrics_equal(lean, ref)
 
 
-def test_lean_loop_with_the_default_piqp_solver_equals_straightforward_loop():
-    """qp_solver: piqp (the default): constrained steps go to PIQP, the rest of the lean loop is unchanged."""
-    sc = scenario({"order": 4, "horizon": 100, **CALIBRATED, "qp_solver": "piqp"}, transition=(0.2, 0.35))
+@pytest.mark.parametrize("solver", ["piqp", "piqp_direct"])
+def test_lean_loop_with_the_piqp_solvers_equals_straightforward_loop(solver):
+    """qp_solver: piqp (the default: the exact active set first, PIQP where it does not settle) and piqp_direct
+    (PIQP polished on every constrained step): the rest of the lean loop is unchanged; every step is on a counted
+    path."""
+    sc = scenario({"order": 4, "horizon": 100, **CALIBRATED, "qp_solver": solver}, transition=(0.2, 0.35))
     lean, ref = run_pair(sc)
-    assert lean.stats["qp_solves"] > 100 and lean.stats["qp_active_set"] == 0 and lean.stats["qp_fallbacks"] == 0
+    st = lean.stats
+    assert st["qp_solves"] > 100 and st["qp_fallbacks"] == 0
+    assert st["qp_active_set"] + st["qp_piqp_polished"] + st["qp_piqp"] == st["qp_solves"]
+    if solver == "piqp":
+        assert st["qp_active_set"] == st["qp_solves"] and ref.stats["qp_active_set"] == ref.stats["qp_solves"]
+    else:
+        assert st["qp_active_set"] == 0 and st["qp_piqp_polished"] == st["qp_solves"]
     np.testing.assert_allclose(lean.series.u, ref.series.u, rtol=0, atol=TOL_U)
     assert_metrics_equal(lean, ref)

@@ -8,6 +8,7 @@ import pytest
 import scipy.linalg
 
 from motorbench.errors import ParameterError
+from motorbench.kkt import KKT_EXACT, check_box_kkt, check_kkt
 from motorbench.qp import QPSolution, TrackingQP, condense
 
 from .conftest import quadprog_box
@@ -143,6 +144,13 @@ def motor_qp(motor):
 def motor_qp_piqp(motor):
     A, B, C = motor
     return TrackingQP(A, B, C, horizon=100, qy=1e5, qu=1.0, u_min=-U_MAX, u_max=U_MAX, fast_path=False)
+
+
+@pytest.fixture(scope="module")
+def motor_qp_direct(motor):
+    """qp_solver: piqp_direct, PIQP (polished) on every step the fast path does not settle."""
+    A, B, C = motor
+    return TrackingQP(A, B, C, horizon=100, qy=1e5, qu=1.0, u_min=-U_MAX, u_max=U_MAX, constrained="piqp_direct")
 
 
 @pytest.fixture(scope="module")
@@ -282,16 +290,16 @@ def test_interior_minimiser_is_optimal_against_feasible_perturbations():
 # ----------------------------------------------------------------------------------------------------
 # PIQP accuracy with active bounds
 # ----------------------------------------------------------------------------------------------------
-def test_piqp_solutions_satisfy_kkt_with_active_bounds(motor_qp, sequence):
-    H = motor_qp.hessian
+def test_piqp_solutions_satisfy_kkt_with_active_bounds(motor_qp_direct, sequence):
+    H = motor_qp_direct.hessian
     n_checked = 0
     for x0, r in sequence:
-        sol = motor_qp.solve(x0, r, 0.0)
+        sol = motor_qp_direct.solve(x0, r, 0.0)
         if sol.status == "fast_path":
             continue
         assert sol.status == "solved", sol.status
         n_checked += 1
-        g = motor_qp.gradient(x0, r, 0.0)
+        g = motor_qp_direct.gradient(x0, r, 0.0)
         gscale = max(1.0, float(np.abs(g).max()))
         infeas, stat, comp = kkt_residuals(H, g, sol.u, -U_MAX, U_MAX)
         assert infeas == 0.0  # the returned plan is projected onto the box
@@ -306,13 +314,13 @@ def test_piqp_solutions_satisfy_kkt_with_active_bounds(motor_qp, sequence):
     assert n_checked >= 30, f"sequence has only {n_checked} QPs with active bounds"
 
 
-def test_piqp_agrees_with_exact_active_set_solvers(motor_qp, sequence):
-    """PIQP (default tolerances) against quadprog and DAQP on a recorded closed-loop sequence."""
-    H = motor_qp.hessian
+def test_piqp_agrees_with_exact_active_set_solvers(motor_qp_direct, sequence):
+    """PIQP (TrackingQP's tolerances) against quadprog and DAQP on a recorded closed-loop sequence."""
+    H = motor_qp_direct.hessian
     n_active = 0
     for x0, r in sequence:
-        sol = motor_qp.solve(x0, r, 0.0)
-        g = motor_qp.gradient(x0, r, 0.0)
+        sol = motor_qp_direct.solve(x0, r, 0.0)
+        g = motor_qp_direct.gradient(x0, r, 0.0)
         u_qp = quadprog_box(H, g, -U_MAX, U_MAX)
         u_da = daqp_box(H, g, -U_MAX, U_MAX)
         assert np.max(np.abs(u_qp - u_da)) <= 1e-8  # the two exact solvers agree to rounding
@@ -322,11 +330,77 @@ def test_piqp_agrees_with_exact_active_set_solvers(motor_qp, sequence):
     assert 30 <= n_active <= len(sequence) - 30  # both kinds of QP are in the sequence
 
 
-def test_default_piqp_plans_are_polished_to_the_exact_optimum(motor, sequence):
-    """The default solver (PIQP) polishes its plan to the exact solve of the bounds it identifies: every plan of the
-    recorded sequence within 1e-9 V of quadprog's on every entry (PIQP alone: ~1e-5 V at the far end)."""
+def test_default_solver_takes_the_exact_active_set_first(motor_qp, sequence):
+    """The default (constrained="piqp"): fast path, else the exact active set (KKT-certified), PIQP only where it
+    does not settle; on the recorded sequence every constrained step takes the active set, within 1e-9 V of
+    quadprog on every entry, through both entry points (solve and solve_from_unconstrained)."""
+    A, B, C = motor_model()
+    fresh = TrackingQP(A, B, C, horizon=100, qy=1e5, qu=1.0, u_min=-U_MAX, u_max=U_MAX)
+    H = motor_qp.hessian
+    n_active = 0
+    for x0, r in sequence:
+        a = motor_qp.solve(x0, r, 0.0)
+        b = fresh.solve_from_unconstrained(fresh.unconstrained(x0, r, 0.0))
+        assert a.status == b.status and not a.fallback
+        if a.status == "fast_path":
+            continue
+        assert a.status == "active_set", a.status
+        n_active += 1
+        u_qp = quadprog_box(H, motor_qp.gradient(x0, r, 0.0), -U_MAX, U_MAX)
+        assert np.max(np.abs(a.u - u_qp)) <= 1e-9 and np.max(np.abs(b.u - u_qp)) <= 1e-9
+    assert n_active >= 30 and fresh.piqp_certified + fresh.piqp_uncertified == 0  # PIQP never needed
+
+
+def test_box_kkt_certificate_equals_the_dense_one_and_says_no():
+    """kkt.check_box_kkt (slices) gives check_kkt's residuals on G = [I; -I] (a dense mat-vec) for any pair, and
+    rejects a perturbed plan, a perturbed or wrong-signed multiplier and an infeasible point."""
+    rng = np.random.default_rng(0)
+    N, lo, hi = 12, -2.0, 3.0
+    M = rng.normal(size=(N, N))
+    H = M @ M.T + N * np.eye(N)
+    G = np.vstack([np.eye(N), -np.eye(N)])
+    h = np.r_[np.full(N, hi), np.full(N, -lo)]
+    for _ in range(20):
+        z = rng.uniform(lo - 0.1, hi + 0.1, size=N)
+        lu, ll = rng.normal(size=N), rng.normal(size=N)
+        q = rng.normal(size=N) * 10
+        a = check_box_kkt(H, q, lo, hi, z, lu, ll)
+        b = check_kkt(H, q, G, h, z, np.r_[lu, ll])
+        np.testing.assert_allclose([a.primal, a.dual, a.stationarity, a.complementarity],
+                                   [b.primal, b.dual, b.stationarity, b.complementarity], rtol=1e-12, atol=1e-15)
+        assert a.ok == b.ok
+    # a true optimum (from quadprog), then perturbations of it
+    q = np.random.default_rng(3).normal(size=N) * 100  # three entries at each bound, six free
+    z = quadprog_box(H, q, lo, hi)
+    w = -(H @ z + q)  # = lam_u - lam_l
+    at_hi, at_lo = z >= hi - 1e-12, z <= lo + 1e-12
+    assert at_hi.any() and at_lo.any()
+    z = np.where(at_hi, hi, np.where(at_lo, lo, z))
+    lu, ll = np.where(at_hi, w, 0.0), np.where(at_lo, -w, 0.0)
+    assert check_box_kkt(H, q, lo, hi, z, lu, ll, KKT_EXACT).ok
+    free = np.flatnonzero(~at_hi & ~at_lo)
+    bad_z = z.copy()
+    bad_z[free[0]] += 1e-6
+    assert not check_box_kkt(H, q, lo, hi, bad_z, lu, ll, KKT_EXACT).ok  # stationarity
+    assert not check_box_kkt(H, q, lo, hi, z, lu * (1 + 1e-6), ll, KKT_EXACT).ok  # stationarity
+    wrong = np.flatnonzero(at_hi)[0]
+    flipped = lu.copy()
+    flipped[wrong] = -lu[wrong]
+    assert not check_box_kkt(H, q, lo, hi, z, flipped, ll, KKT_EXACT).ok  # dual sign (and stationarity)
+    assert not check_box_kkt(H, q, lo, hi, np.full(N, hi + 1e-3), lu, ll, KKT_EXACT).ok  # infeasible
+    # a multiplier on a free entry: complementarity
+    lu2 = lu.copy()
+    lu2[free[0]] = 1.0
+    rep = check_box_kkt(H, q, lo, hi, z, lu2, ll, KKT_EXACT)
+    assert not rep.ok and rep.complementarity > 1e-9
+
+
+def test_piqp_plans_are_polished_to_the_exact_optimum(motor, sequence):
+    """PIQP's plans (here on every constrained step: piqp_direct) are polished to the exact solve of the bounds they
+    identify: every plan of the recorded sequence within 1e-9 V of quadprog's on every entry (PIQP alone: ~1e-5 V
+    at the far end)."""
     A, B, C = motor
-    qp = TrackingQP(A, B, C, horizon=100, qy=1e5, qu=1.0, u_min=-U_MAX, u_max=U_MAX)  # constrained="piqp"
+    qp = TrackingQP(A, B, C, horizon=100, qy=1e5, qu=1.0, u_min=-U_MAX, u_max=U_MAX, constrained="piqp_direct")
     solved = 0
     for x0, r in sequence:
         U = qp.unconstrained(x0, r, 0.0)
@@ -360,7 +434,8 @@ def test_piqp_with_input_increment_weight_agrees_with_quadprog():
 # ----------------------------------------------------------------------------------------------------
 def test_max_iter_fallback_is_finite_clipped_unconstrained(motor):
     A, B, C = motor
-    qp = TrackingQP(A, B, C, horizon=100, qy=1e5, qu=1.0, u_min=-U_MAX, u_max=U_MAX, max_iter=1)
+    qp = TrackingQP(A, B, C, horizon=100, qy=1e5, qu=1.0, u_min=-U_MAX, u_max=U_MAX, max_iter=1,
+                    constrained="piqp_direct")
     x0 = np.zeros(7)
     r = np.full(100, 10.0)  # unreachable: saturates
     sol = qp.solve(x0, r, 0.0)
@@ -381,7 +456,8 @@ def test_non_finite_data_give_finite_fallback(motor_qp):
     sol = motor_qp.solve(np.zeros(7), r, 0.0)
     assert sol.fallback and np.all(np.isfinite(sol.u)) and np.all(np.abs(sol.u) <= U_MAX)
     # the solver is still usable afterwards
-    assert motor_qp.solve(np.zeros(7), np.full(N, 8.0), 0.0).status == "solved"
+    sol = motor_qp.solve(np.zeros(7), np.full(N, 8.0), 0.0)
+    assert sol.status == "active_set" and not sol.fallback
 
 
 def test_returned_plans_are_independent_copies(motor_qp):
@@ -403,7 +479,7 @@ def test_horizon_one_scalar_system():
     sol = qp.solve([0.0], [1.0], 0.0)
     assert sol.status == "fast_path" and sol.u[0] == pytest.approx(0.5, abs=1e-14)
     sol = qp.solve([0.0], [10.0], 0.0)
-    assert sol.status == "solved" and sol.u[0] == pytest.approx(1.0, abs=1e-9)
+    assert sol.status == "active_set" and sol.u[0] == pytest.approx(1.0, abs=1e-9)
 
 
 def test_only_output_weight_accepted_when_hessian_is_definite_and_rejected_otherwise():
@@ -482,4 +558,4 @@ def test_bad_solve_arguments_raise_before_piqp():
         qp.gradient(np.zeros(3), np.ones(6), 0.0)
     # still fine after the rejected calls (nothing reached PIQP)
     sol = qp.solve(np.zeros(3), np.full(5, 50.0), 0.0)
-    assert sol.status == "solved" and np.all(sol.u <= 1.0)
+    assert sol.status == "active_set" and np.all(sol.u <= 1.0)

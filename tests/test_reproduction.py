@@ -67,17 +67,25 @@ def test_order_sweep_is_pinned(config):
 
 
 def test_paper_literal_saturated_runs_equal_on_the_exact_active_set_and_on_piqp():
-    """The paper-literal files solve their saturated QPs by the exact active set (PIQP the last resort); the same
-    run on PIQP (the default solver, its plans polished to the active set they identify) applies the same inputs."""
+    """The paper-literal files keep the default solver, which takes the exact active set first (PIQP where it does
+    not settle): almost every saturated step is solved exactly. The same run with qp_solver: piqp_direct (PIQP on
+    every saturated step, polished to the active set its multipliers identify) applies the same inputs to 1e-9 V,
+    and the explicit qp_solver: active_set (what these files set before) the identical ones."""
     scenario = load_scenario(ROOT / "configs" / "case2-paper-literal.yaml").with_overrides({"duration": 10.0})
     spec = next(c for c in scenario.controllers if c.label == "MPC_p")
-    assert spec.params["qp_solver"] == "active_set"
+    assert "qp_solver" not in spec.params  # the default
     exact = run_scenario_controller(scenario, "MPC_p", scenario.seed)
-    piqp = run_scenario_controller(scenario.with_overrides({"controllers.MPC_p.params.qp_solver": "piqp"}), "MPC_p",
-                                   scenario.seed)
-    assert exact.stats["qp_solves"] > 500 and exact.stats["qp_active_set"] > 0.9 * exact.stats["qp_solves"]
-    assert exact.stats["qp_fallbacks"] == 0 and piqp.stats["qp_active_set"] == 0
+    piqp = run_scenario_controller(scenario.with_overrides({"controllers.MPC_p.params.qp_solver": "piqp_direct"}),
+                                   "MPC_p", scenario.seed)
+    old = run_scenario_controller(scenario.with_overrides({"controllers.MPC_p.params.qp_solver": "active_set"}),
+                                  "MPC_p", scenario.seed)
+    st = exact.stats
+    assert st["qp_solves"] > 500 and st["qp_active_set"] > 0.9 * st["qp_solves"]
+    assert st["qp_active_set"] + st["qp_piqp_polished"] + st["qp_piqp"] == st["qp_solves"]
+    assert st["qp_fallbacks"] == 0 and piqp.stats["qp_fallbacks"] == 0 and piqp.stats["qp_active_set"] == 0
+    assert piqp.stats["qp_solves"] == st["qp_solves"]  # the same samples saturate
     assert piqp.stats["qp_piqp_certified"] == piqp.stats["qp_solves"]
     for metric in METRICS:
         assert exact.metrics[metric] == pytest.approx(piqp.metrics[metric], rel=1e-9), metric
     assert abs(exact.series["u"] - piqp.series["u"]).max() < 1e-9  # V
+    assert (exact.series["u"] == old.series["u"]).all() and old.stats["qp_active_set"] == st["qp_active_set"]

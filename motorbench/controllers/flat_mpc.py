@@ -472,6 +472,7 @@ class FlatMPC(Controller):
             else:
                 self._solves += 1
                 self._fallbacks += int(sol.fallback)
+                self._active_set += sol.status == "active_set"
             u = self.saturate(float(sol.u[0]))
         if dl:
             self._pending.append(u)
@@ -486,16 +487,20 @@ class FlatMPC(Controller):
         return self._xi
 
     def stats(self) -> dict[str, float]:
-        # qp_solves: samples where a bound was violated (qp_active_set of them solved by the exact active set,
-        # the rest by PIQP); qp_fast_path: samples where the unconstrained plan was the optimum.
+        # qp_fast_path: samples where the unconstrained plan was the optimum; qp_solves: samples where a bound was
+        # violated, each on one path: the exact active set (qp_active_set), PIQP polished to its exact active set
+        # (qp_piqp_polished), PIQP's own KKT-checked iterate (qp_piqp), or the clipped fallback (qp_fallbacks).
         if self.cqp is not None:  # constrained QP: steps per path (constrained_qp), qp_solves = all but the fast path
             out = self.cqp.stats()
             return {"qp_solves": sum(v for key, v in self.cqp.counts.items() if key != "fast_path"),
                     "qp_fallbacks": 0, **out}
+        certified = self.qp.piqp_certified - self._cert0[0]
+        uncertified = self.qp.piqp_uncertified - self._cert0[1]
+        polished = self.qp.piqp_polished - self._cert0[2]
         return {"qp_fast_path": self._fast, "qp_solves": self._solves, "qp_fallbacks": self._fallbacks,
-                "qp_active_set": self._active_set, "qp_piqp_certified": self.qp.piqp_certified - self._cert0[0],
-                "qp_piqp_uncertified": self.qp.piqp_uncertified - self._cert0[1],
-                "qp_piqp_polished": self.qp.piqp_polished - self._cert0[2]}
+                "qp_active_set": self._active_set, "qp_piqp_polished": polished,
+                "qp_piqp": certified + uncertified - polished, "qp_piqp_certified": certified,
+                "qp_piqp_uncertified": uncertified}
 
 
 def _diagonal(label: str, name: str, values: tuple[float, ...], n: int) -> np.ndarray:
