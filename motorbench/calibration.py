@@ -2,8 +2,10 @@
 
 A fit varies a few scenario keys (dotted, as in ``Scenario.with_overrides``: controller gains, Kalman scalings, a
 plant parameter) over one or more scenarios at once (no retuning between cases: the same values everywhere) and
-minimises sum (log(ours / paper))^2 over the chosen published cells. Linear baselines simulate in milliseconds,
-so the fit is cheap; the flat MPC takes seconds per evaluation at Ts = 1 ms.
+minimises sum (log(ours / paper))^2 over the chosen published cells. Linear baselines (PID, LQI) are simulated
+as one linear recursion over the record while their input stays inside the limits (``linear_loop.fit_metrics``:
+the metrics of the Python loop to ~1e-10 relative, ~1-5 ms per case), so the fit is cheap; the flat MPC takes
+seconds per evaluation at Ts = 1 ms.
 
     python -m motorbench.calibration configs/case1.yaml configs/case2.yaml configs/case3.yaml \\
         --label PID --free controllers.PID.params.kp=0.01:10 --free controllers.PID.params.ki=0.1:50 ...
@@ -17,15 +19,16 @@ import argparse
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from functools import cache
 
 import numpy as np
 import pandas as pd
 from scipy.optimize import minimize
 
-from .closed_loop import run_scenario_controller
 from .errors import ConfigError
 from .factory import build_reference, design_parameters, deterministic_load
 from .flat import input_from_flat
+from .linear_loop import fit_metrics
 from .metrics import tracking_metrics
 from .order_sweep import order_sweep_table
 from .paper import paper_tables
@@ -34,7 +37,9 @@ from .scenario import Scenario, load_scenario
 TRACKING_TARGETS = ("nrmse", "iae", "itae", "du_l2")
 
 
+@cache
 def paper_value(table: str, row: str, metric: str) -> float:
+    """The published cell (data/paper_tables.csv); KeyError if the paper has none."""
     t = paper_tables()
     hit = t[(t.table == table) & (t.row == str(row)) & (t.metric == metric)]
     if hit.empty:
@@ -105,7 +110,7 @@ def evaluate(scenarios: Sequence[Scenario], label: str, values: dict[str, float]
             raise ConfigError("is not set: the fit needs the published table this scenario reproduces",
                               file=s.source, key="paper_table")
         run = s.select([label]).with_overrides(_applicable(s, values))
-        m = run_scenario_controller(run, label, run.seed).metrics
+        m = fit_metrics(run, label, run.seed)  # a linear baseline's loop as one recursion (linear_loop.py)
         for metric in metrics:
             rows.append({"table": s.paper_table, "row": label, "metric": metric, "ours": m[metric],
                          "paper": paper_value(s.paper_table, label, metric)})

@@ -20,6 +20,11 @@ A controller is a small class registered under a type name (``motorbench.control
 * ``xi_hat`` is the current estimate of the generalised disturbance xi (17) after ``step`` (NaN when the
   controller has no estimator).
 * ``stats()`` returns a flat dict of counters for the run's manifest (e.g. QP solves, fallbacks).
+* ``linear_law()`` (optional) returns the controller as a ``LinearLaw``, a linear time-invariant law with
+  per-sample offsets that gives the same inputs as ``step`` (before saturation) from a fresh ``reset()``, or None
+  (the default) when it is not one. Callers that need no per-step timing (the fits, ``linear_loop.py``) then run
+  the whole closed loop as one linear recursion while the input stays inside the limits; ``step`` stays the
+  reference.
 
 Controllers know nothing of files, processes or plots.
 """
@@ -64,6 +69,26 @@ class ControlContext:
     def reference_samples(self, extra: int = 0) -> np.ndarray:
         """y*(k Ts) for k = 0..n_steps-1+extra (the reference is planned a priori, so previews are allowed)."""
         return self.reference.sample(self.n_steps + extra, self.sampling_time)
+
+
+@dataclass(frozen=True)
+class LinearLaw:
+    """A controller as a linear law on the measurements m(k) = (y_m(k), i_m(k)), before saturation:
+
+        x_c(k+1) = A x_c(k) + B m(k) + f(k)        u(k) = C x_c(k) + D m(k) + g(k)
+        x_c(0)   = X0 m(0) + x0                    (a start that depends on the first measurement)
+
+    A (nc, nc), B (nc, 2), C (nc,), D (2,), X0 (nc, 2), x0 (nc,); f (n, nc) and g (n,) per sample k = 0..n-1.
+    It describes ``step`` only while u(k) is inside the input limits (saturation makes the loop nonlinear)."""
+
+    A: np.ndarray
+    B: np.ndarray
+    C: np.ndarray
+    D: np.ndarray
+    f: np.ndarray
+    g: np.ndarray
+    X0: np.ndarray
+    x0: np.ndarray
 
 
 class ParamsModel(BaseModel):
@@ -115,6 +140,11 @@ class Controller(ABC):
     def stats(self) -> dict[str, float]:
         """Counters for the run's manifest."""
         return {}
+
+    def linear_law(self) -> LinearLaw | None:
+        """The controller as a ``LinearLaw`` (the same inputs as ``step`` before saturation), or None if it is not
+        linear (the default)."""
+        return None
 
     def saturate(self, u: float) -> float:
         """Clip to the input limits (54) (the value ``min(max(u, u_min), u_max)`` gives, NaN and -0.0 included,

@@ -10,7 +10,7 @@ from scipy.linalg import solve_discrete_are
 from ..checks import Choice, Number
 from ..flat import feedforward, physical_from_flat
 from ..plant import discretise, physical_model
-from .base import ControlContext, Controller, ParamsModel
+from .base import ControlContext, Controller, LinearLaw, ParamsModel
 
 #: ``none``: the law (45) as printed, pure feedback. ``flat``: (45) about the flat reference trajectory,
 #: u(k) = u*(k) - K_xe (x_e(k) - x_e*(k)) - k_I x_I(k), with u* the flat feed-forward (48) and x_e* = (y*, i*)
@@ -93,3 +93,18 @@ class LQI(Controller):
                                + self._k_integral * self._integral)
         self._integral += self._Ts * (self._ref[k] - y_meas)
         return self.saturate(u)
+
+    def linear_law(self) -> LinearLaw:
+        """(45) and (37) without saturation as a ``LinearLaw``: the state x_I, u = offset(k) - K_xe m(k) - k_I x_I
+        (offset 0 for ``feedforward: none``), x_I(k+1) = x_I(k) + Ts (y*(k) - y_m(k)), x_I(0) = 0."""
+        Ts = self._Ts
+        return LinearLaw(
+            A=np.array([[1.0]]),
+            B=np.array([[-Ts, 0.0]]),
+            C=np.array([-self._k_integral]),
+            D=np.array([-self._k_speed, -self._k_current]),
+            f=Ts * np.asarray(self._ref, dtype=float).reshape(-1, 1),
+            g=np.asarray(self._offset, dtype=float),
+            X0=np.zeros((1, 2)),
+            x0=np.zeros(1),
+        )

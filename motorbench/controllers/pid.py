@@ -8,7 +8,7 @@ import numpy as np
 
 from ..checks import Choice, Number
 from ..flat import FlatCoefficients, feedforward
-from .base import ControlContext, Controller, ParamsModel
+from .base import ControlContext, Controller, LinearLaw, ParamsModel
 
 FEEDFORWARD_MODES = ("forward_difference", "analytic", "none")
 
@@ -75,3 +75,25 @@ class FlatPID(Controller):
         self._u_pid = u - self._u_ff[k]
         self._e2, self._e1 = self._e1, e
         return u
+
+    def linear_law(self) -> LinearLaw:
+        """(52)-(53) without saturation as a ``LinearLaw`` in two states, from (52)'s increment
+        du(k) = g0 e(k) + g1 e(k-1) + g2 e(k-2), g0 = kp + ki Ts + kd/Ts, g1 = -(kp + 2 kd/Ts), g2 = kd/Ts:
+        a(k) = u_PID(k-1) + g1 e(k-1) + g2 e(k-2), b(k) = g2 e(k-1), so u_PID(k) = a(k) + g0 e(k),
+        a(k+1) = a(k) + (g0 + g1) e(k) + b(k), b(k+1) = g2 e(k); the start e(-1) = e(-2) = e(0), u_PID(-1) = 0
+        gives a(0) = (g1 + g2) e(0), b(0) = g2 e(0). With e = y* - y_m and u = u_f* + u_PID."""
+        g0 = self._kp + self._ki_ts + self._kd_ts
+        g1 = -(self._kp + 2.0 * self._kd_ts)
+        g2 = self._kd_ts
+        n = self.context.n_steps
+        r = self._ref[:n]
+        return LinearLaw(
+            A=np.array([[1.0, 1.0], [0.0, 0.0]]),
+            B=np.array([[-(g0 + g1), 0.0], [-g2, 0.0]]),
+            C=np.array([1.0, 0.0]),
+            D=np.array([-g0, 0.0]),
+            f=np.column_stack([(g0 + g1) * r, g2 * r]),
+            g=np.asarray(self._u_ff, dtype=float) + g0 * r,
+            X0=np.array([[-(g1 + g2), 0.0], [-g2, 0.0]]),
+            x0=np.array([(g1 + g2) * r[0], g2 * r[0]]),
+        )
