@@ -125,8 +125,14 @@ E2E_CHANGES = """What issue 14 changed around the controllers (each in its own m
 * **Time-series CSV** written by `timeseries.write_timeseries_csv`: the bytes `DataFrame.to_csv` writes, 2.5x
   faster, in pieces of bounded memory.
 * **Figures**: each panel draws the min/max envelope of its pixel columns (every sample in the insets), and each
-  figure is laid out once and drawn once (the PNGs are pixel-identical; the six Case III figures' CPU 2.8 -> 2.2
-  s).
+  figure is laid out once and drawn once (pixel-identical PNGs; the six Case III figures' CPU 2.8 -> 2.2 s). Then
+  (`plots._place_axes`) the time-series figures and the order sweep get their margins from the measured sizes of
+  the texts outside their frames (tick labels from the locators and formatters, axis labels, titles, suptitle,
+  legend), where constrained layout puts the axes (within 2 px, tested) without its measuring pass; their titles
+  are not re-measured at draw time; an opaque PNG is written as RGB (its alpha channel is 255 everywhere) at zlib
+  level 3 (`figure_files.PNG_COMPRESS_LEVEL`: the same pixels, 1.11 instead of 1.17 MB for Case III's six); each
+  plot job is sent only the time-series columns its figures read. Case III's six figures, CPU in one process
+  (minimum of 5): 1.77 -> 1.36 s, responses 0.85 -> 0.59 s.
 * **Memory guard** (`memory.py`): a task whose matrices or series would not fit is refused before any work.
 
 Every metric of every shipped config (`run --no-plots` / `sweep-order` of configs/*.yaml before and after,

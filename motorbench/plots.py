@@ -10,7 +10,9 @@ estimate), solid lines are system variables; each controller label keeps one col
 (:func:`controller_colors`). Long series are decimated with a min/max-per-bucket scheme
 (:func:`minmax_decimate`): the envelope of each pixel column of a panel (its min and max sample), which draws
 the same picture as every sample with about two points per pixel column; zoomed insets draw every sample of
-their window.
+their window. Each figure is laid out once and drawn once: the time-series figures and the order sweep by
+:func:`_place_axes` (margins computed from the sizes of the texts outside the frames, where constrained layout
+puts them, without its measuring pass), the others by constrained layout run once before the draw.
 """
 
 from __future__ import annotations
@@ -30,8 +32,10 @@ import pandas as pd
 from matplotlib.axes import Axes
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
+from matplotlib.font_manager import FontProperties
 from matplotlib.lines import Line2D
 from matplotlib.projections.polar import PolarAxes
+from matplotlib.text import Text
 from matplotlib.ticker import MaxNLocator
 
 from motorbench.errors import ParameterError
@@ -602,18 +606,178 @@ def _new_figure(width: float, height: float) -> Figure:
     return fig
 
 
-def _save(fig: Figure, path: str | os.PathLike[str]) -> Path:
+def _save(fig: Figure, path: str | os.PathLike[str], *, placed: bool = False) -> Path:
     """Write the figure atomically in the requested formats (``figure_files``: PNG unless ``--format`` says
-    otherwise) and return the first file written."""
+    otherwise) and return the first file written. ``placed``: a grid of cartesian axes whose margins
+    :func:`_place_axes` computes (constrained layout where it cannot)."""
     engine = fig.get_layout_engine()
     if engine is not None:
         # lay the figure out once, then draw it once: savefig with a layout engine set draws the whole figure an
         # extra time (without rendering) only to run the layout
-        engine.execute(fig)
+        if not (placed and _place_axes(fig)):
+            engine.execute(fig)
         fig.set_layout_engine(None)
     written = save_figure(fig, path, dpi=DPI)
-    fig.clear()
     return written[0] if written else Path(path)
+
+
+def _renderer(fig: Figure) -> Any:
+    """The Agg renderer of the figure's canvas (the one it is drawn with)."""
+    canvas = fig.canvas if isinstance(fig.canvas, FigureCanvasAgg) else FigureCanvasAgg(fig)
+    return canvas.get_renderer()
+
+
+@functools.lru_cache(maxsize=4096)
+def _text_metrics(dpi: float, text: str, size: float, weight: str, family: tuple[str, ...]) -> tuple[float, ...]:
+    """(width, height, ascent above the baseline) in pixels at ``dpi`` of one line of ``text``, as ``Text`` lays
+    it out."""
+    fig = Figure(figsize=(1.0, 1.0), dpi=dpi)  # text extents do not depend on the figure's size
+    renderer = _renderer(fig)
+    font = FontProperties(family=list(family), size=size, weight=weight)
+    box = Text(0.0, 0.0, text, figure=fig, fontproperties=font).get_window_extent(renderer)
+    above = Text(0.0, 0.0, text, figure=fig, va="baseline", fontproperties=font).get_window_extent(renderer)
+    return box.width, box.height, above.y1 - fig.transFigure.transform((0.0, 0.0))[1]
+
+
+def _text_size(fig: Figure, text: str, size: Any, weight: str = "normal") -> tuple[float, float, float]:
+    """(width, height, ascent above the baseline) in pixels of ``text`` at font ``size`` in this figure (zeros for
+    no text)."""
+    if not text:
+        return 0.0, 0.0, 0.0
+    points = FontProperties(size=size).get_size_in_points()
+    w, h, a = _text_metrics(fig.dpi, text, points, weight, tuple(mpl.rcParams["font.family"]))
+    return w, h, a
+
+
+def _tick_labels(axis: Any) -> list[tuple[float, str]] | None:
+    """The major tick labels that ``axis`` will draw, as (position in axes fraction, text), computed the way
+    matplotlib's axis does before drawing (its locator, then its formatter on every location); None when the
+    formatter also shows an offset or a scale (an extra text this does not place)."""
+    locs = np.asarray(axis.get_majorticklocs(), dtype=float)
+    labels = axis.get_major_formatter().format_ticks(locs)
+    if axis.get_major_formatter().get_offset():
+        return None
+    transform = axis.get_transform()
+    lo, hi = sorted(transform.transform(np.asarray(axis.get_view_interval(), dtype=float)))
+    where = transform.transform(locs) if locs.size else locs
+    tol = 1e-10 * max(hi - lo, np.finfo(float).tiny)
+    return [(float((w - lo) / (hi - lo)), text) for w, text in zip(where, labels, strict=True)
+            if lo - tol <= w <= hi + tol and text]
+
+
+def _decorations(fig: Figure, ax: Axes, width: float, height: float) -> dict[str, float] | None:
+    """What ``ax`` draws outside its frame, in pixels per side (tick marks and labels, axis labels, titles), for
+    an axes ``width`` x ``height`` pixels; None for what this does not measure (labels on the right or top,
+    offset texts, texts of the axes)."""
+    out = {"left": 0.0, "right": 0.0, "bottom": 0.0, "top": 0.0}
+    if not ax.get_visible():
+        return out
+    ppt = fig.dpi / 72.0
+    xk, yk = ax.xaxis.get_tick_params(), ax.yaxis.get_tick_params()
+    if yk.get("labelright") or xk.get("labeltop") or ax.texts or ax.name != "rectilinear":
+        return None
+    ylabels, xlabels = _tick_labels(ax.yaxis), _tick_labels(ax.xaxis)
+    if ylabels is None or xlabels is None:
+        return None
+    rc = mpl.rcParams
+    x_ticks = rc["xtick.major.size"] * ppt if rc["xtick.direction"] != "in" and xk.get("bottom", True) else 0.0
+    y_ticks = rc["ytick.major.size"] * ppt if rc["ytick.direction"] != "in" and yk.get("left", True) else 0.0
+    out["bottom"], out["left"] = x_ticks, y_ticks
+    if yk.get("labelleft", True) and ylabels:
+        sizes = [(where, _text_size(fig, text, rc["ytick.labelsize"])[:2]) for where, text in ylabels]
+        out["left"] = max(w for _, (w, _) in sizes) + rc["ytick.major.pad"] * ppt + y_ticks
+        # the lowest and the highest label stick out of the frame by up to half their height
+        out["top"] = max(0.0, *(h / 2 - (1.0 - where) * height for where, (_, h) in sizes))
+        out["bottom"] = max(x_ticks, *(h / 2 - where * height for where, (_, h) in sizes))
+    if ax.get_ylabel():
+        out["left"] += ax.yaxis.labelpad * ppt + ax.yaxis.label.get_window_extent(_renderer(fig)).width
+    if xk.get("labelbottom", True) and xlabels:
+        sizes = [(where, _text_size(fig, text, rc["xtick.labelsize"])[:2]) for where, text in xlabels]
+        out["bottom"] = max(h for _, (_, h) in sizes) + rc["xtick.major.pad"] * ppt + x_ticks
+        # the first and the last label stick out of the frame by up to half their width
+        out["right"] = max(0.0, *(w / 2 - (1.0 - where) * width for where, (w, _) in sizes))
+        out["left"] = max(out["left"], *(w / 2 - where * width for where, (w, _) in sizes))
+    if ax.get_xlabel():
+        out["bottom"] += ax.xaxis.labelpad * ppt + ax.xaxis.label.get_window_extent(_renderer(fig)).height
+    titles = [ax.get_title(loc=loc) for loc in ("left", "center", "right")]
+    if any(titles):  # on their baseline, titlepad above the frame: their descent lies in the pad
+        ascent = max(_text_size(fig, t, rc["axes.titlesize"], "bold")[2] for t in titles if t)
+        out["top"] = max(out["top"], rc["axes.titlepad"] * ppt + ascent)
+    return out
+
+
+def _place_axes(fig: Figure) -> bool:
+    """Place the axes of a figure made of one grid of cartesian axes where constrained layout would put them,
+    from the measured sizes of their decorations, the suptitle and a figure legend at the bottom; False (nothing
+    changed) for a figure this does not measure.
+
+    Constrained layout finds the same margins by measuring every artist in a draw pass of its own (a fifth of a
+    figure's CPU here); this measures only the texts outside the frames: the tick labels from each axis' locator
+    and formatter, the axis labels, the titles. Rows and columns are of equal size, as constrained layout makes
+    them for a grid without ratios; the padding is its (``figure.constrained_layout.*``).
+    """
+    axes = list(fig.axes)
+    specs = [ax.get_subplotspec() for ax in axes]
+    if not axes or any(s is None for s in specs):
+        return False
+    grid = specs[0].get_gridspec()  # type: ignore[union-attr]
+    if any(s.get_gridspec() is not grid or len(s.rowspan) != 1 or len(s.colspan) != 1  # type: ignore[union-attr]
+           for s in specs) or grid.get_width_ratios() != [1] * grid.ncols \
+            or grid.get_height_ratios() != [1] * grid.nrows:
+        return False
+    legends = list(fig.legends)
+    if len(legends) > 1:  # (the callers' figure legends are below the axes, 'outside lower center')
+        return False
+    texts = [t for t in fig.texts if t.get_text()]
+    suptitle = fig.get_suptitle()
+    if len(texts) > (1 if suptitle else 0):
+        return False
+    rc = mpl.rcParams
+    dpi, renderer = fig.dpi, _renderer(fig)
+    W, H = fig.get_figwidth() * dpi, fig.get_figheight() * dpi
+    w_pad, h_pad = rc["figure.constrained_layout.w_pad"] * dpi, rc["figure.constrained_layout.h_pad"] * dpi
+    nrows, ncols = grid.nrows, grid.ncols
+    # between neighbours, each side is padded by half the space (a fraction of the figure) when that is larger
+    w_in = max(w_pad, rc["figure.constrained_layout.wspace"] / 2 / ncols * W)
+    h_in = max(h_pad, rc["figure.constrained_layout.hspace"] / 2 / nrows * H)
+    top = bottom = 0.0
+    if suptitle:
+        top = texts[0].get_window_extent(renderer).height + 2 * h_pad
+    if legends:
+        bottom = legends[0].get_window_extent(renderer).height + 2 * h_pad
+    for _ in range(2):  # the locators' ticks depend on the axes' size: measure again at the new positions
+        deco = [_decorations(fig, ax, ax.get_position().width * W, ax.get_position().height * H) for ax in axes]
+        if any(d is None for d in deco):
+            return False
+        left, right = np.zeros(ncols), np.zeros(ncols)
+        above, below = np.zeros(nrows), np.zeros(nrows)
+        for spec, d in zip(specs, deco, strict=True):
+            assert d is not None and spec is not None
+            row, col = spec.rowspan.start, spec.colspan.start
+            left[col], right[col] = max(left[col], d["left"]), max(right[col], d["right"])
+            above[row], below[row] = max(above[row], d["top"]), max(below[row], d["bottom"])
+        pad_x = np.full((ncols, 2), w_in)
+        pad_x[0, 0] = pad_x[-1, 1] = w_pad
+        pad_y = np.full((nrows, 2), h_in)  # (top, bottom) of each row
+        pad_y[0, 0] = pad_y[-1, 1] = h_pad
+        width = (W - (left + right + pad_x.sum(axis=1)).sum()) / ncols
+        height = (H - top - bottom - (above + below + pad_y.sum(axis=1)).sum()) / nrows
+        if width <= 0 or height <= 0:
+            return False
+        x0 = np.cumsum(pad_x[:, 0] + left) + np.r_[0.0, np.cumsum(width + right + pad_x[:, 1])[:-1]]
+        y_top = top + np.cumsum(pad_y[:, 0] + above) + np.r_[0.0, np.cumsum(height + below + pad_y[:, 1])[:-1]]
+        for ax, spec in zip(axes, specs, strict=True):
+            assert spec is not None
+            row, col = spec.rowspan.start, spec.colspan.start
+            ax.set_position((x0[col] / W, 1.0 - (y_top[row] + height) / H, width / W, height / H))
+    if suptitle:
+        texts[0].set_y(1.0 - h_pad / H)
+    for ax in axes:
+        if ax.get_title(loc="center") == "" and (ax.get_title(loc="left") or ax.get_title(loc="right")):
+            # nothing above the frames (checked above), so the titles stay where they are; a title's automatic
+            # position measures the y axis of the axes and of each inset once per title and draw
+            ax.set_title("", y=1.0)
+    return True
 
 
 def _style_handles(*, measured: bool = False, reference: str = "reference", system: str = "system") -> list:
@@ -751,7 +915,7 @@ def plot_responses(
     )
     if title:
         fig.suptitle(title)
-    return _save(fig, path)
+    return _save(fig, path, placed=True)
 
 
 def _same_reference(series: Mapping[str, pd.DataFrame]) -> bool:
@@ -916,7 +1080,7 @@ def plot_limits(
     fig.legend(handles, labels, loc="outside lower center", ncols=min(7, len(labels)), frameon=False)
     if title:
         fig.suptitle(title)
-    return _save(fig, path)
+    return _save(fig, path, placed=True)
 
 
 def _finish_overlay(fig: Figure, ax: Axes, series: Mapping[str, pd.DataFrame], windows: Sequence[tuple[float, float]],
@@ -932,7 +1096,7 @@ def _finish_overlay(fig: Figure, ax: Axes, series: Mapping[str, pd.DataFrame], w
     _fig_legend(fig, ax=ax, ncols=6)
     if title:
         fig.suptitle(title)
-    return _save(fig, path)
+    return _save(fig, path, placed=True)
 
 
 @_styled
@@ -1007,7 +1171,7 @@ def plot_disturbance_estimates(
     )
     if title:
         fig.suptitle(title)
-    return _save(fig, path)
+    return _save(fig, path, placed=True)
 
 
 # ----------------------------------------------------------------------------------------------------
@@ -1239,7 +1403,7 @@ def plot_order_sweep(sweep: pd.DataFrame, path: str | os.PathLike[str], *, title
         _fig_legend(fig, ax=axes[0], ncols=6)
     heading = "polynomial-order sensitivity of the disturbance estimate"
     fig.suptitle(f"{title}: {heading}" if title else heading)
-    return _save(fig, path)
+    return _save(fig, path, placed=True)
 
 
 @_styled

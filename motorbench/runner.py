@@ -34,7 +34,26 @@ __all__ = ["load_configs", "plan_run", "run_configs", "run_plots"]
 #: and seeds need only the metrics): the pipeline draws them in parallel.
 RUN_FIGURE_JOBS: tuple[tuple[str, ...], ...] = (("responses",), ("disturbance",), ("inputs",), ("tracking",),
                                                 ("limits",), ("radar", "bars", "seeds"))
-_METRICS_ONLY = ("radar", "bars", "seeds")
+#: The time-series columns each figure reads (the inset windows of responses, tracking and inputs look at the
+#: tracking error and at the load's steps); a plot job is sent only those of its figures.
+FIGURE_COLUMNS: dict[str, tuple[str, ...]] = {
+    "responses": ("t", "y", "y_ref", "y_meas", "u", "tau_load"),
+    "tracking": ("t", "y", "y_ref", "tau_load"),
+    "inputs": ("t", "y", "y_ref", "u", "tau_load"),
+    "disturbance": ("t", "y", "tau_load", "tau_hat"),
+    "limits": ("t", "y", "y_ref", "current", "u"),
+}
+
+
+def figure_series(series: Mapping[str, Any], figures: Sequence[str]) -> dict[str, Any]:
+    """``series`` (label -> table, or the path of its staged CSV) as the figures named need it: no table for
+    figures that draw only metrics, and of each table only the columns of ``FIGURE_COLUMNS`` (less to send to the
+    worker that draws them)."""
+    wanted = list(dict.fromkeys(c for name in figures for c in FIGURE_COLUMNS.get(name, ())))
+    if not wanted:
+        return {}
+    return {label: s if isinstance(s, str) else s[[c for c in s.columns if c in wanted]]
+            for label, s in series.items()}
 
 
 def run_plots(out_dir: Path, *, series: Mapping[str, Any], metrics: list[dict[str, Any]], title: str,
@@ -67,7 +86,7 @@ def plan_run(scenario: Scenario) -> FolderPlan:
             if rec.ok and rec.key in series:
                 first.setdefault(rec.label, series[rec.key])
         metrics, limits = [r.record for r in records if r.ok], limit_lines(scenario)
-        return [PlotJob(run_plots, {"series": {} if set(figures) <= set(_METRICS_ONLY) else first,
+        return [PlotJob(run_plots, {"series": figure_series(first, figures),
                                     "metrics": metrics, "title": scenario.name, "limits": limits,
                                     "figures": figures},
                         name=f"{scenario.name}: plots ({', '.join(figures)})")

@@ -145,3 +145,39 @@ def test_analyze_and_tune_write_their_figures_in_the_formats_asked_for(tmp_path)
     folder = next((tmp_path / "t").iterdir())
     assert sorted(p.name for p in folder.iterdir()) == ["best.yaml", "history.csv", "history.svg"]
     check_file(folder / "history.svg")
+
+
+def test_png_has_the_pixels_savefig_draws_without_the_opaque_alpha_channel(tmp_path):
+    """save_figure's PNG of an opaque figure: RGB with exactly the pixels of matplotlib's own savefig (RGBA);
+    a figure with transparent pixels keeps its alpha channel."""
+    from PIL import Image
+
+    def draw(face: str) -> Figure:
+        fig = Figure(figsize=(3, 2), dpi=150, facecolor=face)
+        FigureCanvasAgg(fig)
+        ax = fig.subplots()
+        ax.plot([0, 1, 2], [1, 0, 2], label="x")
+        ax.set_title("$\\omega_1$ [rad/s]")
+        return fig
+
+    (ours,) = save_figure(draw("white"), tmp_path / "ours.png", formats=("png",), dpi=150)
+    draw("white").savefig(tmp_path / "theirs.png", format="png", dpi=150)
+    mine, theirs = Image.open(ours), Image.open(tmp_path / "theirs.png")
+    assert mine.mode == "RGB" and theirs.mode == "RGBA" and mine.info["dpi"] == pytest.approx((150, 150), abs=0.05)
+    assert mine.tobytes() == theirs.convert("RGB").tobytes()
+    assert theirs.getchannel("A").getextrema() == (255, 255)
+    (clear,) = save_figure(draw("none"), tmp_path / "clear.png", formats=("png",), dpi=150)
+    draw("none").savefig(tmp_path / "clear-theirs.png", format="png", dpi=150)
+    assert Image.open(clear).mode == "RGBA"
+    assert Image.open(clear).tobytes() == Image.open(tmp_path / "clear-theirs.png").tobytes()
+
+
+def test_png_at_another_dpi_than_the_figures_goes_through_savefig(tmp_path):
+    """A figure drawn at 100 dpi saved at 150: savefig's path (the canvas is drawn at the saving dpi)."""
+    from PIL import Image
+
+    fig = Figure(figsize=(2, 2), dpi=100)
+    FigureCanvasAgg(fig)
+    fig.subplots().plot([0, 1], [1, 0])
+    path, _ = save_figure(fig, tmp_path / "f.png", formats=("png", "svg"), dpi=150)
+    assert Image.open(path).size == (300, 300)

@@ -217,9 +217,9 @@ def test_figures_draw_an_envelope_per_pixel_column_and_every_sample_in_insets(tm
     series = _series(n=50_000, ts=1e-3, noise=0.015, load_step=8.0)
     seen = []
     save = plots._save
-    monkeypatch.setattr(plots, "_save", lambda fig, path: (seen.append([
+    monkeypatch.setattr(plots, "_save", lambda fig, path, **kw: (seen.append([
         (ax, [line.get_xdata() for line in ax.get_lines()]) for ax in fig.axes
-        for ax in [ax, *ax.child_axes]]), save(fig, path))[1])
+        for ax in [ax, *ax.child_axes]]), save(fig, path, **kw))[1])
     plots.plot_responses(series, tmp_path / "long.png", insets=[(20.0, 27.5)])
     (axes,) = seen
     t = series["LQI"]["t"].to_numpy()
@@ -461,3 +461,81 @@ def test_plot_limits_draws_every_limit_as_a_line(tmp_path):
     assert path.exists() and path.stat().st_size > 1000
     with pytest.raises(ParameterError, match="unknown limit keys"):
         plot_limits({"MPC_p": df}, tmp_path / "x.png", limits={"i_max": 1.0})
+
+
+# ---------------------------------------------------------------------------------------------------- layout
+
+
+def _laid_out(monkeypatch, draw, *, placed: bool) -> list[tuple[float, float, float, float]]:
+    """The main axes' positions in pixels (x0, y0, x1, y1) when ``draw`` saves its figure, laid out by
+    ``_place_axes`` (placed) or by matplotlib's constrained layout."""
+    seen: list[list[tuple[float, float, float, float]]] = []
+    save, place = plots.save_figure, plots._place_axes
+    if not placed:
+        monkeypatch.setattr(plots, "_place_axes", lambda fig: False)
+
+    def capture(fig, path, **kwargs):
+        w, h = fig.get_figwidth() * fig.dpi, fig.get_figheight() * fig.dpi
+        seen.append([(b.x0 * w, b.y0 * h, b.x1 * w, b.y1 * h) for b in (ax.get_position() for ax in fig.axes)])
+        return save(fig, path, **kwargs)
+
+    monkeypatch.setattr(plots, "save_figure", capture)
+    draw()
+    monkeypatch.setattr(plots, "_place_axes", place)
+    monkeypatch.setattr(plots, "save_figure", save)
+    (positions,) = seen
+    return positions
+
+
+@pytest.mark.parametrize("kind", ["responses", "tracking", "inputs", "disturbance", "limits", "order_sweep"])
+def test_computed_margins_put_the_axes_where_constrained_layout_does(tmp_path: Path, monkeypatch, kind) -> None:
+    """The figures laid out by ``_place_axes`` (no layout engine's extra draw pass) have their axes within 2
+    pixels of where constrained layout puts them, suptitle, axes titles, tick and axis labels, legend included."""
+    series = _series(n=20_000, ts=2.5e-3, noise=0.015)
+    sweep = pd.DataFrame({"order": [0, 1, 2, 3], "rmse_tau": [0.3, 0.2, 0.1, 0.1], "mae_tau": [0.2, 0.1, 0.1, 0.1],
+                          "emax_tau": [3.0, 2.0, 1.5, 1.4], "std_tau": [0.3, 0.2, 0.1, 0.1]})
+    draw = {
+        "responses": lambda: plots.plot_responses(series, tmp_path / "r.png", title="case"),
+        "tracking": lambda: plots.plot_tracking(series, tmp_path / "t.png", title="case"),
+        "inputs": lambda: plots.plot_inputs(series, tmp_path / "i.png", title="case"),
+        "disturbance": lambda: plots.plot_disturbance_estimates(series, tmp_path / "d.png", title="case"),
+        "limits": lambda: plots.plot_limits(series, tmp_path / "l.png", limits={"u_min": -60.0, "u_max": 60.0,
+                                                                                  "current_max": 20.0}, title="case"),
+        "order_sweep": lambda: plots.plot_order_sweep(sweep, tmp_path / "o.png", title="sweep"),
+    }[kind]
+    ours, theirs = _laid_out(monkeypatch, draw, placed=True), _laid_out(monkeypatch, draw, placed=False)
+    assert len(ours) == len(theirs) > 0
+    np.testing.assert_allclose(np.array(ours), np.array(theirs), atol=2.0)
+
+
+def test_computed_margins_refuse_what_they_do_not_measure(tmp_path: Path) -> None:
+    """An axis whose formatter shows an offset (values around 1e5 varying by 1e-2), and a polar axes, are left
+    to constrained layout: ``_place_axes`` says no and changes nothing."""
+    fig = plots._new_figure(4.0, 3.0)
+    ax = fig.add_subplot()
+    ax.plot([0.0, 1.0], [1e5, 1e5 + 1e-2])
+    before = ax.get_position().bounds
+    assert plots._place_axes(fig) is False and ax.get_position().bounds == before
+    polar = plots._new_figure(4.0, 3.0)
+    polar.add_subplot(projection="polar").plot([0.0, 1.0], [0.5, 1.0])
+    assert plots._place_axes(polar) is False
+    plain = plots._new_figure(4.0, 3.0)
+    plain.add_subplot().plot([0.0, 1.0], [0.0, 1.0])
+    assert plots._place_axes(plain) is True
+
+
+def test_a_plot_job_gets_only_the_columns_its_figures_read(tmp_path: Path) -> None:
+    """runner.figure_series: each run figure drawn from the columns FIGURE_COLUMNS names gives the same PNG bytes
+    as from the whole time series; figures of metrics alone get no series."""
+    from motorbench.runner import FIGURE_COLUMNS, figure_series
+
+    series = _series(n=6000, ts=2.5e-3, noise=0.015)
+    limits = {"u_min": -60.0, "u_max": 60.0, "current_max": 20.0}
+    assert figure_series(series, ["radar", "bars", "seeds"]) == {}
+    for name, columns in FIGURE_COLUMNS.items():
+        part = figure_series(series, [name])
+        assert all(list(df.columns) == [c for c in series["LQI"].columns if c in columns] for df in part.values())
+        whole = plots.write_scenario_plots(series, _metrics(), tmp_path / "whole", limits=limits, figures=[name])
+        some = plots.write_scenario_plots(part, _metrics(), tmp_path / "part", limits=limits, figures=[name])
+        assert [p.name for p in whole] == [p.name for p in some] == [f"{name}.png"]
+        assert whole[0].read_bytes() == some[0].read_bytes(), name
