@@ -54,13 +54,36 @@ SWEEP_COLUMNS = ("order", *ESTIMATION_METRICS)
 
 
 def base_signals(scenario: Scenario, seed: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """The fixed (u, y_m, tau_L) of Algorithm 1, line 1."""
+    """The fixed (u, y_m, tau_L) of Algorithm 1, line 1.
+
+    The open-loop signals do not depend on the controllers (the input is the feed-forward of the constant
+    reference on the design model), so they are computed once per process for the last few (scenario without
+    its controllers, seed) and shared, read-only, by every call: a Kalman fit evaluates dozens of filter tunings
+    on the same signals."""
     spec = scenario.sweep_controller()
     if scenario.order_sweep.signals == "closed_loop":
         series = run_scenario_controller(scenario, spec.label, seed).series
         if series is None:
             raise ValueError("the closed loop of the sweep controller returned no time series")
         return series["u"].to_numpy(), series["y_meas"].to_numpy(), series["tau_load"].to_numpy()
+    data = {k: v for k, v in scenario.to_dict().items() if k != "controllers"}
+    key = (json.dumps(jsonable(data), sort_keys=True), seed)
+    found = _OPEN_LOOP.pop(key, None)
+    if found is None:
+        found = _open_loop_signals(scenario, seed)
+        for array in found:
+            array.setflags(write=False)
+    _OPEN_LOOP[key] = found  # most recently used last
+    while len(_OPEN_LOOP) > _OPEN_LOOP_KEPT:
+        del _OPEN_LOOP[next(iter(_OPEN_LOOP))]
+    return found
+
+
+_OPEN_LOOP: dict[tuple[str, int], tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
+_OPEN_LOOP_KEPT = 4
+
+
+def _open_loop_signals(scenario: Scenario, seed: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     signals = build_signals(scenario, seed)
     plant = build_plant(scenario)
     context = build_context(scenario)

@@ -35,6 +35,23 @@ def test_table_layout_and_fixed_base_signals():
     assert np.all(np.isfinite(table.drop(columns="order").to_numpy()))
 
 
+def test_open_loop_base_signals_are_computed_once_per_scenario_without_controllers():
+    """A Kalman fit changes only the filter's tuning: the open-loop signals are shared (read-only) and equal a
+    fresh computation; another seed or another load is another realisation."""
+    from motorbench import order_sweep
+
+    s = sweep_scenario()
+    first = base_signals(s, 1)
+    retuned = s.with_overrides({"controllers.MPC_p.params.qw_scale": 1e-3, "controllers.MPC_p.params.order": 2})
+    assert all(a is b for a, b in zip(base_signals(retuned, 1), first, strict=True))
+    fresh = order_sweep._open_loop_signals(s, 1)
+    for cached, computed in zip(first, fresh, strict=True):
+        np.testing.assert_array_equal(cached, computed)
+        assert not cached.flags.writeable
+    assert not np.array_equal(base_signals(s, 2)[1], first[1])
+    assert not np.array_equal(base_signals(s.with_overrides({"load_torque.ar1.sigma": 0.5}), 1)[1], first[1])
+
+
 def test_ramp_load_is_followed_by_p_ge_1_and_lagged_by_p_0():
     """A ramp disturbance: the integrating model (p = 0) lags, the ramp model (p = 1) does not (noise-free)."""
     s = sweep_scenario(kind="composite", tau0=0.0, alpha1=0.5, alpha2=0.0, amplitude=0.0, t_switch=100.0,
