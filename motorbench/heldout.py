@@ -362,7 +362,8 @@ class HeldoutPlan:
     finished job and its outcome to :meth:`finished`, which returns the jobs that became ready; when
     :attr:`done`, :meth:`results` assembles every split's :class:`HeldoutResult`."""
 
-    def __init__(self, *, configs: Path, splits: Sequence[Split], max_evaluations: int) -> None:
+    def __init__(self, *, configs: Path, splits: Sequence[Split], max_evaluations: int,
+                 shipped_jobs: bool = True) -> None:
         self.configs, self.max_evaluations = str(configs), max_evaluations
         self.state: dict[str, _SplitState] = {}
         self.jobs: list[HeldoutJob] = []
@@ -376,18 +377,40 @@ class HeldoutPlan:
         self.jobs.sort(key=lambda job: -self._fit_cost(job))  # longest first: they are the longest chains
         self.shipped: dict[str, pd.DataFrame] = {}
         self.shipped_seconds = 0.0
-        self.jobs += self._reruns(None, {})
+        shipped = _Refit(_SHIPPED, Path(configs), max_evaluations)
+        #: the shipped configs whose tables (Tables 3-5 and 1) every split is compared with
+        self.shipped_scenarios: dict[str, Scenario] = {**shipped.cases, SWEEP_TABLE_NAME: shipped.sweep}
+        self.shipped_jobs = shipped_jobs
+        if shipped_jobs:
+            self.jobs += self._reruns(None, {})
         self.running = len(self.jobs)  # submitted and not yet finished
         self.failures: list[str] = []
 
     @property
     def total(self) -> int:
         """Every job of the plan (those not yet submitted included)."""
-        return (len(self.state) + 1) * (len(CASE_CONFIGS) + 1) + len(self.state) * len(FIT_STAGES)
+        shipped = len(CASE_CONFIGS) + 1 if self.shipped_jobs else 0
+        return len(self.state) * (len(CASE_CONFIGS) + 1 + len(FIT_STAGES)) + shipped
 
     @property
     def done(self) -> bool:
-        return self.running == 0
+        """Nothing is left to wait for: every job has finished and every shipped table is there (or a job failed)."""
+        return self.running == 0 and (bool(self.failures) or len(self.shipped) == len(self.shipped_scenarios))
+
+    def provide_shipped(self, table: str, metrics: pd.DataFrame) -> None:
+        """The shipped config's table computed elsewhere (``shipped_jobs=False``: by the caller's runs of the same
+        configs with the same code): ``metrics_table`` layout for Tables 3-5, Table 1 indexed by the order as
+        text, as the shipped jobs return them."""
+        self.shipped[table] = metrics
+
+    def missing_shipped(self) -> list[HeldoutJob]:
+        """The shipped jobs for the tables not provided (counted as submitted): the caller runs them and passes
+        each to :meth:`finished`. None after a failure (the validation has failed already)."""
+        if self.failures:
+            return []
+        jobs = [job for job in self._reruns(None, {}) if _table_key(job) not in self.shipped]
+        self.running += len(jobs)
+        return jobs
 
     def _fit_cost(self, job: HeldoutJob) -> float:
         """A rough cost of a fit (simulated samples), for ordering only: a baseline's fit runs its controller on
@@ -415,7 +438,7 @@ class HeldoutPlan:
         if result is None:
             self.failures.append(f"{job}: {error}")
             return []  # a failed fit: its split's reruns are never submitted
-        key = job.table if job.stage == "case" else SWEEP_TABLE_NAME
+        key = _table_key(job)
         if job.split is None:
             self.shipped_seconds += result.seconds
             if result.table is not None:
@@ -458,6 +481,11 @@ class HeldoutPlan:
 
 
 SWEEP_TABLE_NAME = "Table 1"
+
+
+def _table_key(job: HeldoutJob) -> str:
+    """The table a case or sweep job computes."""
+    return str(job.table) if job.stage == "case" else SWEEP_TABLE_NAME
 
 
 def heldout_fit(split: Split, *, configs: Path, max_evaluations: int = 100) -> HeldoutResult:
@@ -513,7 +541,7 @@ class HeldoutRun:
     the folder once the last job is done."""
 
     def __init__(self, *, configs: Path, out: Path, splits: Sequence[str] = tuple(SPLITS),
-                 max_evaluations: int = 100, force: bool = False) -> None:
+                 max_evaluations: int = 100, force: bool = False, shipped_jobs: bool = True) -> None:
         self.configs, self.out = Path(configs), Path(out)
         unknown = [s for s in splits if s not in SPLITS]
         if unknown:
@@ -528,8 +556,9 @@ class HeldoutRun:
                      and (self.out / CELLS_FILE).is_file() and (self.out / VALUES_FILE).is_file())
         self.previous = manifest.get("fingerprint") if manifest is not None else None
         self.plan = None if self.kept else HeldoutPlan(configs=self.configs, splits=[SPLITS[s] for s in self.splits],
-                                                       max_evaluations=max_evaluations)
+                                                       max_evaluations=max_evaluations, shipped_jobs=shipped_jobs)
         self.t0 = time.perf_counter()
+        self.written = False
 
     def _manifest(self) -> dict[str, Any] | None:
         try:
@@ -555,9 +584,23 @@ class HeldoutRun:
         if self.plan is None:
             return []
         ready = self.plan.finished(job, result, error)
-        if self.plan.done and not self.plan.failures:
-            self._write(self.plan.results())
+        self._write_if_done()
         return ready
+
+    def provide_shipped(self, table: str, metrics: pd.DataFrame) -> None:
+        """:meth:`HeldoutPlan.provide_shipped`; writes the folder if that was the last piece."""
+        if self.plan is not None:
+            self.plan.provide_shipped(table, metrics)
+            self._write_if_done()
+
+    def missing_shipped(self) -> list[HeldoutJob]:
+        """:meth:`HeldoutPlan.missing_shipped` (none when the result is kept)."""
+        return [] if self.plan is None else self.plan.missing_shipped()
+
+    def _write_if_done(self) -> None:
+        if self.plan is not None and self.plan.done and not self.plan.failures and not self.written:
+            self._write(self.plan.results())
+            self.written = True
 
     def complete(self) -> Path:
         """The folder, after every job has finished (a failed job: ConfigError naming it). A kept result is marked

@@ -7,22 +7,29 @@ and the order-sweep configs (``sweep-order*.yaml``, ``order_sweep.plan_order_swe
 ``<out>/heldout``: its jobs run on the same workers beside the pipeline's, ``shared_pool.SharedExecutor``; kept
 when its fingerprint (configs, published cells, code, library versions) is unchanged, refit with ``force``), then
 ``report.write_report`` reads all of their folders.
+
+The held-out validation compares every split with the shipped configs' own Tables 1 and 3-5, which are exactly
+what the pipeline's case1/2/3 and sweep-order folders compute (the same functions on the same scenario): they are
+taken from those folders' records (:func:`shipped_tables`) when every record is ok, was computed by this code
+(``PipelineResult.code``; a task resumed from other code is not) and belongs to the same resolved scenario; a
+table that cannot be taken so is computed by its held-out job on the same workers after the pipeline.
 """
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 
+import pandas as pd
 from rich.console import Console
 
 from .executors import Outcome, make_executor
-from .heldout import HeldoutJob, HeldoutRun, JobResult, run_heldout_job
-from .order_sweep import plan_order_sweep
-from .pipeline import check_workers, execute
-from .report import write_report
+from .heldout import CASE_CONFIGS, SWEEP_TABLE_NAME, HeldoutJob, HeldoutRun, JobResult, run_heldout_job
+from .order_sweep import ESTIMATE, SWEEP_COLUMNS, plan_order_sweep
+from .pipeline import FolderPlan, PipelineResult, check_workers, execute
+from .report import metrics_table, write_report
 from .runner import load_configs, plan_run
-from .scenario import load_scenario
+from .scenario import Scenario, load_scenario
 from .shared_pool import SharedExecutor
 from .validation import Validator
 
@@ -43,7 +50,7 @@ def reproduce(*, configs_dir: Path, out: Path, report: Path, workers: int | None
     for scenario in sweep_scenarios:
         validate(scenario, [scenario.sweep_controller().label])
     plans = [plan_run(s) for s in scenarios] + [plan_order_sweep(s) for s in sweep_scenarios]
-    held = HeldoutRun(configs=configs_dir, out=out / "heldout", force=force)
+    held = HeldoutRun(configs=configs_dir, out=out / "heldout", force=force, shipped_jobs=False)
     console = Console(stderr=True)
     console.print(held.describe(), highlight=False)
 
@@ -54,6 +61,44 @@ def reproduce(*, configs_dir: Path, out: Path, report: Path, workers: int | None
         engine = SharedExecutor(pool, side_jobs=held.jobs, side_fn=run_heldout_job, side_then=held_then)
         result = execute(plans, out=out, engine=engine, force=force, plots=plots, formats=formats,
                          progress=progress, title="motorbench reproduce")
+        if held.plan is not None:
+            for table, metrics in shipped_tables(plans, result, held.plan.shipped_scenarios).items():
+                held.provide_shipped(table, metrics)
+            for _ in pool.map_unordered(run_heldout_job, held.missing_shipped(), describe=str, then=held_then):
+                pass
     folders = [f.folder for f in result.folders]
     folders.append(held.complete())
     return write_report(results=folders, out=report)
+
+
+def shipped_tables(plans: Sequence[FolderPlan], result: PipelineResult,
+                   scenarios: Mapping[str, Scenario]) -> dict[str, pd.DataFrame]:
+    """The tables of ``scenarios`` (held-out table name -> shipped scenario: Tables 3-5 and Table 1) that the
+    pipeline's folders hold, in the layout of the held-out jobs (``metrics_table``; Table 1 indexed by the order as
+    text): only from a folder of the same resolved scenario whose every record is ok and was computed by this
+    run's code, with every controller (Tables 3-5) or every order 0..5 (Table 1) at the scenario's seed."""
+    folders = {f.name: f for f in result.folders}
+    out: dict[str, pd.DataFrame] = {}
+    for plan in plans:
+        folder = folders.get(plan.name)
+        if folder is None or len(folder.records) != len(plan.tasks):
+            continue
+        if not all(r.ok and r.code == result.code for r in folder.records):
+            continue
+        resolved = plan.scenario.to_dict()
+        for table, scenario in scenarios.items():
+            if table in out or scenario.to_dict() != resolved:
+                continue
+            seed = scenario.seed
+            if plan.kind == "run" and table in CASE_CONFIGS:
+                records = [r for r in folder.records if r.seed == seed]
+                if sorted(r.label for r in records) == sorted(scenario.labels):
+                    out[table] = metrics_table(pd.DataFrame([r.record for r in records]), scenario.labels)
+            elif plan.kind == "order_sweep" and table == SWEEP_TABLE_NAME:
+                rows = [r.record for t, r in zip(plan.tasks, folder.records, strict=True)
+                        if t.info.get("table") == ESTIMATE and r.seed == seed]
+                if sorted(int(row["order"]) for row in rows) == list(range(6)):
+                    sweep = pd.DataFrame(rows)[list(SWEEP_COLUMNS)].sort_values("order").set_index("order")
+                    sweep.index = sweep.index.astype(int).astype(str)
+                    out[table] = sweep
+    return out

@@ -189,3 +189,27 @@ def test_a_failed_fit_fails_the_validation_with_its_name(monkeypatch):
     assert plan.done and any("split A: PID: ValueError: boom" in f for f in plan.failures)
     with pytest.raises(ConfigError, match="held-out validation failed"):
         plan.results()
+
+
+def test_shipped_tables_given_by_the_caller_complete_the_plan(monkeypatch):
+    """``shipped_jobs=False`` (reproduce: its own runs of the shipped configs): the plan has no shipped jobs, waits
+    for the tables, and runs a job for each one the caller could not give."""
+    def fake_run(job):
+        return JobResult({}, [], 1, 0.5, pd.DataFrame({"x": [1.0]}) if job.stage in ("case", "sweep") else None)
+
+    monkeypatch.setattr(HeldoutJob, "run", fake_run)
+    plan = HeldoutPlan(configs=CONFIGS, splits=[SPLITS["B"]], max_evaluations=1, shipped_jobs=False)
+    assert all(j.split is not None for j in plan.jobs) and plan.total == 7
+    queue = list(plan.jobs)
+    while queue:
+        job = queue.pop()
+        queue += plan.finished(job, job.run())
+    assert not plan.done and sorted(plan.shipped_scenarios) == ["Table 1", "Table 3", "Table 4", "Table 5"]
+    for table in ("Table 3", "Table 5"):
+        plan.provide_shipped(table, pd.DataFrame({"x": [2.0]}))
+    missing = plan.missing_shipped()
+    assert sorted(str(j) for j in missing) == ["held-out shipped: case Table 4", "held-out shipped: sweep Table 1"]
+    assert not plan.done
+    for job in missing:
+        plan.finished(job, job.run())
+    assert plan.done and plan.missing_shipped() == []
