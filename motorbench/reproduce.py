@@ -12,7 +12,8 @@ The held-out validation compares every split with the shipped configs' own Table
 what the pipeline's case1/2/3 and sweep-order folders compute (the same functions on the same scenario): they are
 taken from those folders' records (:func:`shipped_tables`) when every record is ok, was computed by this code
 (``PipelineResult.code``; a task resumed from other code is not) and belongs to the same resolved scenario; a
-table that cannot be taken so is computed by its held-out job on the same workers after the pipeline.
+table that cannot be taken so is computed by its held-out job on the same workers after the pipeline. If the
+pipeline itself fails (a task failed), the held-out result is not written; the next run refits it.
 """
 
 from __future__ import annotations
