@@ -14,7 +14,7 @@ script is not beside the interpreter) with ``PYTHONPATH`` set to this checkout, 
 * ``motorbench reproduce`` (every shipped case and order-sweep config, the held-out check, the report; not with
   ``--quick``), cold and warm: cold into a new results folder (every task runs, the held-out refit is computed),
   then warm, the same command again into the same folder (every task resumed, the held-out result kept because its
-  fingerprint is unchanged; the figures and the report are drawn and written again)
+  fingerprint is unchanged, every folder's figures kept (``pipeline.kept_figures``); the report written again)
 
 Standalone: ``python benchmarks/bench_end_to_end.py [--repeats N] [--quick]`` prints the table; ``python
 benchmarks/run.py`` puts it into docs/performance.md.
@@ -162,7 +162,7 @@ def rows(d: dict[str, Any]) -> list[tuple[str, str, float | None, float, bool]]:
         "run": "`motorbench run configs/case3.yaml` (plots, all cores)",
         "reproduce": "`motorbench reproduce`, cold (new results folder: every task run, held-out refit computed)",
         "reproduce_warm": "`motorbench reproduce`, warm (the same command again: tasks resumed, held-out result "
-                          "kept by its fingerprint, figures and report redone)",
+                          "kept by its fingerprint, figures kept, report redone)",
     }
     out = []
     for key, label in labels.items():

@@ -19,7 +19,9 @@ optionally, its plot jobs); :func:`execute` does the rest, the same way for ever
    of ``formats`` (``--format``; PNG by default), and returns the files' bytes (workers never write results).
    The series a task just returned go to the plot jobs from memory (up to ``SERIES_IN_MEMORY`` per run; past
    it, and for resumed tasks, the staged CSV). When its last plot job is back, the folder is assembled complete
-   in a temporary sibling and swapped into place (``ScenarioStore.publish``).
+   in a temporary sibling and swapped into place (``ScenarioStore.publish``). A folder whose every task was
+   resumed from it (same fingerprints, same code) keeps its figures instead (:func:`kept_figures`: each one it
+   lists present, in the formats asked for; the summary says "figures kept"); otherwise they are drawn again.
 5. One summary table (one row per task), then: ``TaskFailed`` if a task failed (everything else written),
    :class:`PlotsIncomplete` (exit 1) if a plot job failed: the results are written and the manifest lists the
    figures that were drawn and ``plots_error``; a failure to write (disk full, permissions) stops the run with
@@ -74,6 +76,7 @@ __all__ = [
     "PlotJob",
     "PlotOutput",
     "execute",
+    "kept_figures",
     "progress_bar",
     "run_job",
 ]
@@ -97,10 +100,12 @@ def run_job(job: Any) -> Any:
 
 @dataclass(frozen=True)
 class PlotOutput:
-    """What a plot job drew: file name -> bytes, and the error that stopped it (None if every figure was drawn)."""
+    """What a plot job drew: file name -> bytes, and the error that stopped it (None if every figure was drawn);
+    or the figures of the existing folder kept as they are (``kept``: file name -> path)."""
 
     files: dict[str, bytes]
     error: str | None = None
+    kept: dict[str, Path] = field(default_factory=dict)
 
 
 @dataclass(frozen=True)
@@ -188,6 +193,7 @@ class FolderResult:
     plot_files: list[str] = field(default_factory=list)
     plots_error: str | None = None
     names: list[str] = field(default_factory=list)  # each record's name in the summary (default: its key)
+    figures_kept: bool = False  # the figures of the folder this run resumed, not drawn again
 
     def __post_init__(self) -> None:
         if not self.names:
@@ -418,6 +424,12 @@ def execute(
     def after(f: _Folder) -> list[Any]:
         """A folder whose tasks are all done: its plot jobs to submit, or the folder assembled now."""
         jobs: list[PlotJob] = []
+        kept = kept_figures(f.store, f.plan, f.ordered(), code, figure_formats) \
+            if plots and f.plan.plots is not None else None
+        if kept is not None:
+            assemble(f, PlotOutput({}, kept=kept))
+            bar.advance(bar_id)
+            return []
         if plots and any(r.ok for r in f.records.values()) and f.plan.plots is not None:
             ordered = f.ordered()
             series = {r.key: f.series[t.file] if t.file in f.series else _series_ref(f.store, r, shares_files)
@@ -498,6 +510,35 @@ def execute(
     return result
 
 
+def kept_figures(store: ScenarioStore, plan: FolderPlan, records: Sequence[TaskRecord], code: str,
+                 formats: Sequence[str]) -> dict[str, Path] | None:
+    """The figures of the existing folder ``OUT/<name>`` (file name -> path) when this run would draw the same:
+    every task of the plan resumed, its manifest listing each of them finished with the same fingerprint by this
+    code (``code``), no figure failed, and every figure it lists present, in exactly the formats asked for; None
+    (draw them) otherwise. ``--force`` runs every task again, so it always draws."""
+    if not records or not all(r.ok and r.resumed and r.code == code for r in records):
+        return None
+    try:
+        manifest = json.loads((store.final / "manifest.json").read_text(encoding="utf-8"))
+        listed = {t["key"]: t for t in manifest["tasks"]}
+        figures = [str(p) for p in manifest["files"]["plots"]]
+    except (OSError, ValueError, KeyError, TypeError):
+        return None
+    if manifest.get("kind") != plan.kind or manifest.get("plots_error") or len(listed) != len(plan.tasks):
+        return None
+    for task in plan.tasks:
+        entry = listed.get(task.key)
+        if not entry or entry.get("status") != "ok" or entry.get("fingerprint") != task.fingerprint \
+                or entry.get("code") != code:
+            return None
+    paths = [store.final / p for p in figures]
+    stems = {p.stem for p in paths}
+    if not paths or {(p.stem, p.suffix[1:]) for p in paths} != {(s, f) for s in stems for f in formats} \
+            or not all(p.parent == store.final / "plots" and p.is_file() for p in paths):
+        return None
+    return {p.name: p for p in paths}
+
+
 def _merged(drawn: Mapping[int, PlotOutput]) -> PlotOutput:
     """The plot jobs of one folder as one output: every file drawn (by name), the first error (in job order)."""
     files = {name: data for _, out in sorted(drawn.items()) for name, data in out.files.items()}
@@ -562,10 +603,13 @@ def _assemble(f: _Folder, run: Mapping[str, Any], drawn: PlotOutput | None,
             final.append(rec)
         files = dict(plan.write(folder, final))
         plot_files: list[str] = []
-        if drawn is not None and drawn.files:
+        if drawn is not None and (drawn.files or drawn.kept):
             (folder / "plots").mkdir()
             for name, data in drawn.files.items():
                 (folder / "plots" / name).write_bytes(data)
+                plot_files.append(f"plots/{name}")
+            for name, path in drawn.kept.items():
+                store.link(path, folder / "plots" / name)
                 plot_files.append(f"plots/{name}")
         manifest = {
             "format": MANIFEST_FORMAT,
@@ -591,7 +635,8 @@ def _assemble(f: _Folder, run: Mapping[str, Any], drawn: PlotOutput | None,
     folder = store.publish(write)
     store.clear_staging()
     return FolderResult(plan.name, plan.kind, folder, outcome["records"], outcome["plot_files"],
-                        drawn.error if drawn is not None else None, [str(t) for t in plan.tasks])
+                        drawn.error if drawn is not None else None, [str(t) for t in plan.tasks],
+                        figures_kept=drawn is not None and bool(drawn.kept))
 
 
 def _manifest_task(task: PlannedTask, rec: TaskRecord) -> dict[str, Any]:
@@ -665,5 +710,6 @@ def print_summary(result: PipelineResult, *, title: str = "motorbench", console:
             console.print(f"[yellow]plots incomplete[/yellow] {escape(str(f.folder))}: {len(f.plot_files)} "
                           f"figure(s) written; {escape(f.plots_error)}", highlight=False)
         else:
-            console.print(f"wrote {escape(str(f.folder))}", highlight=False)
+            kept = " (figures kept: the same results and code; --force draws them again)" if f.figures_kept else ""
+            console.print(f"wrote {escape(str(f.folder))}{kept}", highlight=False)
 

@@ -328,3 +328,55 @@ def test_a_task_resumed_from_other_code_is_named_in_the_manifest_and_the_summary
     # --force computes it again with this code
     forced = execute([_plan(scenario, "a")], out=out, executor="inline", progress=False, plots=False, force=True)
     assert forced.counts["ran"] == 2 and forced.other_code(forced.folders[0]) == []
+
+
+def test_a_warm_run_keeps_its_figures_unless_one_is_missing_the_formats_differ_or_force(tmp_path, monkeypatch,
+                                                                                        capsys):
+    """Every task resumed from the folder by the same code and every figure its manifest lists present in the
+    formats asked for: no plot job runs, the figures are kept (the same files) and the summary says so. A deleted
+    figure, another --format, a figure that failed or --force: every plot job runs again."""
+    from motorbench import runner
+
+    drawn: list[tuple[str, ...]] = []
+    real = runner.run_plots
+    monkeypatch.setattr(runner, "run_plots", lambda out_dir, **kw: drawn.append(tuple(kw["figures"])) or real(
+        out_dir, **kw))
+    config = write_config(tmp_path, controllers=LQI_PID)
+    out, plots_dir = tmp_path / "r", tmp_path / "r" / "tiny" / "plots"
+
+    def run(formats: tuple[str, ...] = ("png",), force: bool = False) -> tuple[bool, str]:
+        drawn.clear()
+        result = run_configs(configs=[config], out=out, executor="inline", progress=False, formats=formats,
+                             force=force)
+        printed = capsys.readouterr().out
+        listed = json.loads((out / "tiny" / "manifest.json").read_text())["files"]["plots"]
+        assert sorted(listed) == sorted(f"plots/{p.name}" for p in plots_dir.iterdir())
+        assert result.folders[0].figures_kept == ("figures kept" in printed) == (not drawn)
+        return result.folders[0].figures_kept, printed
+
+    assert not run()[0]  # a new folder: drawn
+    before = _files(plots_dir)
+    kept, printed = run()
+    assert kept and "figures kept: the same results and code; --force draws them again" in printed
+    assert _files(plots_dir) == before and all(p.suffix == ".png" for p in plots_dir.iterdir())
+
+    (plots_dir / "radar.png").unlink()  # one figure missing: every figure drawn again
+    assert not run()[0] and sorted(drawn) == sorted(tuple(job) for job in RUN_FIGURE_JOBS if job != ("limits",))
+    assert _files(plots_dir) == before
+    assert run()[0]  # and kept on the next run
+
+    kept, _ = run(formats=("png", "svg"))  # another format: drawn again, in both
+    assert not kept and {p.suffix for p in plots_dir.iterdir()} == {".png", ".svg"}
+    assert run(formats=("png", "svg"))[0]
+    assert not run(formats=("png",))[0] and {p.suffix for p in plots_dir.iterdir()} == {".png"}
+
+    assert not run(force=True)[0]  # --force: every task and every figure again
+
+    manifest_path = out / "tiny" / "manifest.json"  # a figure that failed last time: drawn again
+    manifest = json.loads(manifest_path.read_text())
+    manifest_path.write_text(json.dumps({**manifest, "plots_error": "RuntimeError: broke"}))
+    assert not run()[0]
+
+    task_file = sorted((out / "tiny" / "tasks").glob("*.json"))[0]  # a task that other code computed: drawn again
+    task_file.write_text(json.dumps({**json.loads(task_file.read_text()), "code": "0123456789abcdef"}))
+    assert not run()[0]
