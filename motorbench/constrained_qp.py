@@ -60,12 +60,12 @@ import scipy.linalg
 from .constraints import SLACK_NORMS
 from .dual_active_set import DualActiveSet
 from .errors import ParameterError, SolverError
-from .kkt import KKT_EXACT, KKT_PIQP, KKTReport, check_kkt
+from .kkt import KKT_EXACT, KKT_PIQP, KKTReport, check_kkt, check_kkt_rows
 from .plant import MotorParameters
 from .qp import CONSTRAINED_SOLVERS, DEFAULT_PATH_STEPS, TrackingQP, condense
 
 _trtrs = scipy.linalg.lapack.get_lapack_funcs("trtrs", (np.empty(1),))
-_max, _min = np.maximum.reduce, np.minimum.reduce
+_max, _min, _sum = np.maximum.reduce, np.minimum.reduce, np.add.reduce
 
 __all__ = ["KKT_EXACT", "KKT_PIQP", "ConstrainedSolution", "ConstrainedTrackingQP", "current_row"]
 
@@ -179,8 +179,8 @@ class ConstrainedTrackingQP:
         self.families = fams
         if fams:  # the families' rows stacked, for the fast-path test
             self._P_st = np.ascontiguousarray(np.vstack([f.P for f in fams]))
-            self._F_st = np.ascontiguousarray(np.vstack([f.F for f in fams]))
-            self._f_st = np.concatenate([f.f for f in fams])
+            # [F, f] on xa = [x0; u_prev]: the rows' offsets F x0 + f u_prev in one mat-vec
+            self._Fa_st = np.ascontiguousarray(np.vstack([np.c_[f.F, f.f] for f in fams]))
             self._lo_st = np.concatenate([np.full(N, f.lo) for f in fams])
             self._hi_st = np.concatenate([np.full(N, f.hi) for f in fams])
         self.kinds = tuple(f.kind for f in fams)
@@ -243,20 +243,22 @@ class ConstrainedTrackingQP:
             r += self.ns
         self._soft_rows = np.r_[self._soft_rows, np.zeros(self.ns, dtype=bool)]
         self._soft_index = np.flatnonzero(self._soft_rows)
-        # per soft kind: the positions of its rows within _soft_index
+        self._soft_f = self._soft_rows.astype(float)
+        # the family of each soft row
         kind_of = np.full(r, -1)
         for i, (fam, rows) in enumerate(zip(fams, self._fam_rows, strict=True)):
             for sl in rows:
                 if fam.soft and sl is not None:
                     kind_of[sl] = i
-        kind_of = kind_of[self._soft_index]
-        self._soft_kind_index = [np.flatnonzero(kind_of == i) for i in np.unique(kind_of)]
+        # per soft kind, a 0/1 row over all rows: masks @ lam are the kinds' multiplier sums (the "max" norm's)
+        self._soft_masks = np.ascontiguousarray(np.array([kind_of == i for i in np.unique(kind_of[kind_of >= 0])],
+                                                         dtype=float).reshape(-1, r))
         self.m = r
         self.G = np.ascontiguousarray(np.vstack(rows_G))
         self._h0 = np.concatenate(rows_h0)
-        self._Fx = np.ascontiguousarray(np.vstack(rows_F))  # h = h0 + Fx x0 + fp u_prev
-        self._fp = np.concatenate(rows_f)
-        for M in (self.G, self._h0, self._Fx, self._fp):
+        # h = h0 + Fx x0 + fp u_prev = h0 + [Fx, fp] [x0; u_prev]
+        self._Fxa = np.ascontiguousarray(np.c_[np.vstack(rows_F), np.concatenate(rows_f)])
+        for M in (self.G, self._h0, self._Fxa):
             M.setflags(write=False)
 
         H = np.array(self.base.hessian)
@@ -344,7 +346,7 @@ class ConstrainedTrackingQP:
 
     def rhs(self, x0: np.ndarray, u_prev: float) -> np.ndarray:
         """h of ``G z <= h`` for the state x0 and the input applied at k-1."""
-        return self._h0 + self._Fx @ x0 + self._fp * u_prev
+        return self._h0 + self._Fxa @ np.r_[np.asarray(x0, dtype=float).reshape(self.n), float(u_prev)]
 
     def rows_satisfied(self, U: np.ndarray, x0: np.ndarray, u_prev: float) -> bool:
         """True when the plan U (with zero slacks) satisfies every row, box included."""
@@ -356,15 +358,15 @@ class ConstrainedTrackingQP:
                 return False
         return True
 
-    def _satisfied(self, U: np.ndarray, x0: np.ndarray, u_prev: float) -> bool:
-        """:meth:`rows_satisfied` with the families' rows stacked (one mat-vec; the fast-path test of every step)."""
+    def _satisfied(self, U: np.ndarray, xa: np.ndarray) -> bool:
+        """:meth:`rows_satisfied` with the families' rows stacked (two mat-vecs; the fast-path test of every step),
+        for ``xa = [x0; u_prev]``."""
         if not (_min(U) >= self.u_min and _max(U) <= self.u_max):
             return False
         if not self.families:
             return True
         v = self._P_st @ U
-        v += self._F_st @ x0
-        v += self._f_st * u_prev
+        v += self._Fa_st @ xa
         return bool(_min(v - self._lo_st) >= 0.0 and _max(v - self._hi_st) <= 0.0)
 
     def solve(self, x0, r, ustar, u_prev: float = 0.0) -> ConstrainedSolution:
@@ -375,16 +377,22 @@ class ConstrainedTrackingQP:
     def solve_from_unconstrained(self, u_unc: np.ndarray, x0: np.ndarray, u_prev: float) -> ConstrainedSolution:
         """As :meth:`solve`, from the unconstrained plan ``u_unc = -H^-1 g`` (the lean loop's gains)."""
         u_unc = np.asarray(u_unc, dtype=float)
-        x0 = np.asarray(x0, dtype=float).reshape(self.n)
+        n = self.n
+        xa = np.empty(n + 1)
+        xa[:n] = np.asarray(x0, dtype=float).reshape(n)
+        xa[n] = u_prev
         # a NaN or inf anywhere makes the sums non-finite (finite entries would overflow only beyond ~1e307)
-        if not math.isfinite(float(np.sum(u_unc)) + float(np.sum(x0)) + u_prev):
+        if not math.isfinite(float(_sum(u_unc)) + float(_sum(xa))):
             raise SolverError(f"{self._pre}the QP data are non-finite (state estimate or plan)")
-        if self._satisfied(u_unc, x0, u_prev):  # with zero slacks every row holds: the optimum
+        if self._satisfied(u_unc, xa):  # with zero slacks every row holds: the optimum
             self.counts["fast_path"] += 1
             self._warm = False
             return ConstrainedSolution(u=u_unc.copy(), s=np.zeros(self.ns), lam=np.zeros(0), status="fast_path",
                                        iterations=0, kkt=None)
-        h = self.rhs(x0, u_prev)
+        h = self._Fxa @ xa
+        h += self._h0
+        rs = np.abs(h)  # the rows' scales 1 + |h_i| (KKT certificate, dual active set)
+        rs += 1.0
         N = self.horizon
         z_unc = np.full(self.nz, -1.0)  # the slacks' unconstrained minimiser: rho (s + s^2/2) at s = -1
         z_unc[:N] = u_unc
@@ -393,9 +401,9 @@ class ConstrainedTrackingQP:
         sol = None
         if self.solver != "piqp_direct":
             steps = self.max_iter if self.solver == "active_set" else min(self.max_iter, DEFAULT_PATH_STEPS)
-            sol = self._exact(z_unc, h, q, self._start(u_unc, h), "active_set", 0, steps)
+            sol = self._exact(z_unc, h, rs, q, self._start(u_unc, h), "active_set", 0, steps)
         if sol is None:
-            sol = self._piqp(q, h, z_unc, last_resort=self.solver == "active_set")
+            sol = self._piqp(q, h, rs, z_unc, last_resort=self.solver == "active_set")
         self._record(sol)
         return sol
 
@@ -413,66 +421,89 @@ class ConstrainedTrackingQP:
         # a leaving row then refactors only the short block behind it
         return self._order[a[self._order]]
 
-    def _vertex(self, A: np.ndarray, h: np.ndarray, u_unc: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
-        """The plan and multipliers of a working set with one row per sample (and the slack's bound, if there is
-        one slack): sorted by sample, the rows on U form a lower-triangular matrix (row j involves u(k..k+j)), so
-        ``G_A u = h_A`` and ``G_A' lambda_A = H (u_unc - u)`` are two triangular solves (no factorisation); the
-        slack's bound takes ``rho - sum of the soft rows' multipliers`` (stationarity in s at s = 0). None for any
-        other working set."""
+    def _vertex(self, A: np.ndarray, h: np.ndarray, u_unc: np.ndarray) -> tuple[np.ndarray, np.ndarray,
+                                                                              np.ndarray] | None:
+        """The plan, the rows and their multipliers of a working set with one row per sample (and the slack's bound,
+        if there is one slack): sorted by sample, the rows on U form a lower-triangular matrix (row j involves
+        u(k..k+j)), so ``G_A u = h_A`` and ``G_A' lambda_A = H (u_unc - u)`` are two triangular solves (no
+        factorisation); the slack's bound takes ``rho - sum of the soft rows' multipliers`` (stationarity in s at
+        s = 0). None for any other working set."""
         N, m = self.horizon, self.m
         if self.ns:
+            if A.size != N + 1:
+                return None
             rows = A[A != m - 1]
-            if A.size != N + 1 or rows.size != N:
+            if rows.size != N:
                 return None
         elif A.size == N:
             rows = A
         else:
             return None
-        samp = self._sample[rows]
-        order = np.argsort(samp, kind="stable")
-        if not np.array_equal(samp[order], self._samples):
+        # N rows, and every sample gets one: then each sample has exactly one (sel, in sample order)
+        sel = np.full(N, -1, dtype=np.intp)
+        sel[self._sample[rows]] = rows
+        if _min(sel) < 0:
             return None
-        rows = rows[order]
-        GT = self._Gu[rows].T  # Fortran-ordered view of G_A (upper triangular as G_A')
-        u, info = _trtrs(GT, h[rows], lower=0, trans=1)
+        GT = self._Gu[sel].T  # Fortran-ordered view of G_A (upper triangular as G_A')
+        u, info = _trtrs(GT, h[sel], lower=0, trans=1)
         if info != 0:
             return None
-        lamU, info = _trtrs(GT, self._H @ (u_unc - u), lower=0)
+        d = u_unc - u
+        lamU, info = _trtrs(GT, self._H @ d, lower=0)
         if info != 0:
             return None
-        lam = np.zeros(m)
-        lam[rows] = lamU
         z = np.zeros(self.nz)
         z[:N] = u
-        if self.ns:
-            lam[m - 1] = self.rho - float(lamU @ self._soft_rows[rows])
-        return z, lam
+        if not self.ns:
+            return z, sel, lamU
+        idx = np.empty(N + 1, dtype=np.intp)
+        idx[:N] = sel
+        idx[N] = m - 1
+        lam = np.empty(N + 1)
+        lam[:N] = lamU
+        lam[N] = self.rho - float(lamU @ self._soft_f[sel])
+        return z, idx, lam
 
-    def _exact(self, z_unc, h, q, start, status: str, tries: int, max_steps: int) -> ConstrainedSolution | None:
+    def _exact(self, z_unc, h, rs, q, start, status: str, tries: int,
+               max_steps: int) -> ConstrainedSolution | None:
         """The dual active-set solve (dual_active_set) from ``start``, KKT-certified; None if it did not settle in
         ``max_steps`` working-set changes or its plan fails the certificate. A start with one row per sample is
         first solved as a vertex (:meth:`_vertex`) and accepted if it passes the certificate."""
         if self._warm and self.ns <= 1:
             vert = self._vertex(start, h, z_unc[:self.horizon])
             if vert is not None:
-                sol = self._certify(vert[0], vert[1], q, h, status, tries + 1, KKT_EXACT)
+                sol = self._certify_rows(vert[0], vert[1], vert[2], q, h, rs, status, tries + 1)
                 if sol is not None:
                     self._active[:] = False
-                    self._active[start] = True
+                    self._active[vert[1]] = True
                     self._warm = True
                     return sol
-        b = self.G @ z_unc - h  # the dual's linear term (not needed when the vertex solve is accepted)
-        res = self._das.solve(b, z_unc, start, 1.0 + np.abs(h), max_steps=max_steps)
+        b = self.G @ z_unc  # the dual's linear term (not needed when the vertex solve is accepted)
+        b -= h
+        res = self._das.solve(b, z_unc, start, rs, max_steps=max_steps)
         if res is None:
             return None
-        lam = np.zeros(self.m)
-        lam[res.idx] = res.lam
-        sol = self._certify(res.z, lam, q, h, status, tries + res.steps + 1, KKT_EXACT)
+        sol = self._certify_rows(res.z, res.idx, res.lam, q, h, rs, status, tries + res.steps + 1)
         if sol is not None:
             self._active[:] = False
             self._active[res.idx] = True
             self._warm = True
         return sol
+
+    def _certify_rows(self, z, idx, lam_idx, q, h, rs, status, iterations) -> ConstrainedSolution | None:
+        """An exact solve's (z, multipliers on the rows idx) certified by ``kkt.check_kkt_rows`` with ``KKT_EXACT``
+        (the same verdict as ``check_kkt`` on the scattered multipliers) and the wrong-sign plan tolerance."""
+        if lam_idx.size and float(_min(lam_idx)) < 0.0 and bool(np.any(lam_idx < -self._lam_tol[idx])):
+            return None
+        rep = check_kkt_rows(self.Hz, q, self.G, h, z, idx, lam_idx, rs, KKT_EXACT)
+        if not rep.ok:
+            return None
+        lam = np.zeros(self.m)
+        lam[idx] = lam_idx
+        N = self.horizon
+        u = np.clip(z[:N], self.u_min, self.u_max)  # within 1e-9 (1 + |u_max|) of the box by the check
+        return ConstrainedSolution(u=u, s=np.maximum(z[N:], 0.0), lam=lam, status=status, iterations=iterations,
+                                   kkt=rep)
 
     def _certify(self, z, lam, q, h, status, iterations, tol) -> ConstrainedSolution | None:
         if tol is KKT_EXACT and float(_min(lam)) < 0.0 and bool(np.any(lam < -self._lam_tol)):
@@ -485,7 +516,7 @@ class ConstrainedTrackingQP:
         return ConstrainedSolution(u=u, s=np.maximum(z[N:], 0.0), lam=lam, status=status, iterations=iterations,
                                    kkt=rep)
 
-    def _piqp(self, q, h, z_unc, *, last_resort: bool) -> ConstrainedSolution:
+    def _piqp(self, q, h, rs, z_unc, *, last_resort: bool) -> ConstrainedSolution:
         N, nb = self.horizon, self._nb
         if self._has_g_rows:
             self._solver.update(c=q, h_u=np.ascontiguousarray(h[nb]))
@@ -512,7 +543,7 @@ class ConstrainedTrackingQP:
         resid = h - self.G @ z
         scale = max(1.0, float(np.max(np.abs(lam))))
         guess = np.flatnonzero(lam / scale > resid / (1.0 + np.abs(h)))
-        sol = self._exact(z_unc, h, q, guess, "last_resort" if last_resort else "piqp_polished",
+        sol = self._exact(z_unc, h, rs, q, guess, "last_resort" if last_resort else "piqp_polished",
                           int(res.info.iter), self.max_iter)
         if sol is not None:
             return sol
@@ -528,13 +559,12 @@ class ConstrainedTrackingQP:
         self.counts[sol.status] += 1
         if self.ns == 0:
             return
-        if float(np.max(sol.s)) > 1e-9:
+        if float(_max(sol.s)) > 1e-9:
             self.soft_steps += 1
             return
         if self._soft_index.size:
-            lam = sol.lam[self._soft_index]
             if self.slack_norm == "sum":
-                norm = float(np.max(lam))
+                norm = float(_max(sol.lam[self._soft_index]))
             else:  # the largest sum over one soft kind's rows
-                norm = max(float(np.sum(lam[k])) for k in self._soft_kind_index)
+                norm = float(_max(self._soft_masks @ sol.lam))
             self.soft_multiplier_max = max(self.soft_multiplier_max, norm)

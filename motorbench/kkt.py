@@ -14,13 +14,14 @@ multiplier and the row scale. With ``lambda_min(H)``, a stationarity residual ``
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["KKT_EXACT", "KKT_PIQP", "KKTReport", "KKTTolerances", "check_box_kkt", "check_kkt"]
+__all__ = ["KKT_EXACT", "KKT_PIQP", "KKTReport", "KKTTolerances", "check_box_kkt", "check_kkt", "check_kkt_rows"]
 
-_max, _min = np.maximum.reduce, np.minimum.reduce
+_max, _min, _sum = np.maximum.reduce, np.minimum.reduce, np.add.reduce
 
 
 @dataclass(frozen=True)
@@ -107,6 +108,43 @@ def check_box_kkt(H: np.ndarray, q: np.ndarray, lo: float, hi: float, z: np.ndar
     Gl += q
     stationarity = float(_max(np.abs(Gl))) / scale
     comp = max(float(_max(np.abs(lu * (hi - z)))) / su, float(_max(np.abs(ll * (z - lo)))) / sl) / lam_scale
+    ok = (primal <= tol.primal and dual <= tol.dual and stationarity <= tol.stationarity
+          and comp <= tol.complementarity)
+    return KKTReport(primal, dual, stationarity, comp, ok)
+
+
+def check_kkt_rows(H: np.ndarray, q: np.ndarray, G: np.ndarray, h: np.ndarray, z: np.ndarray, idx: np.ndarray,
+                   lam_idx: np.ndarray, row_scale: np.ndarray, tol: KKTTolerances | None = None) -> KKTReport:
+    """:func:`check_kkt` for multipliers ``lam_idx`` on the rows ``idx`` and zero on every other row (an active-set
+    solution): the same residuals on the same scales, hence the same verdict, with fewer full-length operations.
+    Primal feasibility is measured on every row (one mat-vec ``G z``); dual feasibility, ``G' lambda`` and
+    complementarity only where lambda is nonzero (elsewhere their terms are exactly 0). ``row_scale`` must be
+    ``1 + |h|`` (the caller has it from its own use). Non-finite input, or sums of z or lambda that overflow, are
+    never ``ok``."""
+    tol = tol or KKTTolerances()
+    if not math.isfinite(float(_sum(z)) + (float(_sum(lam_idx)) if lam_idx.size else 0.0)):
+        inf = float("inf")
+        return KKTReport(inf, inf, inf, inf, False)
+    resid = G @ z
+    np.subtract(h, resid, out=resid)  # h - G z, >= 0 when feasible
+    scaled = resid / row_scale
+    primal = max(-float(_min(scaled)), 0.0) if h.size else 0.0
+    Hz = H @ z
+    if lam_idx.size:
+        lmin, lmax = float(_min(lam_idx)), float(_max(lam_idx))
+        lam_scale = max(lmax, -lmin, 1.0)
+        dual = max(-lmin, 0.0) / lam_scale
+        Gl = lam_idx @ G[idx]
+        c = lam_idx * scaled[idx]
+        comp = max(float(_max(c)), -float(_min(c))) / lam_scale
+        gmax = max(float(_max(Gl)), -float(_min(Gl)))
+    else:
+        dual = comp = gmax = 0.0
+        Gl = np.zeros_like(Hz)
+    scale = max(float(_max(Hz)), -float(_min(Hz)), float(_max(q)), -float(_min(q)), gmax, 1.0)
+    Hz += q
+    Hz += Gl
+    stationarity = max(float(_max(Hz)), -float(_min(Hz))) / scale
     ok = (primal <= tol.primal and dual <= tol.dual and stationarity <= tol.stationarity
           and comp <= tol.complementarity)
     return KKTReport(primal, dual, stationarity, comp, ok)

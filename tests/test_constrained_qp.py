@@ -9,7 +9,7 @@ import pytest
 
 from motorbench.constrained_qp import ConstrainedTrackingQP, current_row
 from motorbench.errors import SolverError
-from motorbench.kkt import check_kkt
+from motorbench.kkt import KKT_EXACT, check_kkt, check_kkt_rows
 from motorbench.plant import MotorParameters
 
 from .test_qp import motor_model
@@ -155,6 +155,39 @@ def test_kkt_check_rejects_a_wrong_solution():
     # the unconstrained plan (infeasible) with zero multipliers: primal infeasible
     rep = check_kkt(qp.Hz, q, qp.G, h, np.r_[U, np.zeros(qp.ns)], np.zeros(qp.m))
     assert not rep.ok and rep.primal > 0
+
+
+def test_kkt_check_on_the_working_rows_equals_the_full_check_and_says_no():
+    """kkt.check_kkt_rows (multipliers on the working rows only, the exact paths' certificate) gives check_kkt's
+    residuals and verdict on the scattered multipliers, for the accepted plan and for perturbed plans, perturbed and
+    wrong-signed multipliers, a multiplier on an inactive row and non-finite input."""
+    rng = np.random.default_rng(3)
+    qp, c_i, _ = build(rng, N=15, soft=True)
+    x0 = np.array([0.5, -0.3, 0.1, 0.1])
+    U = qp.base.unconstrained(x0, np.full(15, 1.0), 0.0, 0.0)
+    sol = qp.solve_from_unconstrained(U, x0, 0.0)
+    assert sol.status in ("active_set", "piqp_polished")  # an exact solve: multipliers on its working rows only
+    h = qp.rhs(x0, 0.0)
+    rs = 1.0 + np.abs(h)
+    q = np.r_[-(qp.base.hessian @ U), np.full(qp.ns, qp.rho)]
+    z = np.r_[sol.u, sol.s]
+    idx = np.flatnonzero(sol.lam)
+    inactive = np.flatnonzero(sol.lam == 0)[0]
+    assert idx.size > 0
+    cases = [(z, idx, sol.lam[idx], True), (z + 1e-3, idx, sol.lam[idx], False),
+             (z, idx, sol.lam[idx] * 1.01, False), (z, idx, -np.abs(sol.lam[idx]) - 1e-3, False),
+             (np.full_like(z, np.nan), idx, sol.lam[idx], False),
+             (z, np.r_[idx, inactive], np.r_[sol.lam[idx], 1.0], False),
+             (z, idx[:0], sol.lam[:0], False)]
+    for zz, ii, ll, ok in cases:
+        full = np.zeros(qp.m)
+        full[ii] = ll
+        a = check_kkt_rows(qp.Hz, q, qp.G, h, zz, ii, ll, rs, KKT_EXACT)
+        b = check_kkt(qp.Hz, q, qp.G, h, zz, full, KKT_EXACT)
+        assert a.ok == b.ok == ok
+        if np.isfinite(zz).all():
+            np.testing.assert_allclose([a.primal, a.dual, a.stationarity, a.complementarity],
+                                       [b.primal, b.dual, b.stationarity, b.complementarity], rtol=1e-9, atol=1e-15)
 
 
 @pytest.mark.parametrize("norm", ["max", "sum"])

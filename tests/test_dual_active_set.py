@@ -9,7 +9,7 @@ import pytest
 
 from motorbench.constrained_qp import PATHS, ConstrainedTrackingQP, current_row
 from motorbench.dual_active_set import DualActiveSet
-from motorbench.kkt import KKT_EXACT, check_kkt
+from motorbench.kkt import KKT_EXACT, check_kkt, check_kkt_rows
 from motorbench.plant import MotorParameters
 
 from .test_qp import motor_model
@@ -123,10 +123,13 @@ def test_a_wrong_vertex_working_set_is_rejected_and_the_solve_recovers():
     N = qp.horizon
     h = qp.rhs(x, u_prev)
     wrong = np.r_[np.arange(N), qp.m - 1]  # u <= u_max held everywhere, slack at zero
-    z, lam = qp._vertex(wrong, h, U)
+    z, idx, lam_idx = qp._vertex(wrong, h, U)
+    lam = np.zeros(qp.m)
+    lam[idx] = lam_idx
     q = np.r_[-(qp.base.hessian @ U), np.full(qp.ns, qp.rho)]
     np.testing.assert_allclose(z[:N], qp.u_max, rtol=0, atol=1e-9)
     assert not check_kkt(qp.Hz, q, qp.G, h, z, lam, KKT_EXACT).ok
+    assert not check_kkt_rows(qp.Hz, q, qp.G, h, z, idx, lam_idx, 1.0 + np.abs(h), KKT_EXACT).ok
     qp._warm = True  # the wrong set as this step's warm start
     qp._start = lambda u_unc, h: wrong
     sol = qp.solve_from_unconstrained(U, x, u_prev)
