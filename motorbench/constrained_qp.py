@@ -288,7 +288,8 @@ class ConstrainedTrackingQP:
         self._sample = np.full(self.m, -1)  # the sample of each per-sample row (-1: the slacks' bound rows)
         for sl in self._shift:
             self._sample[sl] = np.arange(N)
-        self._samples = np.arange(N)
+        # the vertex solve's slot of each row: its sample, the slack's bound N (only used with one slack)
+        self._slot = np.where(self._sample >= 0, self._sample, N)
         last = np.zeros(self.m, dtype=bool)
         for fam, rows in zip(fams, self._fam_rows, strict=True):
             for sl in rows:
@@ -428,41 +429,31 @@ class ConstrainedTrackingQP:
         u(k..k+j)), so ``G_A u = h_A`` and ``G_A' lambda_A = H (u_unc - u)`` are two triangular solves (no
         factorisation); the slack's bound takes ``rho - sum of the soft rows' multipliers`` (stationarity in s at
         s = 0). None for any other working set."""
-        N, m = self.horizon, self.m
-        if self.ns:
-            if A.size != N + 1:
-                return None
-            rows = A[A != m - 1]
-            if rows.size != N:
-                return None
-        elif A.size == N:
-            rows = A
-        else:
+        N = self.horizon
+        k = N + self.ns  # N rows on U (and the slack's bound)
+        if A.size != k:
             return None
-        # N rows, and every sample gets one: then each sample has exactly one (sel, in sample order)
-        sel = np.full(N, -1, dtype=np.intp)
-        sel[self._sample[rows]] = rows
+        # k rows, and every slot (a sample, or the slack's bound: slot N) gets one: then each has exactly one
+        sel = np.full(k, -1, dtype=np.intp)
+        sel[self._slot[A]] = A
         if _min(sel) < 0:
             return None
-        GT = self._Gu[sel].T  # Fortran-ordered view of G_A (upper triangular as G_A')
-        u, info = _trtrs(GT, h[sel], lower=0, trans=1)
+        rows = sel[:N]  # in sample order
+        GT = self._Gu[rows].T  # Fortran-ordered view of G_A (upper triangular as G_A')
+        u, info = _trtrs(GT, h[rows], lower=0, trans=1)
         if info != 0:
             return None
-        d = u_unc - u
-        lamU, info = _trtrs(GT, self._H @ d, lower=0)
+        lamU, info = _trtrs(GT, self._H @ (u_unc - u), lower=0)
         if info != 0:
             return None
         z = np.zeros(self.nz)
         z[:N] = u
         if not self.ns:
             return z, sel, lamU
-        idx = np.empty(N + 1, dtype=np.intp)
-        idx[:N] = sel
-        idx[N] = m - 1
-        lam = np.empty(N + 1)
+        lam = np.empty(k)
         lam[:N] = lamU
-        lam[N] = self.rho - float(lamU @ self._soft_f[sel])
-        return z, idx, lam
+        lam[N] = self.rho - float(lamU @ self._soft_f[rows])
+        return z, sel, lam
 
     def _exact(self, z_unc, h, rs, q, start, status: str, tries: int,
                max_steps: int) -> ConstrainedSolution | None:
@@ -501,7 +492,8 @@ class ConstrainedTrackingQP:
         lam = np.zeros(self.m)
         lam[idx] = lam_idx
         N = self.horizon
-        u = np.clip(z[:N], self.u_min, self.u_max)  # within 1e-9 (1 + |u_max|) of the box by the check
+        u = np.maximum(z[:N], self.u_min)  # within 1e-9 (1 + |u_max|) of the box by the check
+        np.minimum(u, self.u_max, out=u)
         return ConstrainedSolution(u=u, s=np.maximum(z[N:], 0.0), lam=lam, status=status, iterations=iterations,
                                    kkt=rep)
 

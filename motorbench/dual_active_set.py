@@ -64,7 +64,9 @@ class DualActiveSet:
         the rows before it (then the factor is meaningless); -1 when all are independent."""
         if not idx.size:
             return np.zeros((0, 0), order="F"), -1
-        MA = self.M[np.ix_(idx, idx)]  # symmetric: its transpose is the Fortran-ordered copy potrf wants
+        # M[idx, idx] by two takes (half the time of np.ix_'s gather here); symmetric, so its transpose is the
+        # Fortran-ordered copy potrf wants
+        MA = self.M.take(idx, axis=0).take(idx, axis=1)
         L, info = _potrf(MA.T, lower=1, clean=1, overwrite_a=1)
         if info > 0:
             return L, info - 1

@@ -125,26 +125,27 @@ def check_kkt_rows(H: np.ndarray, q: np.ndarray, G: np.ndarray, h: np.ndarray, z
     if not math.isfinite(float(_sum(z)) + (float(_sum(lam_idx)) if lam_idx.size else 0.0)):
         inf = float("inf")
         return KKTReport(inf, inf, inf, inf, False)
-    resid = G @ z
-    np.subtract(h, resid, out=resid)  # h - G z, >= 0 when feasible
-    scaled = resid / row_scale
+    scaled = G @ z
+    np.subtract(h, scaled, out=scaled)  # h - G z, >= 0 when feasible
+    np.divide(scaled, row_scale, out=scaled)
     primal = max(-float(_min(scaled)), 0.0) if h.size else 0.0
-    Hz = H @ z
+    # the three terms of stationarity as rows of one array: their largest entry is the scale, their sum the residual
+    terms = np.empty((3, z.size))
+    np.dot(H, z, out=terms[0])
+    terms[1] = q
     if lam_idx.size:
+        np.dot(lam_idx, G[idx], out=terms[2])
         lmin, lmax = float(_min(lam_idx)), float(_max(lam_idx))
         lam_scale = max(lmax, -lmin, 1.0)
         dual = max(-lmin, 0.0) / lam_scale
-        Gl = lam_idx @ G[idx]
         c = lam_idx * scaled[idx]
         comp = max(float(_max(c)), -float(_min(c))) / lam_scale
-        gmax = max(float(_max(Gl)), -float(_min(Gl)))
     else:
-        dual = comp = gmax = 0.0
-        Gl = np.zeros_like(Hz)
-    scale = max(float(_max(Hz)), -float(_min(Hz)), float(_max(q)), -float(_min(q)), gmax, 1.0)
-    Hz += q
-    Hz += Gl
-    stationarity = max(float(_max(Hz)), -float(_min(Hz))) / scale
+        terms[2] = 0.0
+        dual = comp = 0.0
+    scale = max(float(_max(np.abs(terms), axis=None)), 1.0)
+    r = _sum(terms, axis=0)
+    stationarity = max(float(_max(r)), -float(_min(r))) / scale
     ok = (primal <= tol.primal and dual <= tol.dual and stationarity <= tol.stationarity
           and comp <= tol.complementarity)
     return KKTReport(primal, dual, stationarity, comp, ok)
