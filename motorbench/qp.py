@@ -46,10 +46,12 @@ own precomputed gains (the lean loop of ``controllers/flat_mpc.py``) calls
 :meth:`TrackingQP.solve_from_unconstrained` (:meth:`TrackingQP.solve` forms ``U_unc`` and takes the same
 path): the fast path as above, else an exact active-set solve (status ``"active_set"``): for a guessed set ``A``
 of bounds held with equality, the plan and the multipliers follow from one linear solve, and the plan is accepted
-only with a KKT certificate (``kkt.check_box_kkt`` with ``KKT_EXACT``: primal feasibility, multiplier signs,
-stationarity ``H U + g + lambda = 0`` and complementarity, each to 1e-9 relative, and no multiplier wrong-signed
-by more than 1e-10 lambda_min(H)); a certified set is *the* optimum (to rounding, not to an interior-point
-tolerance). The receding-horizon plans of the flat MPC saturate at their far end, so the first candidates are
+only with a KKT certificate: primal feasibility of the free entries (1e-9 V; the others are the bounds), no
+multiplier wrong-signed by more than 1e-10 lambda_min(H), stationarity ``H U + g + lambda = 0`` measured by one
+mat-vec to ``KKT_EXACT``'s 1e-9 relative (``TrackingQP._certified``), complementarity by construction (lambda is
+zero off the bounds, U is the bound on them); a certified set is *the* optimum (to rounding, not to an
+interior-point tolerance). PIQP's plans are certified by ``kkt.check_box_kkt``. The receding-horizon plans of the
+flat MPC saturate at their far end, so the first candidates are
 tails ``{m..N-1}`` at one bound, whose solves need no factorisation (leading blocks of the Cholesky factor of H,
 cached per m); other shapes go through a primal-dual active-set iteration. Every solver option
 (``CONSTRAINED_SOLVERS``) runs it first except ``piqp_direct``: the default ``"piqp"`` with at most
@@ -117,7 +119,7 @@ import piqp
 import scipy.linalg
 
 from motorbench.errors import ParameterError
-from motorbench.kkt import KKT_EXACT, KKT_PIQP, check_box_kkt, check_kkt
+from motorbench.kkt import KKT_EXACT, KKT_PIQP, check_box_kkt
 
 __all__ = ["QPSolution", "TrackingQP", "condense"]
 
@@ -390,9 +392,7 @@ class TrackingQP:
         self._as_steps = self._as_max_iter if constrained == "active_set" else min(self._as_max_iter,
                                                                                    DEFAULT_PATH_STEPS)
 
-        # --- KKT certificate of PIQP's plans: rows [I; -I] U <= [u_max; -u_min] ---------------------------
-        self._box_G = np.vstack([np.eye(N), -np.eye(N)])
-        self._box_h = np.r_[np.full(N, u_max), np.full(N, -u_min)]
+        # --- KKT certificate of PIQP's plans (kkt.check_box_kkt: rows [I; -I] U <= [u_max; -u_min]) --------
         self.piqp_certified = 0  # PIQP plans whose KKT conditions passed kkt.KKT_PIQP
         self.piqp_uncertified = 0  # ... and those that did not (applied all the same, counted in the manifest)
         self.piqp_polished = 0  # PIQP plans replaced by the exact solve of the active set PIQP identified
@@ -537,8 +537,9 @@ class TrackingQP:
         # closer to the (feasible) optimum.
         np.clip(u, self.u_min, self.u_max, out=u)
         # KKT certificate with PIQP's bound multipliers (kkt.KKT_PIQP); counted, the plan is PIQP's either way
-        lam = np.r_[np.asarray(result.z_bu, dtype=np.float64), np.asarray(result.z_bl, dtype=np.float64)]
-        if check_kkt(self._H, g, self._box_G, self._box_h, u, lam, KKT_PIQP).ok:
+        z_bu, z_bl = np.asarray(result.z_bu, dtype=np.float64), np.asarray(result.z_bl, dtype=np.float64)
+        lam = np.r_[z_bu, z_bl]
+        if check_box_kkt(self._H, g, self.u_min, self.u_max, u, z_bu, z_bl, KKT_PIQP).ok:
             self.piqp_certified += 1
         else:
             self.piqp_uncertified += 1
@@ -580,10 +581,10 @@ class TrackingQP:
         ``delta = (H^-1)_{:,A} lambda_A``) when fewer bounds are active than free. ``A`` is the optimal active
         set, and ``U`` the optimum, when no free entry leaves the box by more than 1e-9 V (it is then clipped)
         and no multiplier has the wrong sign by more than ``1e-10 lambda_min(H)`` (an error of at most
-        ``1e-10 sqrt(N)`` V in the plan); the plan is then accepted only if it passes the KKT certificate
-        (``kkt.check_box_kkt``, ``KKT_EXACT``: primal, dual, stationarity, complementarity measured, not assumed
-        from the construction). Else the violating free entries join ``A`` at the bound they cross and the
-        wrong-signed bounds leave it (the primal-dual active-set method of Hintermueller, Ito and Kunisch, 2003).
+        ``1e-10 sqrt(N)`` V in the plan); the plan is then accepted only if its stationarity, measured
+        (:meth:`_certified`), holds to ``KKT_EXACT``. Else the violating free entries join ``A`` at the bound they
+        cross and the wrong-signed bounds leave it (the primal-dual active-set method of Hintermueller, Ito and
+        Kunisch, 2003).
         """
         N = self.horizon
         u_unc = np.asarray(u_unc, dtype=np.float64)
@@ -619,16 +620,28 @@ class TrackingQP:
         self._as_warm = sol is not None
         return sol
 
-    def _certified(self, U: np.ndarray, lam: np.ndarray, up: np.ndarray, low: np.ndarray,
-                   u_unc: np.ndarray) -> bool:
-        """The KKT certificate of an active-set plan (before clipping): ``kkt.check_box_kkt`` with ``KKT_EXACT``
-        on ``g = -H u_unc``, the signed multipliers ``lam`` split into the upper bounds' (``up``) and the lower
-        bounds' (``low``), zero on the free entries."""
-        lam_u = np.where(up, lam, 0.0)
-        lam_l = np.where(low, -lam, 0.0)
-        q = self._Hc @ u_unc
-        np.negative(q, out=q)
-        return check_box_kkt(self._Hc, q, self.u_min, self.u_max, U, lam_u, lam_l, KKT_EXACT).ok
+    def _certified(self, U: np.ndarray, lam: np.ndarray, u_unc: np.ndarray) -> bool:
+        """Stationarity of an active-set plan, measured: ``H U + g + lambda = 0`` with ``g = -H u_unc`` and the
+        iteration's signed multipliers ``lam`` (zero on the free entries), i.e. ``H (u_unc - U) = lam`` to
+        ``KKT_EXACT.stationarity`` relative to ``max|lam|`` (at most check_kkt's scale, so at least as strict;
+        :meth:`_stationary`). The
+        rest of the KKT certificate is checked where the iteration has it: primal feasibility of the free entries
+        (1e-9 V; the bound entries are the bounds), multiplier signs (1e-10 lambda_min(H)), complementarity by
+        construction (lambda is zero off the bounds, U is the bound on them). One mat-vec, ~5 us, where
+        kkt.check_box_kkt's complete pass (the same conditions measured from scratch) cost ~28 us per step on the
+        saturated Case III sequence, more than the solve."""
+        r = np.subtract(u_unc, U, out=self._buf_t)
+        r = self._Hc @ r
+        r -= lam
+        return self._stationary(r, lam[lam != 0.0])
+
+    @staticmethod
+    def _stationary(r: np.ndarray, lam: np.ndarray) -> bool:
+        """``max|r| <= KKT_EXACT.stationarity * max(max|lam|, 1)``, tested in 2-norms (two dot products instead of
+        four reductions): ``||r||_2 >= max|r|`` and ``||lam||_2 / sqrt(len(lam)) <= max|lam|``, so the test is at
+        least as strict (by up to sqrt(N) sqrt(len(lam)); rounding leaves ~1e-13 relative, far inside)."""
+        scale2 = max(float(lam @ lam) / lam.size if lam.size else 0.0, 1.0)
+        return float(r @ r) <= KKT_EXACT.stationarity ** 2 * scale2
 
     def _tail_matrices(self, m: int) -> tuple[np.ndarray, np.ndarray]:
         """For the active tail ``A = {m..N-1}`` clamped at b and the free head ``F = {0..m-1}``:
@@ -716,12 +729,11 @@ class TrackingQP:
         U[m:] = b
         if m > 0:
             U[:m] = best
-        act = np.zeros(N, dtype=bool)
-        act[m:] = True
-        none = np.zeros(N, dtype=bool)
-        full = np.zeros(N)
-        full[m:] = lam
-        if not self._certified(U, full, act if upper else none, none if upper else act, u_unc):
+        # _certified for this set (H (u_unc - U) is lam on the tail, zero on the head), without the scatter
+        r = np.subtract(u_unc, U, out=self._buf_t)
+        r = self._Hc @ r
+        r[m:] -= lam
+        if not self._stationary(r, lam):
             return None, tries + 1
         if m > 0:
             np.clip(U[:m], lo, hi, out=U[:m])
@@ -787,7 +799,7 @@ class TrackingQP:
             keep_up = up & (lam >= -tol_l)
             keep_lo = low & (lam <= tol_l)
             if not (above.any() or below.any()) and np.array_equal(keep_up, up) and np.array_equal(keep_lo, low):
-                if not self._certified(U, lam, up, low, u_unc):
+                if not self._certified(U, lam, u_unc):
                     return None
                 np.clip(U, lo, hi, out=U)
                 return QPSolution(u=U, status="active_set", fallback=False, iterations=tries + it)

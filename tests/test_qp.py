@@ -351,6 +351,33 @@ def test_default_solver_takes_the_exact_active_set_first(motor_qp, sequence):
     assert n_active >= 30 and fresh.piqp_certified + fresh.piqp_uncertified == 0  # PIQP never needed
 
 
+def test_active_set_stationarity_certificate_says_no_on_a_perturbed_plan(motor_qp, sequence):
+    """The measured stationarity of TrackingQP's active-set plans (H (u_unc - U) = lambda, lambda zero off the
+    bounds) holds for the accepted plans and fails for a plan moved by 1e-6 V on one free entry or by the same on
+    one bound entry, and for multipliers off by 1 %."""
+    H = motor_qp.hessian
+    checked = 0
+    for x0, r in sequence:
+        u_unc = motor_qp.unconstrained(x0, r, 0.0)
+        sol = motor_qp.solve_from_unconstrained(u_unc)
+        if sol.status != "active_set":
+            continue
+        U = sol.u
+        at = (U >= U_MAX - 1e-12) | (U <= -U_MAX + 1e-12)
+        if at.all() or not at.any():
+            continue
+        lam = np.where(at, H @ (u_unc - U), 0.0)
+        assert motor_qp._certified(U, lam, u_unc)
+        free, bound = np.flatnonzero(~at)[0], np.flatnonzero(at)[0]
+        for i in (free, bound):
+            moved = U.copy()
+            moved[i] += 1e-6
+            assert not motor_qp._certified(moved, lam, u_unc)
+        assert not motor_qp._certified(U, lam * 1.01, u_unc)
+        checked += 1
+    assert checked >= 10
+
+
 def test_box_kkt_certificate_equals_the_dense_one_and_says_no():
     """kkt.check_box_kkt (slices) gives check_kkt's residuals on G = [I; -I] (a dense mat-vec) for any pair, and
     rejects a perturbed plan, a perturbed or wrong-signed multiplier and an infeasible point."""
