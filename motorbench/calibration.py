@@ -115,7 +115,7 @@ def evaluate(scenarios: Sequence[Scenario], label: str, values: dict[str, float]
             rows.append({"table": s.paper_table, "row": label, "metric": metric, "ours": m[metric],
                          "paper": paper_value(s.paper_table, label, metric)})
     if sweep is not None:
-        table = order_sweep_table(sweep.with_overrides(_applicable(sweep, values)), sweep_orders)
+        table = order_sweep_table(sweep.with_overrides(_applicable(sweep, values)), sweep_orders, fast=True)
         for r in table.itertuples():
             rows.append({"table": "Table 1", "row": str(r.order), "metric": "rmse_tau", "ours": r.rmse_tau,
                          "paper": paper_value("Table 1", str(r.order), "rmse_tau")})

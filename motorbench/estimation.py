@@ -42,6 +42,7 @@ import scipy.linalg
 from numpy.typing import ArrayLike
 
 from motorbench.errors import ParameterError, SolverError
+from motorbench.lti import varying_recursion
 
 __all__ = [
     "KalmanFilter",
@@ -718,13 +719,16 @@ class KalmanFilter:
                                                 freeze_tol=self._freeze_tol)
         return np.concatenate([first, later]), None if frozen_at is None else frozen_at + 1
 
-    def filter_record(self, u: ArrayLike, y: ArrayLike) -> np.ndarray:
+    def filter_record(self, u: ArrayLike, y: ArrayLike, *, fast: bool = False) -> np.ndarray:
         """x(k|k) for k = 0 .. n-1 of the filter run from its reset state over a whole record: what ``update(y[k])``
         then ``predict(u[k])`` return and do for each k, without touching this filter's state.
 
         The gains come from :meth:`gain_schedule` (the same rule for freezing; after the last scheduled gain it is
         kept), so a sample costs one small mat-vec instead of the covariance recursion; the estimates equal the
-        recursion's to rounding (``tests/test_estimation.py``). Returns an (n, n_x) array."""
+        recursion's to rounding (``tests/test_estimation.py``). Returns an (n, n_x) array. ``fast``: the
+        recursion x(k|k) = F_k x(k-1|k-1) + g_k over the whole record as one banded triangular solve
+        (``lti.varying_recursion``, ~5-10x faster), equal to the loop to ~1e-15 relative but not to the bit: for
+        the fits (Table 1 and every shipped value keep the loop)."""
         u_arr = np.asarray(u, dtype=float).reshape(-1)
         y_arr = np.asarray(y, dtype=float).reshape(-1)
         if u_arr.shape != y_arr.shape:
@@ -745,6 +749,8 @@ class KalmanFilter:
         g = fb[k_idx] * np.r_[0.0, u_arr[:-1]][:, None] + gains[k_idx] * y_arr[:, None]
         x = IKc[0] @ self._x0 + gains[0] * y_arr[0]
         out[0] = x
+        if fast and n > 1:
+            return varying_recursion(F[1:n] if m >= n else F[np.minimum(np.arange(1, n), last)], x, g[1:])
         F_last = F[last]
         for k in range(1, n):
             x = (F[k] if k < m else F_last) @ x + g[k]

@@ -15,6 +15,7 @@ import numpy as np
 
 from .errors import ParameterError
 from .filters import first_order_lfilter, first_order_lfilter_zi
+from .lti import recursion
 from .plant import ContinuousModel, DiscreteModel, MotorParameters, discretise, physical_model
 
 
@@ -113,13 +114,20 @@ class TorqueReconstructor:
         if abs(self.a[1]) >= 1.0:
             raise ParameterError("first_order tau_hat reconstruction is unstable at this sampling time; use 'static'")
 
-    def __call__(self, xi_hat: np.ndarray) -> np.ndarray:
-        """Reconstruct tau_hat for a whole series of xi_hat (NaN in, NaN out)."""
+    def __call__(self, xi_hat: np.ndarray, *, fast: bool = False) -> np.ndarray:
+        """Reconstruct tau_hat for a whole series of xi_hat (NaN in, NaN out). ``fast`` (for fits): the filter's
+        state recursion z(k+1) = -a1 z(k) + (b1 - a1 b0) xi(k), tau_hat = z + b0 xi, in compiled code
+        (``lti.recursion``), equal to the default (``lfilter``'s arithmetic, bit for bit) to round-off."""
         xi = np.asarray(xi_hat, dtype=float)
         if self.mode == "static" or xi.size == 0 or not np.all(np.isfinite(xi)):
             return self.static_gain * xi
         # Start at rest at the first value (no transient from an implied zero history).
-        return first_order_lfilter(self.b, self.a, xi, zi=first_order_lfilter_zi(self.b, self.a) * xi[0])
+        zi = first_order_lfilter_zi(self.b, self.a) * xi[0]
+        if fast:
+            (b0, b1), a1 = self.b, self.a[1]
+            state = recursion(np.array([[-a1]]), zi.reshape(1), ((b1 - a1 * b0) * xi).reshape(-1, 1))
+            return state[:-1, 0] + b0 * xi
+        return first_order_lfilter(self.b, self.a, xi, zi=zi)
 
 
 def _pulse_numerator(model: DiscreteModel) -> np.ndarray:

@@ -211,7 +211,7 @@ class _Refit:
 
     def _rmse(self, orders: Sequence[int], **params: Any) -> dict[int, float]:
         self.evaluations += 1
-        table = order_sweep_table(self.applied(self.sweep, self._kalman(**params)), list(orders))
+        table = order_sweep_table(self.applied(self.sweep, self._kalman(**params)), list(orders), fast=True)
         return {int(r.order): float(r.rmse_tau) for r in table.itertuples()}
 
     def _fit_log(self, order: int, target: float, bounds: tuple[float, float], make: Any) -> float:

@@ -1,7 +1,8 @@
-"""The linear recursion x(k+1) = A x(k) + w(k) over a whole record at once, in compiled code.
+"""Linear recursions over a whole record at once, in compiled code: x(k+1) = A x(k) + w(k) (:func:`recursion`)
+and x(k+1) = F_k x(k) + g(k) (:func:`varying_recursion`).
 
-A Python loop costs ~1 us per sample; the fits (calibration.py) run linear closed loops of 5 000-50 000 samples
-hundreds of times. Here the record is computed mode by mode in LAPACK:
+A Python loop costs ~1-3 us per sample; the fits (calibration.py, the held-out Kalman fits) run linear recursions of
+5 000-50 000 samples hundreds of times. A time-invariant record is computed mode by mode:
 
 1. the complex Schur form A = Q T Q^H (``scipy.linalg.schur``, Q unitary: no eigenvector basis, so repeated,
    defective or non-normal A need no care), z = Q^H x, v(k) = Q^H w(k), z(k+1) = T z(k) + v(k) with T upper
@@ -23,7 +24,7 @@ from scipy.linalg import blas, schur
 
 from .errors import ParameterError
 
-__all__ = ["recursion"]
+__all__ = ["recursion", "varying_recursion"]
 
 
 def recursion(A: np.ndarray, x0: np.ndarray, w: np.ndarray) -> np.ndarray:
@@ -56,6 +57,40 @@ def recursion(A: np.ndarray, x0: np.ndarray, w: np.ndarray) -> np.ndarray:
                 z[j, 1:] += T[j, col] * z[col, :n]
         solve(T[j, j], z[j])
     return (Qr @ np.ascontiguousarray(z.real) - Qi @ np.ascontiguousarray(z.imag)).T  # Re Q z
+
+
+def varying_recursion(F: np.ndarray, x0: np.ndarray, g: np.ndarray) -> np.ndarray:
+    """x(0..n) of x(k+1) = F[k] x(k) + g(k), k = 0..n-1: an (n + 1, m) array whose row 0 is ``x0``.
+
+    The stacked equations x(k+1) - F[k] x(k) = g(k) (the first with F[0] x0 on the right) form a unit
+    lower-triangular banded system, bandwidth 2m - 1 (in the row of x(k+1)[i], -F[k][i, j] sits m + i - j left of
+    the diagonal), solved by forward substitution in BLAS (``dtbsv``): the loop's recursion, each x(k+1)[i]
+    summed in another order, so equal to it to round-off (no factorisation, no pivoting). ~50-150 ns per sample for
+    m = 3..8 here. ``F`` is (n, m, m), ``x0`` (m,), ``g`` (n, m); real and finite, else ParameterError.
+    """
+    F = _real(F, "F")
+    x0 = _real(x0, "x0")
+    g = _real(g, "g")
+    if F.ndim != 3 or F.shape[1] != F.shape[2] or F.shape[1] == 0:
+        raise ParameterError(f"F must be a stack of square matrices, shape (n, m, m) with m >= 1, got {F.shape}")
+    n, m = F.shape[0], F.shape[1]
+    if x0.shape != (m,):
+        raise ParameterError(f"x0 must have shape ({m},) for F of shape {F.shape}, got {x0.shape}")
+    if g.shape != (n, m):
+        raise ParameterError(f"g must have shape ({n}, {m}) for F of shape {F.shape}, got {g.shape}")
+    out = np.empty((n + 1, m))
+    out[0] = x0
+    if n == 0:
+        return out
+    # band[k m + j, m + i - j] = -F[k + 1][i, j]: the coefficient of x(k+1)[j] in the equation of x(k+2)[i]; the
+    # C-ordered (n m, 2m) array is, transposed, the Fortran-ordered lower band BLAS reads, without a copy
+    band = np.zeros((n, m, 2 * m))
+    for j in range(m):
+        band[: n - 1, j, m - j : 2 * m - j] = -F[1:, :, j]
+    rhs = g.copy()
+    rhs[0] += F[0] @ x0
+    out[1:] = blas.dtbsv(2 * m - 1, band.reshape(n * m, 2 * m).T, rhs.reshape(-1), lower=1, diag=1).reshape(n, m)
+    return out
 
 
 class _FirstOrder:

@@ -98,19 +98,23 @@ def _open_loop_signals(scenario: Scenario, seed: int) -> tuple[np.ndarray, np.nd
     return np.full(n, u), y + signals.speed_noise, signals.tau_load
 
 
-def estimate_disturbance(scenario: Scenario, order: int, u: np.ndarray, y_meas: np.ndarray) -> np.ndarray:
-    """xi_hat(k|k) of a Kalman filter of order ``order`` run over fixed (u, y_m) (Algorithm 1, lines 3-7)."""
+def estimate_disturbance(scenario: Scenario, order: int, u: np.ndarray, y_meas: np.ndarray, *,
+                         fast: bool = False) -> np.ndarray:
+    """xi_hat(k|k) of a Kalman filter of order ``order`` run over fixed (u, y_m) (Algorithm 1, lines 3-7); ``fast``:
+    the filter's recursion as one banded solve (``KalmanFilter.filter_record``; ~1e-15 relative, for fits)."""
     spec = scenario.sweep_controller()
     params = parse_params(FlatMPCParams, spec.params_dict(), label=spec.label)
     kf = flat_kalman_filter(build_context(scenario), params, order=order, label=spec.label)
-    return kf.filter_record(u, y_meas)[:, 2].copy()  # update(y(k)), predict(u(k)) for every k, from the schedule
+    # update(y(k)), predict(u(k)) for every k, from the schedule
+    return kf.filter_record(u, y_meas, fast=fast)[:, 2].copy()
 
 
 def estimation_row(scenario: Scenario, order: int, u: np.ndarray, y_meas: np.ndarray,
-                   tau_load: np.ndarray) -> dict[str, float]:
-    """One row of Table 1: the metrics of Sec. 4.6 on tau_L - tau_hat for the filter of order ``order``."""
+                   tau_load: np.ndarray, *, fast: bool = False) -> dict[str, float]:
+    """One row of Table 1: the metrics of Sec. 4.6 on tau_L - tau_hat for the filter of order ``order``
+    (``fast``: see :func:`estimate_disturbance`)."""
     reconstruct = TorqueReconstructor(build_context(scenario).params, scenario.sampling_time, scenario.metrics.tau_hat)
-    tau_hat = reconstruct(estimate_disturbance(scenario, order, u, y_meas))
+    tau_hat = reconstruct(estimate_disturbance(scenario, order, u, y_meas, fast=fast), fast=fast)
     return {"order": order, **estimation_metrics(tau_load, tau_hat)}
 
 
@@ -130,14 +134,17 @@ def order_sweep_table(
     *,
     seed: int | None = None,
     on_order: Callable[[int], None] | None = None,
+    fast: bool = False,
 ) -> pd.DataFrame:
-    """Table 1: RMSE, MAE, e_max and STD of tau_L - tau_hat for every order (Algorithm 1, lines 2-9)."""
+    """Table 1: RMSE, MAE, e_max and STD of tau_L - tau_hat for every order (Algorithm 1, lines 2-9). ``fast``:
+    each filter's recursion as one banded solve, equal to ~1e-15 relative but not to the bit; only for fits,
+    whose results are rounded (the shipped Table 1 and ``motorbench sweep-order`` keep the loop)."""
     orders = list(scenario.order_sweep.orders if orders is None else orders)
     seed = scenario.seed if seed is None else seed
     signals = base_signals(scenario, seed)
     rows = []
     for order in orders:
-        rows.append(estimation_row(scenario, order, *signals))
+        rows.append(estimation_row(scenario, order, *signals, fast=fast))
         if on_order is not None:
             on_order(order)
     return pd.DataFrame(rows, columns=list(SWEEP_COLUMNS))

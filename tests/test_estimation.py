@@ -349,7 +349,10 @@ def test_filter_record_is_update_then_predict_over_the_record(kwargs):
         kf.predict(u[k])
     scale = np.max(np.abs(ref), axis=0)
     assert np.max(np.abs(got - ref) / scale) < 1e-10
-    assert kf.filter_record([], []).shape == (0, A.shape[0])
+    fast = kf.filter_record(u, y, fast=True)  # the recursion as one banded solve (lti.varying_recursion)
+    assert np.max(np.abs(fast - got) / scale) < 1e-12
+    assert kf.filter_record([], []).shape == (0, A.shape[0]) == kf.filter_record([], [], fast=True).shape
+    np.testing.assert_array_equal(kf.filter_record(u[:1], y[:1], fast=True), got[:1])
     with pytest.raises(ParameterError, match="same length"):
         kf.filter_record([1.0, 2.0], [1.0])
 

@@ -106,6 +106,8 @@ def test_first_order_reconstruction_inverts_the_sampled_disturbance_exactly(Ts):
         x = np.array(plant.step(x[0], x[1], u[k], tau[k]))
         z = flat.A @ z + flat.B[:, 0] * u[k] + flat.E[:, 0] * xi_eq[k]
     np.testing.assert_allclose(rec(xi_eq), tau, rtol=1e-9, atol=1e-9)
+    exact = rec(xi_eq)  # lfilter's arithmetic; fast: the same filter's state recursion in compiled code
+    np.testing.assert_allclose(rec(xi_eq, fast=True), exact, rtol=1e-13, atol=0)
 
 
 def test_static_reconstruction_and_dc_gain():

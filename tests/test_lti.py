@@ -8,7 +8,7 @@ import pytest
 from scipy.linalg import expm
 
 from motorbench.errors import ParameterError
-from motorbench.lti import recursion
+from motorbench.lti import recursion, varying_recursion
 
 
 def python_loop(A: np.ndarray, x0: np.ndarray, w: np.ndarray) -> np.ndarray:
@@ -106,4 +106,54 @@ def test_short_records(n):
 def test_bad_input_is_one_clear_error(A, x0, w, words):
     with pytest.raises(ParameterError, match=None) as info:
         recursion(A, x0, w)
+    assert words in str(info.value)
+
+
+def python_varying_loop(F: np.ndarray, x0: np.ndarray, g: np.ndarray) -> np.ndarray:
+    out = np.empty((len(g) + 1, len(x0)))
+    out[0] = x = np.array(x0, dtype=float)
+    for k in range(len(g)):
+        x = F[k] @ x + g[k]
+        out[k + 1] = x
+    return out
+
+
+@pytest.mark.parametrize("m", [1, 2, 3, 5, 8])
+def test_time_varying_recursion_matches_the_loop(m):
+    """A converging sequence F_k (a Kalman filter's error dynamics: F_k -> F), eigenvalues up to 0.999."""
+    rng = np.random.default_rng(200 + m)
+    F_end = rng.normal(size=(m, m))
+    F_end *= 0.999 / np.max(np.abs(np.linalg.eigvals(F_end)))
+    n = 20_000
+    decay = np.exp(-np.arange(n) / 3000.0)[:, None, None]
+    F = F_end[None] * (1.0 - 0.3 * decay) + 0.05 * decay * rng.normal(size=(n, m, m))
+    g, x0 = rng.normal(size=(n, m)), rng.normal(size=m)
+    assert relative_gap(varying_recursion(F, x0, g), python_varying_loop(F, x0, g)) < 1e-12
+
+
+def test_time_varying_recursion_with_a_constant_matrix_is_the_invariant_one():
+    rng = np.random.default_rng(8)
+    A = rng.normal(size=(4, 4))
+    A *= 0.995 / np.max(np.abs(np.linalg.eigvals(A)))
+    w, x0 = rng.normal(size=(3000, 4)), rng.normal(size=4)
+    assert relative_gap(varying_recursion(np.broadcast_to(A, (3000, 4, 4)), x0, w), recursion(A, x0, w)) < 1e-12
+
+
+@pytest.mark.parametrize("n", [0, 1, 2])
+def test_time_varying_short_records(n):
+    F = np.array([[[0.5, 0.1], [0.0, 0.2]]]) * (np.arange(n) + 1.0)[:, None, None]
+    out = varying_recursion(F, np.array([1.0, 2.0]), np.ones((n, 2)))
+    np.testing.assert_allclose(out, python_varying_loop(F, [1.0, 2.0], np.ones((n, 2))), rtol=1e-15)
+
+
+@pytest.mark.parametrize(("F", "x0", "g", "words"), [
+    (np.ones((3, 2, 3)), np.zeros(2), np.zeros((3, 2)), "stack of square matrices"),
+    (np.ones((2, 2)), np.zeros(2), np.zeros((3, 2)), "stack of square matrices"),
+    (np.ones((3, 2, 2)), np.zeros(3), np.zeros((3, 2)), "x0 must have shape (2,)"),
+    (np.ones((3, 2, 2)), np.zeros(2), np.zeros((4, 2)), "g must have shape (3, 2)"),
+    (np.full((3, 2, 2), np.nan), np.zeros(2), np.zeros((3, 2)), "F must be finite"),
+])
+def test_time_varying_bad_input(F, x0, g, words):
+    with pytest.raises(ParameterError) as info:
+        varying_recursion(F, x0, g)
     assert words in str(info.value)

@@ -52,6 +52,14 @@ def test_open_loop_base_signals_are_computed_once_per_scenario_without_controlle
     assert not np.array_equal(base_signals(s.with_overrides({"load_torque.ar1.sigma": 0.5}), 1)[1], first[1])
 
 
+def test_the_fits_table_one_equals_the_loops_to_round_off():
+    """``fast`` (the fits): each filter's recursion as one banded solve; Table 1 within 1e-12 relative."""
+    s = sweep_scenario().with_overrides({"sampling_time": 0.001, "order_sweep.orders": [0, 1, 3, 5]})
+    exact, fast = order_sweep_table(s), order_sweep_table(s, fast=True)
+    assert list(fast.order) == list(exact.order)
+    np.testing.assert_allclose(fast.to_numpy(), exact.to_numpy(), rtol=1e-12, atol=0)
+
+
 def test_ramp_load_is_followed_by_p_ge_1_and_lagged_by_p_0():
     """A ramp disturbance: the integrating model (p = 0) lags, the ramp model (p = 1) does not (noise-free)."""
     s = sweep_scenario(kind="composite", tau0=0.0, alpha1=0.5, alpha2=0.0, amplitude=0.0, t_switch=100.0,
