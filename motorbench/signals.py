@@ -32,8 +32,25 @@ def bezier(x: np.ndarray | float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     (The print's all-positive coefficients give B(1) = 5503.) B is evaluated in its equal Bernstein form
     sum_{j=5}^{10} C(10, j) x^j (1 - x)^(10-j) (the regularised incomplete beta I_x(5, 6)): a sum of positive
     terms, free of the power form's cancellation near x = 1, hence monotone to round-off.
+
+    Only the samples strictly inside (0, 1) are evaluated term by term: before and after the transition the
+    sums are exactly B = 0 / 1, B' = 0, B'' = 0 / -0.0 (1260 * 0 * (4 - 9)), which are filled in, so the result is
+    the same floats, to the sign of zero, at a fraction of the powers (a 4.5 s transition in a 50 s record).
     """
-    x = np.clip(np.asarray(x, dtype=float), 0.0, 1.0)
+    xs: np.ndarray = np.clip(np.asarray(x, dtype=float), 0.0, 1.0)
+    outside: np.ndarray = (xs == 0.0) | (xs == 1.0)
+    if xs.ndim == 1 and outside.any():
+        inside = ~outside  # NaN stays inside: the terms give NaN, as before
+        after = xs == 1.0
+        value, first = after.astype(float), np.zeros(xs.shape)
+        second = np.where(after, -0.0, 0.0)
+        value[inside], first[inside], second[inside] = _bezier_terms(xs[inside])
+        return value, first, second
+    return _bezier_terms(xs)
+
+
+def _bezier_terms(x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``bezier`` of x in [0, 1], every sample term by term."""
     value = np.asarray(sum(_BINOMIAL_10[j] * x**j * (1.0 - x) ** (10 - j) for j in range(5, 11)), dtype=float)
     first = np.asarray(1260.0 * x**4 * (1.0 - x) ** 5, dtype=float)
     second = np.asarray(1260.0 * x**3 * (1.0 - x) ** 4 * (4.0 - 9.0 * x), dtype=float)

@@ -30,6 +30,19 @@ def test_bezier_boundary_values_and_flat_ends():
     np.testing.assert_allclose(v, power_form, atol=1e-11)
 
 
+def test_bezier_outside_the_transition_is_filled_with_the_same_floats():
+    """Only samples inside (0, 1) are evaluated term by term; the rest (0, 1, clipped) are the values the terms give,
+    to the bit and the sign of zero (B''(1) = -0.0); NaN stays NaN."""
+    from motorbench import signals
+
+    x = np.concatenate([np.linspace(-0.5, 1.5, 20001), [0.0, 1.0, np.nan, np.inf, -np.inf, 0.5]])
+    for sample in (x, (np.arange(50_000) * 0.001 - 1.0) / 4.5, np.zeros(3), np.ones(3)):
+        fast = bezier(sample)
+        every = signals._bezier_terms(np.clip(sample, 0.0, 1.0))
+        for a, b in zip(fast, every, strict=True):
+            assert np.array_equal(a.view(np.int64), b.view(np.int64))
+
+
 def test_printed_bezier_coefficients_are_a_misprint():
     mu = [252, 1050, 1800, 1575, 700, 126]
     assert sum(mu) == 5503  # the print's B_z(1); the corrected form gives 1 (docs/model.md)
