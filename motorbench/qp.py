@@ -140,11 +140,11 @@ _max, _min = np.maximum.reduce, np.minimum.reduce
 
 #: Tail matrices per Cholesky factor, shared by the TrackingQPs of a process with the same H (e.g. the seeds of a
 #: scenario run one after the other in a worker); the few most recent factors are kept.
-_TAIL_CACHES: OrderedDict[bytes, dict[int, tuple[np.ndarray, np.ndarray]]] = OrderedDict()
+_TAIL_CACHES: OrderedDict[bytes, dict[int, np.ndarray]] = OrderedDict()
 _TAIL_CACHES_KEPT = 4
 
 
-def _tail_cache(L: np.ndarray) -> dict[int, tuple[np.ndarray, np.ndarray]]:
+def _tail_cache(L: np.ndarray) -> dict[int, np.ndarray]:
     key = hashlib.blake2b(L.tobytes(), digest_size=16).digest() + str(L.shape).encode()
     cache = _TAIL_CACHES.get(key)
     if cache is None:
@@ -627,50 +627,43 @@ class TrackingQP:
         :meth:`_stationary`). The
         rest of the KKT certificate is checked where the iteration has it: primal feasibility of the free entries
         (1e-9 V; the bound entries are the bounds), multiplier signs (1e-10 lambda_min(H)), complementarity by
-        construction (lambda is zero off the bounds, U is the bound on them). One mat-vec, ~5 us, where
+        construction (lambda is zero off the bounds, U is the bound on them). One mat-vec (the tail sets of
+        :meth:`_tail` take their multipliers from that same product, so there it costs nothing extra), where
         kkt.check_box_kkt's complete pass (the same conditions measured from scratch) cost ~28 us per step on the
         saturated Case III sequence, more than the solve."""
         r = np.subtract(u_unc, U, out=self._buf_t)
         r = self._Hc @ r
         r -= lam
-        return self._stationary(r, lam[lam != 0.0])
+        return self._stationary(r, lam, int(np.count_nonzero(lam)))
 
     @staticmethod
-    def _stationary(r: np.ndarray, lam: np.ndarray) -> bool:
+    def _stationary(r: np.ndarray, lam: np.ndarray, n_lam: int) -> bool:
         """``max|r| <= KKT_EXACT.stationarity * max(max|lam|, 1)``, tested in 2-norms (two dot products instead of
-        four reductions): ``||r||_2 >= max|r|`` and ``||lam||_2 / sqrt(len(lam)) <= max|lam|``, so the test is at
-        least as strict (by up to sqrt(N) sqrt(len(lam)); rounding leaves ~1e-13 relative, far inside)."""
-        scale2 = max(float(lam @ lam) / lam.size if lam.size else 0.0, 1.0)
+        four reductions): ``||r||_2 >= max|r|`` and ``||lam||_2 / sqrt(n_lam) <= max|lam|`` (``n_lam``: the
+        nonzero multipliers), so the test is at least as strict (by up to sqrt(N n_lam); rounding leaves ~1e-13
+        relative, far inside)."""
+        scale2 = max(float(lam @ lam) / n_lam if n_lam else 0.0, 1.0)
         return float(r @ r) <= KKT_EXACT.stationarity ** 2 * scale2
 
-    def _tail_matrices(self, m: int) -> tuple[np.ndarray, np.ndarray]:
+    def _tail_matrices(self, m: int) -> np.ndarray:
         """For the active tail ``A = {m..N-1}`` clamped at b and the free head ``F = {0..m-1}``:
-
         ``W_m = [I_m, T_m, -T_m 1]`` (m, N + 1), so ``W_m [u; b] = u_F + T_m (u_A - b)`` is the free head of the
-        plan, ``T_m = H_FF^-1 H_FA``; and ``S_m = [Z_m, -Z_m 1]`` (N - m, N - m + 1), so
-        ``S_m [u_A; b] = Z_m (u_A - b)`` are the bound multipliers, ``Z_m = H_AA - H_AF T_m`` (Schur complement).
-        With H = L L' (L lower): H_FF = L11 L11', H_FA = L11 L21', so T_m = (L^-1)[:m, :m]' L21' (the leading
-        block of L^-1 is L11^-1) and Z_m = L22 L22': no factorisation per m. Cached per m (about N^3 / 2 + N^3 / 3
-        floats if every m occurs) when N <= _TAIL_CACHE_MAX_N, shared by the instances with the same H."""
-        pair = self._tails.get(m)
-        if pair is None:
+        plan, ``T_m = H_FF^-1 H_FA``. With H = L L' (L lower): H_FF = L11 L11', H_FA = L11 L21', so
+        T_m = (L^-1)[:m, :m]' L21' (the leading block of L^-1 is L11^-1): no factorisation per m. Cached per m
+        (about N^3 / 2 floats if every m occurs) when N <= _TAIL_CACHE_MAX_N, shared by the instances with the same
+        H. (The bound multipliers are measured, ``H (u_unc - U)`` on the tail: :meth:`_tail`.)"""
+        W = self._tails.get(m)
+        if W is None:
             N = self.horizon
             W = np.zeros((m, N + 1))
             W[:, :m] = np.eye(m)
             T = self._Linv[:m, :m].T @ self._L[m:, :m].T
             W[:, m:N] = T
             W[:, N] = -T.sum(axis=1)
-            L22 = self._L[m:, m:]
-            Z = L22 @ L22.T
-            S = np.empty((N - m, N - m + 1))
-            S[:, :-1] = Z
-            S[:, -1] = -Z.sum(axis=1)
             W.setflags(write=False)
-            S.setflags(write=False)
-            pair = (W, S)
             if N <= _TAIL_CACHE_MAX_N:
-                self._tails[m] = pair
-        return pair
+                self._tails[m] = W
+        return W
 
     def _tail(self, u_unc: np.ndarray, b: float) -> tuple[QPSolution | None, int]:
         """Try the active set ``{m..N-1}`` at the bound b (the far end of the plan saturated, the common case of
@@ -697,7 +690,8 @@ class TrackingQP:
         m, step, direction = guess, 1, 0
         while z - a > 1:
             tries += 1
-            head = (tails.get(m) or get(m))[0] @ ub
+            W = tails.get(m)
+            head = (get(m) if W is None else W) @ ub
             if (_max(head) <= hi + tol_x) if upper else (_min(head) >= lo - tol_x):
                 a, best = m, head
                 if direction >= 0:  # galloping up
@@ -722,18 +716,18 @@ class TrackingQP:
             self._tail_ratio = (N - m) / n_viol
         if m > 0 and ((_min(best) < lo - tol_x) if upper else (_max(best) > hi + tol_x)):
             return None, tries
-        lam = (tails.get(m) or get(m))[1] @ ub[m:]
-        if (_min(lam) < -_TOL_LAMBDA * self._lam_min) if upper else (_max(lam) > _TOL_LAMBDA * self._lam_min):
-            return None, tries + 1
         U = np.empty(N)
         U[m:] = b
         if m > 0:
             U[:m] = best
-        # _certified for this set (H (u_unc - U) is lam on the tail, zero on the head), without the scatter
+        # the multipliers measured: r = H (u_unc - U) = -(H U + g) is lambda on the tail (the bounds) and must vanish
+        # on the head (stationarity, _certified's test for this set)
         r = np.subtract(u_unc, U, out=self._buf_t)
         r = self._Hc @ r
-        r[m:] -= lam
-        if not self._stationary(r, lam):
+        lam = r[m:]
+        if (_min(lam) < -_TOL_LAMBDA * self._lam_min) if upper else (_max(lam) > _TOL_LAMBDA * self._lam_min):
+            return None, tries + 1
+        if not self._stationary(r[:m], lam, lam.size):
             return None, tries + 1
         if m > 0:
             np.clip(U[:m], lo, hi, out=U[:m])
