@@ -113,7 +113,12 @@ E2E_CHANGES = """What issue 14 changed around the controllers (each in its own m
   radar/bars/seeds) drawn on both workers from the series in memory, instead of one job on one worker reading the
   staged CSVs back; each task formats its time-series CSV text in its worker (the same bytes), so the parent only
   writes it. Validation still builds each controller once in the parent (Case III's four: ~0.07 s with one BLAS
-  thread, while the forkserver starts) and the task builds it again in its worker.
+  thread) and the task builds it again in its worker: a built flat MPC holds a PIQP solver, which cannot be
+  pickled to the worker, and checking without building would drop the checks only a controller's construction
+  makes; the parent's build runs while the forkserver imports, and the first task waits for the forkserver, not
+  for the validation (Case III: the pool is ready 0.5-0.7 s before the forkserver can fork its workers). A folder
+  whose every task is resumed by the same code keeps its figures (`pipeline.kept_figures`; a warm `run` of Case
+  III 1.4 s).
 
 * **Kalman gain schedule in closed form** (`estimation.kalman_gain_schedule`): every gain of the time-varying
   filter from `P(k|k-1) = P + Ab^k D0 (I + O_k D0)^-1 Ab'^k` around the Riccati solution, in blocks of batched
