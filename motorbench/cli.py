@@ -508,7 +508,7 @@ def heldout(
     force: Annotated[bool, typer.Option("--force", help="Refit even if OUT holds this result.")] = False,
 ) -> None:
     """Held-out validation: refit the calibrated values on part of the published cells, predict the rest
-    (docs/reproduction.md; ~10-30 CPU-seconds per split)."""
+    (docs/reproduction.md; ~10 CPU-seconds per split)."""
     from .heldout import SPLITS, run_heldout
 
     with _errors():

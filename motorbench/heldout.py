@@ -16,7 +16,7 @@ prints one (qw_steps[1]: 1e-2), else keeps the shipped value, and the result say
 structure (metrics on the measured output, the LQI feed-forward, the plant at rest, the sweep's signals, the
 covariances' reference sampling time) are kept as shipped and listed.
 
-    motorbench heldout --out results/heldout            # splits A and B, ~26 CPU-seconds in all, 2 workers
+    motorbench heldout --out results/heldout            # splits A and B, ~22 CPU-seconds in all, 2 workers
 """
 
 from __future__ import annotations
