@@ -135,9 +135,11 @@ E2E_CHANGES = """What issue 14 changed around the controllers (each in its own m
   the texts outside their frames (tick labels from the locators and formatters, axis labels, titles, suptitle,
   legend), where constrained layout puts the axes (within 2 px, tested) without its measuring pass; their titles
   are not re-measured at draw time; an opaque PNG is written as RGB (its alpha channel is 255 everywhere) at zlib
-  level 3 (`figure_files.PNG_COMPRESS_LEVEL`: the same pixels, 1.11 instead of 1.17 MB for Case III's six); each
+  level 3 (`figure_files.PNG_COMPRESS_LEVEL`: the same pixels, about as many bytes, 45 % less encoding); each
   plot job is sent only the time-series columns its figures read. Case III's six figures, CPU in one process
-  (minimum of 5): 1.77 -> 1.36 s, responses 0.85 -> 0.59 s.
+  (minimum of 5): 1.77 -> 1.36 s, responses 0.85 -> 0.59 s; the 59 figures of `reproduce` 18.5 -> 13.1 s (minimum
+  of 3). Most figures' pixels are unchanged; where the computed margins differ from constrained layout's by a
+  fraction of a pixel, up to 0.1 % of the pixels differ (antialiased edges).
 * **Memory guard** (`memory.py`): a task whose matrices or series would not fit is refused before any work.
 
 Every metric of every shipped config (`run --no-plots` / `sweep-order` of configs/*.yaml before and after,

@@ -5,7 +5,9 @@
 formats are given explicitly or, inside ``with drawing_formats(formats):`` (how a pipeline plot job passes
 ``--format`` to the figure functions without changing their signatures), taken from the context; the default is
 PNG alone. Vector files carry no creation date and SVG ids are salted with a constant, so the same figure gives
-the same bytes.
+the same bytes. A PNG of an opaque figure (all of motorbench's: white background) is written as RGB, without the
+alpha channel that is 255 everywhere, at zlib level ``PNG_COMPRESS_LEVEL``: the pixels ``savefig`` writes (RGBA at
+Pillow's default level 6) in ~45 % less encoding time, about as many bytes.
 """
 
 from __future__ import annotations
@@ -26,8 +28,9 @@ __all__ = ["DEFAULT_FORMATS", "FIGURE_FORMATS", "PNG_COMPRESS_LEVEL", "drawing_f
 #: Every figure format motorbench writes, in the order files are written.
 FIGURE_FORMATS = ("png", "pdf", "svg")
 DEFAULT_FORMATS = ("png",)
-#: zlib level of the PNGs (Pillow's default is 6). Measured on the six Case III figures: level 3 encodes them in
-#: 163 ms instead of 287 ms (RGBA at level 6, what savefig wrote) and gives 1.11 MB instead of 1.17 MB.
+#: zlib level of the PNGs (Pillow's default is 6). Measured on the six Case III figures: level 3 (RGB) encodes them
+#: in 163 ms instead of 287 ms (RGBA at level 6, what savefig wrote), 1.11 MB instead of 1.17 MB; over the seven
+#: figures of case1, case3 and case3-paper-literal with limits, 3.43 MB instead of 3.48 (some a few % larger).
 PNG_COMPRESS_LEVEL = 3
 
 _formats: contextvars.ContextVar[tuple[str, ...]] = contextvars.ContextVar("figure_formats", default=DEFAULT_FORMATS)

@@ -629,24 +629,23 @@ def _renderer(fig: Figure) -> Any:
 
 @functools.lru_cache(maxsize=4096)
 def _text_metrics(dpi: float, text: str, size: float, weight: str, family: tuple[str, ...]) -> tuple[float, ...]:
-    """(width, height, ascent above the baseline) in pixels at ``dpi`` of one line of ``text``, as ``Text`` lays
-    it out."""
+    """(width, height, height above the baseline, height above the anchor of ``va='center_baseline'``, the tick
+    labels' of a y axis) in pixels at ``dpi`` of one line of ``text``, as ``Text`` lays it out."""
     fig = Figure(figsize=(1.0, 1.0), dpi=dpi)  # text extents do not depend on the figure's size
     renderer = _renderer(fig)
     font = FontProperties(family=list(family), size=size, weight=weight)
     box = Text(0.0, 0.0, text, figure=fig, fontproperties=font).get_window_extent(renderer)
-    above = Text(0.0, 0.0, text, figure=fig, va="baseline", fontproperties=font).get_window_extent(renderer)
-    return box.width, box.height, above.y1 - fig.transFigure.transform((0.0, 0.0))[1]
+    above = [Text(0.0, 0.0, text, figure=fig, va=va, fontproperties=font).get_window_extent(renderer).y1
+             for va in ("baseline", "center_baseline")]  # a text without axes is placed in pixels
+    return box.width, box.height, above[0], above[1]
 
 
-def _text_size(fig: Figure, text: str, size: Any, weight: str = "normal") -> tuple[float, float, float]:
-    """(width, height, ascent above the baseline) in pixels of ``text`` at font ``size`` in this figure (zeros for
-    no text)."""
+def _text_size(fig: Figure, text: str, size: Any, weight: str = "normal") -> tuple[float, ...]:
+    """``_text_metrics`` of ``text`` at font ``size`` in this figure (zeros for no text)."""
     if not text:
-        return 0.0, 0.0, 0.0
+        return 0.0, 0.0, 0.0, 0.0
     points = FontProperties(size=size).get_size_in_points()
-    w, h, a = _text_metrics(fig.dpi, text, points, weight, tuple(mpl.rcParams["font.family"]))
-    return w, h, a
+    return _text_metrics(fig.dpi, text, points, weight, tuple(mpl.rcParams["font.family"]))
 
 
 def _tick_labels(axis: Any) -> list[tuple[float, str]] | None:
@@ -684,11 +683,11 @@ def _decorations(fig: Figure, ax: Axes, width: float, height: float) -> dict[str
     y_ticks = rc["ytick.major.size"] * ppt if rc["ytick.direction"] != "in" and yk.get("left", True) else 0.0
     out["bottom"], out["left"] = x_ticks, y_ticks
     if yk.get("labelleft", True) and ylabels:
-        sizes = [(where, _text_size(fig, text, rc["ytick.labelsize"])[:2]) for where, text in ylabels]
-        out["left"] = max(w for _, (w, _) in sizes) + rc["ytick.major.pad"] * ppt + y_ticks
-        # the lowest and the highest label stick out of the frame by up to half their height
-        out["top"] = max(0.0, *(h / 2 - (1.0 - where) * height for where, (_, h) in sizes))
-        out["bottom"] = max(x_ticks, *(h / 2 - where * height for where, (_, h) in sizes))
+        sizes = [(where, _text_size(fig, text, rc["ytick.labelsize"])) for where, text in ylabels]
+        out["left"] = max(size[0] for _, size in sizes) + rc["ytick.major.pad"] * ppt + y_ticks
+        # the lowest and the highest label stick out of the frame (centred on their tick, baseline-wise)
+        out["top"] = max(0.0, *(size[3] - (1.0 - where) * height for where, size in sizes))
+        out["bottom"] = max(x_ticks, *(size[1] - size[3] - where * height for where, size in sizes))
     if ax.get_ylabel():
         out["left"] += ax.yaxis.labelpad * ppt + ax.yaxis.label.get_window_extent(_renderer(fig)).width
     if xk.get("labelbottom", True) and xlabels:
