@@ -10,8 +10,8 @@ One task (one controller of a scenario for one seed, in one process) holds at it
 * for a flat MPC of horizon N and order p (n = p + 3 states): the condensed QP's N x N matrices
   (``QP_MATRICES`` of them at the peak of the construction: prediction, Hessian and its Cholesky factor and
   inverses, the plan gains, PIQP's copy and factorisation, the temporaries), the exact active set's tail matrices
-  (about N^3 / 2 floats when N <= 200, cached) and the Kalman gain schedule, n (n + 2) + 2 n^2 floats per sample
-  while it is built (an upper bound: a schedule stops where the gain freezes).
+  and run factors (about N^3 / 2 + N^3 / 3 floats when N <= 200, cached) and the Kalman gain schedule,
+  n (n + 2) + 2 n^2 floats per sample while it is built (an upper bound: a schedule stops where the gain freezes).
 
 The estimate is an upper bound of the peak RSS growth to within a factor of about two
 (``tests/test_memory.py`` measures it); :func:`check_memory` compares it with the memory the machine has
@@ -86,7 +86,7 @@ def estimate_task_memory(scenario: Scenario, label: str) -> MemoryEstimate:
         params = spec.params_dict()
         N = _int_param(params, "horizon", 100)
         nx = _int_param(params, "order", 4) + 3
-        matrices = QP_MATRICES * N * N * FLOAT + (N**3 // 2 * FLOAT if N <= TAIL_CACHE_MAX_N else 0)
+        matrices = QP_MATRICES * N * N * FLOAT + ((N**3 // 2 + N**3 // 3) * FLOAT if N <= TAIL_CACHE_MAX_N else 0)
         schedule = 0 if params.get("kalman") == "steady_state" else (nx * (nx + 2) + 2 * nx * nx) * FLOAT * n_steps
         controller = matrices + schedule
         if matrices >= series + schedule:

@@ -53,7 +53,9 @@ zero off the bounds, U is the bound on them); a certified set is *the* optimum (
 interior-point tolerance). PIQP's plans are certified by ``kkt.check_box_kkt``. The receding-horizon plans of the
 flat MPC saturate at their far end, so the first candidates are
 tails ``{m..N-1}`` at one bound, whose solves need no factorisation (leading blocks of the Cholesky factor of H,
-cached per m); other shapes go through a primal-dual active-set iteration. Every solver option
+cached per m); a shifted previous set that is one run of bounds {a..b-1} is solved from cached inverse Cholesky
+factors of (H^-1)[a:, a:] (two mat-vecs, no factorisation: the iteration's step on that set); other shapes go
+through a primal-dual active-set iteration. Every solver option
 (``CONSTRAINED_SOLVERS``) runs it first except ``piqp_direct``: the default ``"piqp"`` with at most
 ``min(max(20, N // 5), DEFAULT_PATH_STEPS)`` active sets of that iteration, ``"active_set"`` with
 ``max(20, N // 5)`` (the same for N <= 150); PIQP solves the steps where it does not settle (status
@@ -138,17 +140,17 @@ _potrf, _potrs = scipy.linalg.lapack.get_lapack_funcs(("potrf", "potrs"), (np.em
 
 _max, _min = np.maximum.reduce, np.minimum.reduce
 
-#: Tail matrices per Cholesky factor, shared by the TrackingQPs of a process with the same H (e.g. the seeds of a
-#: scenario run one after the other in a worker); the few most recent factors are kept.
-_TAIL_CACHES: OrderedDict[bytes, dict[int, np.ndarray]] = OrderedDict()
+#: Tail matrices and run factors (per m, per a) per Cholesky factor, shared by the TrackingQPs of a process with the
+#: same H (e.g. the seeds of a scenario run one after the other in a worker); the few most recent factors are kept.
+_TAIL_CACHES: OrderedDict[bytes, tuple[dict[int, np.ndarray], dict[int, np.ndarray]]] = OrderedDict()
 _TAIL_CACHES_KEPT = 4
 
 
-def _tail_cache(L: np.ndarray) -> dict[int, np.ndarray]:
+def _tail_cache(L: np.ndarray) -> tuple[dict[int, np.ndarray], dict[int, np.ndarray]]:
     key = hashlib.blake2b(L.tobytes(), digest_size=16).digest() + str(L.shape).encode()
     cache = _TAIL_CACHES.get(key)
     if cache is None:
-        cache = _TAIL_CACHES[key] = {}
+        cache = _TAIL_CACHES[key] = ({}, {})
         while len(_TAIL_CACHES) > _TAIL_CACHES_KEPT:
             _TAIL_CACHES.popitem(last=False)
     else:
@@ -380,7 +382,7 @@ class TrackingQP:
         Linv = np.ascontiguousarray(scipy.linalg.solve_triangular(L, np.eye(N), lower=True))
         Linv.setflags(write=False)
         self._Linv = Linv
-        self._tails = _tail_cache(L)
+        self._tails, self._runs = _tail_cache(L)  # _tail_matrices' and _run_factor's caches
         self._ub = np.empty(N + 1)
         self._tail_ratio = 1.0
         self._as_up = np.zeros(N, dtype=bool)  # active set of the previous constrained solve (warm start)
@@ -616,9 +618,94 @@ class TrackingQP:
                 self._as_warm = False
                 return sol
         start = "tail" if self._as_tail is not None else ("shifted" if self._as_warm else "unconstrained")
+        if start == "shifted" and self.horizon <= _TAIL_CACHE_MAX_N:
+            # the start set (shifted or violated bounds); one run at one bound is solved from cached factors
+            self._start_masks(u_unc, start)
+            start = "given"
+            sol, tried = self._single_run(u_unc, tries)
+            if sol is not None:
+                self._as_warm = True
+                return sol
+            tries += tried  # a run that failed counts as the iteration's first step (the masks are its update)
         sol = self._pdas(u_unc, tries, start, self._as_steps)
         self._as_warm = sol is not None
         return sol
+
+    def _start_masks(self, u_unc: np.ndarray, start: str) -> None:
+        """Set the active-set masks for ``start``: "given" (as the caller set them, e.g. PIQP's active bounds),
+        "shifted" (receding horizon: entry i now is entry i + 1 of the previous plan), "tail" (the bisection's
+        tail set), else the bounds the unconstrained plan violates."""
+        up, low = self._as_up, self._as_lo
+        if start == "given":
+            pass
+        elif start == "shifted":
+            up[:-1] = up[1:].copy()
+            low[:-1] = low[1:].copy()
+        elif start == "tail" and self._as_tail is not None:
+            m, upper = self._as_tail
+            up[:] = False
+            low[:] = False
+            (up if upper else low)[m:] = True
+        else:
+            np.greater(u_unc, self.u_max, out=up)
+            np.less(u_unc, self.u_min, out=low)
+
+    def _run_factor(self, a: int) -> np.ndarray:
+        """``inv(chol((H^-1)[a:, a:]))`` (lower triangular, C order), cached per start a (about N^3 / 3 floats if
+        every a occurs; only for N <= _TAIL_CACHE_MAX_N). Its leading (b - a) block is the inverse of the Cholesky
+        factor of ``(H^-1)[a:b, a:b]`` (leading blocks of a Cholesky factor and of a triangular inverse), so any run
+        {a..b-1} is solved by two mat-vecs on views, no factorisation per step."""
+        Ci = self._runs.get(a)
+        if Ci is None:
+            C = np.linalg.cholesky(self._Hinv[a:, a:])
+            Ci = np.ascontiguousarray(scipy.linalg.solve_triangular(C, np.eye(C.shape[0]), lower=True))
+            Ci.setflags(write=False)
+            self._runs[a] = Ci
+        return Ci
+
+    def _single_run(self, u_unc: np.ndarray, tries: int) -> tuple[QPSolution | None, int]:
+        """The masks' set if it is one run {a..b-1} at one bound: ``lambda_A = ((H^-1)_AA)^-1 delta_A`` from
+        :meth:`_run_factor`, ``U = u_unc - (H^-1)_{:,A} lambda_A``: the primal-dual iteration's step from this set
+        without its gathered factorisation. Accepted with the certificate of :meth:`_tail` (free entries within
+        1e-9 V of the box, the multipliers measured as ``H (u_unc - U)`` on the run with the right sign, stationarity
+        off the run). If a free entry leaves the box or a multiplier has the wrong sign, the masks get the
+        iteration's update (violating entries join, wrong-signed bounds leave), so :meth:`_pdas` continues from its
+        second step. Returns (solution or None, active sets tried: 0 if the set is not one run)."""
+        up, low = self._as_up, self._as_lo
+        n_up, n_lo = int(np.count_nonzero(up)), int(np.count_nonzero(low))
+        if (n_up == 0) == (n_lo == 0):
+            return None, 0
+        upper = n_up > 0
+        mask = up if upper else low
+        n = n_up or n_lo
+        a = int(np.argmax(mask))
+        b = a + n
+        if not mask[a:b].all():
+            return None, 0
+        lo, hi = self.u_min, self.u_max
+        bound = hi if upper else lo
+        tol_l = _TOL_LAMBDA * self._lam_min
+        Ci = self._run_factor(a)[:n, :n]
+        lam = Ci.T @ (Ci @ (u_unc[a:b] - bound))
+        U = self._Hinv[:, a:b] @ lam
+        np.subtract(u_unc, U, out=U)
+        U[a:b] = bound
+        if _min(U) < lo - _TOL_X or _max(U) > hi + _TOL_X or (
+                (_min(lam) < -tol_l) if upper else (_max(lam) > tol_l)):
+            # the iteration's update from this iterate (the bound entries are exactly at the bound: not "free")
+            mask[a:b] = (lam >= -tol_l) if upper else (lam <= tol_l)
+            np.logical_or(up, U > hi + _TOL_X, out=up)
+            np.logical_or(low, U < lo - _TOL_X, out=low)
+            return None, 1
+        r = np.subtract(u_unc, U, out=self._buf_t)
+        r = self._Hc @ r
+        lam = r[a:b]
+        if (_min(lam) < -tol_l) if upper else (_max(lam) > tol_l):
+            return None, 1
+        if not self._stationary(np.r_[r[:a], r[b:]], lam, n):
+            return None, 1
+        np.clip(U, lo, hi, out=U)
+        return QPSolution(u=U, status="active_set", fallback=False, iterations=tries + 1), 1
 
     def _certified(self, U: np.ndarray, lam: np.ndarray, u_unc: np.ndarray) -> bool:
         """Stationarity of an active-set plan, measured: ``H U + g + lambda = 0`` with ``g = -H u_unc`` and the
@@ -741,19 +828,7 @@ class TrackingQP:
         lo, hi = self.u_min, self.u_max
         H, Hinv = self._Hc, self._Hinv
         up, low = self._as_up, self._as_lo
-        if start == "given":  # the masks as the caller set them (PIQP's active bounds)
-            pass
-        elif start == "shifted":  # receding horizon: entry i now is entry i + 1 of the previous plan
-            up[:-1] = up[1:].copy()
-            low[:-1] = low[1:].copy()
-        elif start == "tail" and self._as_tail is not None:
-            m, upper = self._as_tail
-            up[:] = False
-            low[:] = False
-            (up if upper else low)[m:] = True
-        else:
-            np.greater(u_unc, hi, out=up)
-            np.less(u_unc, lo, out=low)
+        self._start_masks(u_unc, start)
         tol_x = _TOL_X
         tol_l = _TOL_LAMBDA * self._lam_min
         # Full-length mat-vecs instead of gathers of rows and columns: H (delta with zeros on F) gives H_FA delta_A

@@ -378,6 +378,36 @@ def test_active_set_stationarity_certificate_says_no_on_a_perturbed_plan(motor_q
     assert checked >= 10
 
 
+def test_single_run_solves_equal_quadprog_from_right_and_wrong_starts(motor):
+    """A start set that is one run of bounds {a..b-1} (head, middle, tail) is solved from the cached factors of
+    (H^-1)[a:, a:] (TrackingQP._single_run): from the optimum's own set it is accepted with one step; from a wrong
+    run the masks get the primal-dual update and the iteration finishes; every plan equals quadprog's to 1e-9 V."""
+    A, B, C = motor
+    qp = TrackingQP(A, B, C, horizon=100, qy=1e5, qu=1.0, u_min=-U_MAX, u_max=U_MAX, constrained="active_set")
+    H = qp.hessian
+    t = np.arange(100)
+    shapes = set()
+    for centre, width, height in ((0, 12, 90.0), (40, 8, 80.0), (60, 5, -95.0), (20, 15, 120.0)):
+        u_unc = height * np.exp(-(((t - centre) / width) ** 2))  # a bump (head when centred at 0) beyond the box
+        ref = quadprog_box(H, -(H @ u_unc), -U_MAX, U_MAX)
+        at_hi, at_lo = ref >= U_MAX - 1e-9, ref <= -U_MAX + 1e-9
+        act = at_hi | at_lo
+        first, last = int(np.argmax(act)), 100 - int(np.argmax(act[::-1]))
+        assert act[first:last].all() and (at_hi.any() != at_lo.any())  # one run at one bound
+        shapes.add("head" if first == 0 else ("tail" if last == 100 else "middle"))
+        for start in (act, np.roll(act, 3)):  # the optimum's set, and a wrong run
+            qp._as_up[:], qp._as_lo[:] = start & at_hi.any(), start & at_lo.any()
+            sol, tried = qp._single_run(u_unc, 0)
+            assert tried == 1
+            if start is act:
+                assert sol is not None and np.max(np.abs(sol.u - ref)) <= 1e-9
+            else:
+                assert sol is None
+                res = qp._pdas(u_unc, 1, "given", 20)
+                assert res is not None and np.max(np.abs(res.u - ref)) <= 1e-9
+    assert {"head", "middle"} <= shapes
+
+
 def test_box_kkt_certificate_equals_the_dense_one_and_says_no():
     """kkt.check_box_kkt (slices) gives check_kkt's residuals on G = [I; -I] (a dense mat-vec) for any pair, and
     rejects a perturbed plan, a perturbed or wrong-signed multiplier and an infeasible point."""
