@@ -116,7 +116,8 @@ E2E_CHANGES = """What issue 14 changed around the controllers (each in its own m
   thread) and the task builds it again in its worker: a built flat MPC holds a PIQP solver, which cannot be
   pickled to the worker, and checking without building would drop the checks only a controller's construction
   makes; the parent's build runs while the forkserver imports, and the first task waits for the forkserver, not
-  for the validation (Case III: the pool is ready 0.5-0.7 s before the forkserver can fork its workers). A folder
+  for the validation (Case III: the forkserver's imports take ~0.85 CPU-s, the parent's imports and validation
+  ~0.6; on the loaded machine the pool was ready 0.5-0.7 s before the forkserver could fork its workers). A folder
   whose every task is resumed by the same code keeps its figures (`pipeline.kept_figures`; a warm `run` of Case
   III 1.4 s).
 
