@@ -16,6 +16,10 @@ script is not beside the interpreter) with ``PYTHONPATH`` set to this checkout, 
   then warm, the same command again into the same folder (every task resumed, the held-out result kept because its
   fingerprint is unchanged, every folder's figures kept (``pipeline.kept_figures``); the report written again)
 
+The checkout's bytecode is compiled first (``compileall``), so that every process loads the package as a
+``pip install`` leaves it; a checkout run with ``PYTHONDONTWRITEBYTECODE`` set would otherwise compile every module
+again in every process (~0.1 CPU-s in the forkserver, on the critical path of each command).
+
 Standalone: ``python benchmarks/bench_end_to_end.py [--repeats N] [--quick]`` prints the table; ``python
 benchmarks/run.py`` puts it into docs/performance.md.
 """
@@ -23,6 +27,7 @@ benchmarks/run.py`` puts it into docs/performance.md.
 from __future__ import annotations
 
 import argparse
+import compileall
 import os
 import shutil
 import statistics
@@ -77,7 +82,14 @@ def _repeat(args_for: Any, repeats: int, cwd: Path) -> list[dict[str, Any]]:
     return [timed(args_for(i), cwd) for i in range(repeats)]
 
 
+def compile_bytecode() -> None:
+    """The package's bytecode, as ``pip install`` writes it (module docstring)."""
+    if not compileall.compile_dir(str(ROOT / "motorbench"), quiet=1):
+        raise RuntimeError(f"compileall failed on {ROOT / 'motorbench'}")
+
+
 def bench_end_to_end(quick: bool, repeats: int) -> dict[str, Any]:
+    compile_bytecode()
     tmp = Path(tempfile.mkdtemp(prefix="motorbench-e2e-"))
     case3 = str(ROOT / "configs" / "case3.yaml")
     short = tmp / "case3-short.yaml"
