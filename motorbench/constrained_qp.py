@@ -296,6 +296,22 @@ class ConstrainedTrackingQP:
                 if fam.kind == "rate" and sl is not None:
                     last[sl] = True
         self._order = np.r_[np.flatnonzero(~last), np.flatnonzero(last)]
+        # G [u; 0] = sign * w[src] with w = [u; P_st u; 0]: every row on U is +-a box row or +-a family row (the
+        # slacks' bound rows are 0 on U); the vertex certificate's primal feasibility on every row from the stacked
+        # families' mat-vec (a third of G's entries, and warm from the fast-path test) instead of G z
+        nf = len(fams)
+        self._w = np.zeros(N + nf * N + 1)
+        src = np.full(self.m, N + nf * N, dtype=np.intp)
+        sign = np.zeros(self.m)
+        src[:N] = src[N:2 * N] = np.arange(N)
+        sign[:N], sign[N:2 * N] = 1.0, -1.0
+        for i, (up, dn) in enumerate(self._fam_rows):
+            for sl, sg in ((up, 1.0), (dn, -1.0)):
+                if sl is not None:
+                    src[sl] = N + i * N + np.arange(N)
+                    sign[sl] = sg
+        self._w_src, self._w_sign = src, sign
+        self._Hz_buf = np.zeros(nz)  # H_z z of a vertex (its slack part stays 0)
 
         self._active = np.zeros(self.m, dtype=bool)
         self._warm = False
@@ -422,13 +438,13 @@ class ConstrainedTrackingQP:
         # a leaving row then refactors only the short block behind it
         return self._order[a[self._order]]
 
-    def _vertex(self, A: np.ndarray, h: np.ndarray, u_unc: np.ndarray) -> tuple[np.ndarray, np.ndarray,
-                                                                              np.ndarray] | None:
+    def _vertex(self, A: np.ndarray, h: np.ndarray, rs: np.ndarray, q: np.ndarray) -> tuple[np.ndarray, ...] | None:
         """The plan, the rows and their multipliers of a working set with one row per sample (and the slack's bound,
         if there is one slack): sorted by sample, the rows on U form a lower-triangular matrix (row j involves
         u(k..k+j)), so ``G_A u = h_A`` and ``G_A' lambda_A = H (u_unc - u)`` are two triangular solves (no
         factorisation); the slack's bound takes ``rho - sum of the soft rows' multipliers`` (stationarity in s at
-        s = 0). None for any other working set."""
+        s = 0). Also returns the certificate's products by the same blocks (H_z z, G' lambda and the scaled row
+        violations (G z - h) / rs on every row); None for any other working set."""
         N = self.horizon
         k = N + self.ns  # N rows on U (and the slack's bound)
         if A.size != k:
@@ -439,21 +455,40 @@ class ConstrainedTrackingQP:
         if _min(sel) < 0:
             return None
         rows = sel[:N]  # in sample order
-        GT = self._Gu[rows].T  # Fortran-ordered view of G_A (upper triangular as G_A')
+        GT = self._Gu.take(rows, axis=0).T  # Fortran-ordered view of G_A (upper triangular as G_A')
         u, info = _trtrs(GT, h[rows], lower=0, trans=1)
         if info != 0:
             return None
-        lamU, info = _trtrs(GT, self._H @ (u_unc - u), lower=0)
+        Hz = self._Hz_buf
+        Hu = Hz[:N]
+        np.dot(self._H, u, out=Hu)
+        rhs = q[:N] + Hu  # -H (u_unc - u), as q_U = -H u_unc
+        np.negative(rhs, out=rhs)
+        lamU, info = _trtrs(GT, rhs, lower=0)
         if info != 0:
             return None
         z = np.zeros(self.nz)
         z[:N] = u
-        if not self.ns:
-            return z, sel, lamU
-        lam = np.empty(k)
-        lam[:N] = lamU
-        lam[N] = self.rho - float(lamU @ self._soft_f[rows])
-        return z, sel, lam
+        Gl = np.empty(self.nz)  # G' lambda from the gathered block: G_A,U' lambda_U, and the slack's column
+        np.dot(GT, lamU, out=Gl[:N])
+        if self.ns:
+            lam = np.empty(k)
+            lam[:N] = lamU
+            soft = float(lamU @ self._soft_f[rows])  # the soft rows' multipliers (their slack entry is -1)
+            lam[N] = self.rho - soft
+            Gl[N] = -soft - float(lam[N])  # the slack's column of G' lambda: -1 on the soft rows and on its bound
+        else:
+            lam = lamU
+        # (G z - h) / (1 + |h|) on every row, z = [u; 0]
+        w = self._w
+        w[:N] = u
+        if self.families:
+            np.dot(self._P_st, u, out=w[N:-1])
+        v = w.take(self._w_src)
+        v *= self._w_sign
+        v -= h
+        v /= rs
+        return z, sel, lam, Hz, Gl, v
 
     def _exact(self, z_unc, h, rs, q, start, status: str, tries: int,
                max_steps: int) -> ConstrainedSolution | None:
@@ -461,9 +496,10 @@ class ConstrainedTrackingQP:
         ``max_steps`` working-set changes or its plan fails the certificate. A start with one row per sample is
         first solved as a vertex (:meth:`_vertex`) and accepted if it passes the certificate."""
         if self._warm and self.ns <= 1:
-            vert = self._vertex(start, h, z_unc[:self.horizon])
+            vert = self._vertex(start, h, rs, q)
             if vert is not None:
-                sol = self._certify_rows(vert[0], vert[1], vert[2], q, h, rs, status, tries + 1)
+                sol = self._certify_rows(vert[0], vert[1], vert[2], q, h, rs, status, tries + 1,
+                                         violation=vert[5], Hz=vert[3], Gl=vert[4])
                 if sol is not None:
                     self._active[:] = False
                     self._active[vert[1]] = True
@@ -474,19 +510,21 @@ class ConstrainedTrackingQP:
         res = self._das.solve(b, z_unc, start, rs, max_steps=max_steps)
         if res is None:
             return None
-        sol = self._certify_rows(res.z, res.idx, res.lam, q, h, rs, status, tries + res.steps + 1)
+        sol = self._certify_rows(res.z, res.idx, res.lam, q, h, rs, status, tries + res.steps + 1,
+                                 violation=res.violation)
         if sol is not None:
             self._active[:] = False
             self._active[res.idx] = True
             self._warm = True
         return sol
 
-    def _certify_rows(self, z, idx, lam_idx, q, h, rs, status, iterations) -> ConstrainedSolution | None:
+    def _certify_rows(self, z, idx, lam_idx, q, h, rs, status, iterations, **products) -> ConstrainedSolution | None:
         """An exact solve's (z, multipliers on the rows idx) certified by ``kkt.check_kkt_rows`` with ``KKT_EXACT``
-        (the same verdict as ``check_kkt`` on the scattered multipliers) and the wrong-sign plan tolerance."""
+        (the same verdict as ``check_kkt`` on the scattered multipliers) and the wrong-sign plan tolerance;
+        ``products``: the solve's own G z - h, H_z z or G' lambda (``check_kkt_rows``'s keywords)."""
         if lam_idx.size and float(_min(lam_idx)) < 0.0 and bool(np.any(lam_idx < -self._lam_tol[idx])):
             return None
-        rep = check_kkt_rows(self.Hz, q, self.G, h, z, idx, lam_idx, rs, KKT_EXACT)
+        rep = check_kkt_rows(self.Hz, q, self.G, h, z, idx, lam_idx, rs, KKT_EXACT, **products)
         if not rep.ok:
             return None
         lam = np.zeros(self.m)

@@ -41,12 +41,15 @@ _potrf, _trtrs = scipy.linalg.lapack.get_lapack_funcs(("potrf", "trtrs"), (np.em
 
 class DualResult:
     """The settled working set ``idx`` (row indices), its multipliers ``lam`` (aligned with idx), the plan ``z``
-    and ``dz = W_W lam`` (so ``z = z_unc - dz``), and the number of working-set changes ``steps``."""
+    and ``dz = W_W lam`` (so ``z = z_unc - dz``), the number of working-set changes ``steps`` and the last
+    violation vector ``violation = (G z - h) / row_scale`` on every row (computed as ``(b - G dz) / row_scale``)."""
 
-    __slots__ = ("dz", "idx", "lam", "steps", "z")
+    __slots__ = ("dz", "idx", "lam", "steps", "violation", "z")
 
-    def __init__(self, idx: np.ndarray, lam: np.ndarray, z: np.ndarray, dz: np.ndarray, steps: int) -> None:
+    def __init__(self, idx: np.ndarray, lam: np.ndarray, z: np.ndarray, dz: np.ndarray, steps: int,
+                 violation: np.ndarray) -> None:
         self.idx, self.lam, self.z, self.dz, self.steps = idx, lam, z, dz, steps
+        self.violation = violation
 
 
 class DualActiveSet:
@@ -142,13 +145,15 @@ class DualActiveSet:
             lam = self._solve(L, b[idx]) if idx.size else np.zeros(0)
         # phase 2: the most violated row joins; multipliers stay non-negative
         while True:
-            dz = lam @ WT[idx] if idx.size else np.zeros(WT.shape[1])
+            dz = lam @ WT.take(idx, axis=0) if idx.size else np.zeros(WT.shape[1])
             v = b - G @ dz  # G z - h
             v /= row_scale
+            v_w = v[idx]  # the working rows' own (~0), kept for the result
             v[idx] = -np.inf
             j = int(np.argmax(v))
             if not v[j] > tol:
-                return DualResult(idx, lam, z_unc - dz, dz, steps)
+                v[idx] = v_w
+                return DualResult(idx, lam, z_unc - dz, dz, steps, v)
             lam_j = 0.0
             while True:  # join j (after pure dual steps if it depends on the working rows)
                 steps += 1

@@ -114,31 +114,45 @@ def check_box_kkt(H: np.ndarray, q: np.ndarray, lo: float, hi: float, z: np.ndar
 
 
 def check_kkt_rows(H: np.ndarray, q: np.ndarray, G: np.ndarray, h: np.ndarray, z: np.ndarray, idx: np.ndarray,
-                   lam_idx: np.ndarray, row_scale: np.ndarray, tol: KKTTolerances | None = None) -> KKTReport:
+                   lam_idx: np.ndarray, row_scale: np.ndarray, tol: KKTTolerances | None = None, *,
+                   violation: np.ndarray | None = None, Hz: np.ndarray | None = None,
+                   Gl: np.ndarray | None = None) -> KKTReport:
     """:func:`check_kkt` for multipliers ``lam_idx`` on the rows ``idx`` and zero on every other row (an active-set
     solution): the same residuals on the same scales, hence the same verdict, with fewer full-length operations.
     Primal feasibility is measured on every row (one mat-vec ``G z``); dual feasibility, ``G' lambda`` and
     complementarity only where lambda is nonzero (elsewhere their terms are exactly 0). ``row_scale`` must be
     ``1 + |h|`` (the caller has it from its own use). Non-finite input, or sums of z or lambda that overflow, are
-    never ``ok``."""
+    never ``ok``.
+
+    Products the caller already has by another route may be passed instead of being recomputed here:
+    ``violation`` = ``(G z - h) / row_scale`` on every row (a dual active set's last violation vector), ``Hz`` =
+    ``H z``, ``Gl`` = ``G' lambda`` (e.g. from the working rows' block the caller gathered for its solve). The
+    residuals are then the same up to rounding (tests compare them)."""
     tol = tol or KKTTolerances()
     if not math.isfinite(float(_sum(z)) + (float(_sum(lam_idx)) if lam_idx.size else 0.0)):
         inf = float("inf")
         return KKTReport(inf, inf, inf, inf, False)
-    scaled = G @ z
-    np.subtract(h, scaled, out=scaled)  # h - G z, >= 0 when feasible
-    np.divide(scaled, row_scale, out=scaled)
-    primal = max(-float(_min(scaled)), 0.0) if h.size else 0.0
+    if violation is None:
+        violation = G @ z
+        violation -= h  # G z - h, <= 0 when feasible
+        violation /= row_scale
+    primal = max(float(_max(violation)), 0.0) if h.size else 0.0
     # the three terms of stationarity as rows of one array: their largest entry is the scale, their sum the residual
     terms = np.empty((3, z.size))
-    np.dot(H, z, out=terms[0])
+    if Hz is None:
+        np.dot(H, z, out=terms[0])
+    else:
+        terms[0] = Hz
     terms[1] = q
     if lam_idx.size:
-        np.dot(lam_idx, G[idx], out=terms[2])
+        if Gl is None:
+            np.dot(lam_idx, G[idx], out=terms[2])
+        else:
+            terms[2] = Gl
         lmin, lmax = float(_min(lam_idx)), float(_max(lam_idx))
         lam_scale = max(lmax, -lmin, 1.0)
         dual = max(-lmin, 0.0) / lam_scale
-        c = lam_idx * scaled[idx]
+        c = lam_idx * violation[idx]
         comp = max(float(_max(c)), -float(_min(c))) / lam_scale
     else:
         terms[2] = 0.0

@@ -184,7 +184,12 @@ def test_kkt_check_on_the_working_rows_equals_the_full_check_and_says_no():
         full[ii] = ll
         a = check_kkt_rows(qp.Hz, q, qp.G, h, zz, ii, ll, rs, KKT_EXACT)
         b = check_kkt(qp.Hz, q, qp.G, h, zz, full, KKT_EXACT)
-        assert a.ok == b.ok == ok
+        # the same with the products passed in (as the exact paths pass their own)
+        c = check_kkt_rows(qp.Hz, q, qp.G, h, zz, ii, ll, rs, KKT_EXACT, violation=(qp.G @ zz - h) / rs,
+                           Hz=qp.Hz @ zz, Gl=ll @ qp.G[ii])
+        assert a.ok == b.ok == c.ok == ok
+        assert (a.primal, a.dual, a.stationarity, a.complementarity) == (c.primal, c.dual, c.stationarity,
+                                                                         c.complementarity) or not np.isfinite(zz).all()
         if np.isfinite(zz).all():
             np.testing.assert_allclose([a.primal, a.dual, a.stationarity, a.complementarity],
                                        [b.primal, b.dual, b.stationarity, b.complementarity], rtol=1e-9, atol=1e-15)

@@ -56,6 +56,8 @@ def test_random_qps_match_quadprog_and_daqp_from_any_start(dependent):
             lam[res.idx] = res.lam
             assert check_kkt(H, q, G, h, res.z, lam, KKT_EXACT).ok
             assert np.max(np.abs(res.z - ref)) < TOL * max(1.0, np.max(np.abs(ref)))
+            # its last violation vector is G z - h on every row (working rows included), scaled
+            np.testing.assert_allclose(res.violation, (G @ res.z - h) / (1.0 + np.abs(h)), rtol=0, atol=1e-12)
 
 
 def test_infeasible_rows_are_reported_as_none():
@@ -102,7 +104,19 @@ def test_warm_started_and_vertex_solves_equal_a_cold_solve(solver, soft):
     qp = make(solver, soft)
     vertex = []
     original = qp._vertex
-    qp._vertex = lambda *a: vertex.append(original(*a)) or vertex[-1]  # count the vertex solves the loop takes
+
+    def checked(A, h, rs, q):  # count the vertex solves the loop takes; their products are the dense ones
+        got = original(A, h, rs, q)
+        vertex.append(got)
+        if got is not None:
+            z, idx, lam_idx, Hz, Gl, v = got
+            np.testing.assert_allclose(Hz, qp.Hz @ z, rtol=0, atol=1e-12 * np.max(np.abs(qp.Hz @ z)))
+            Gl_ref = lam_idx @ qp.G[idx]
+            np.testing.assert_allclose(Gl, Gl_ref, rtol=0, atol=1e-12 * max(1.0, np.max(np.abs(Gl_ref))))
+            np.testing.assert_allclose(v, (qp.G @ z - h) / rs, rtol=0, atol=1e-13)
+        return got
+
+    qp._vertex = checked
     for U, x, u_prev in closed_loop(make(solver, soft)):
         warm = qp.solve_from_unconstrained(U, x, u_prev)
         cold = make(solver, soft).solve_from_unconstrained(U, x, u_prev)
@@ -123,13 +137,20 @@ def test_a_wrong_vertex_working_set_is_rejected_and_the_solve_recovers():
     N = qp.horizon
     h = qp.rhs(x, u_prev)
     wrong = np.r_[np.arange(N), qp.m - 1]  # u <= u_max held everywhere, slack at zero
-    z, idx, lam_idx = qp._vertex(wrong, h, U)
+    q = np.r_[-(qp.base.hessian @ U), np.full(qp.ns, qp.rho)]
+    rs = 1.0 + np.abs(h)
+    z, idx, lam_idx, Hz, Gl, v = qp._vertex(wrong, h, rs, q)
     lam = np.zeros(qp.m)
     lam[idx] = lam_idx
-    q = np.r_[-(qp.base.hessian @ U), np.full(qp.ns, qp.rho)]
     np.testing.assert_allclose(z[:N], qp.u_max, rtol=0, atol=1e-9)
     assert not check_kkt(qp.Hz, q, qp.G, h, z, lam, KKT_EXACT).ok
-    assert not check_kkt_rows(qp.Hz, q, qp.G, h, z, idx, lam_idx, 1.0 + np.abs(h), KKT_EXACT).ok
+    assert not check_kkt_rows(qp.Hz, q, qp.G, h, z, idx, lam_idx, rs, KKT_EXACT).ok
+    # the vertex's own products (from its gathered block and the stacked families) are the dense ones, and the
+    # certificate on them says no as well
+    np.testing.assert_allclose(Hz, qp.Hz @ z, rtol=0, atol=1e-12 * np.max(np.abs(qp.Hz @ z)))
+    np.testing.assert_allclose(Gl, lam_idx @ qp.G[idx], rtol=0, atol=1e-12 * np.max(np.abs(lam_idx @ qp.G[idx])))
+    np.testing.assert_allclose(v, (qp.G @ z - h) / rs, rtol=0, atol=1e-13)
+    assert not check_kkt_rows(qp.Hz, q, qp.G, h, z, idx, lam_idx, rs, KKT_EXACT, violation=v, Hz=Hz, Gl=Gl).ok
     qp._warm = True  # the wrong set as this step's warm start
     qp._start = lambda u_unc, h: wrong
     sol = qp.solve_from_unconstrained(U, x, u_prev)
