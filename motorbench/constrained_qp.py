@@ -183,6 +183,8 @@ class ConstrainedTrackingQP:
             self._Fa_st = np.ascontiguousarray(np.vstack([np.c_[f.F, f.f] for f in fams]))
             self._lo_st = np.concatenate([np.full(N, f.lo) for f in fams])
             self._hi_st = np.concatenate([np.full(N, f.hi) for f in fams])
+            # every family's rows |v| <= 1 (rate and current always, speed when symmetric): one test |v| <= 1
+            self._unit_st = bool(np.all(self._lo_st == -1.0) and np.all(self._hi_st == 1.0))
         self.kinds = tuple(f.kind for f in fams)
 
         # slack columns: one per soft kind ("max") or one per sample and soft kind ("sum")
@@ -296,6 +298,7 @@ class ConstrainedTrackingQP:
                 if fam.kind == "rate" and sl is not None:
                     last[sl] = True
         self._order = np.r_[np.flatnonzero(~last), np.flatnonzero(last)]
+        self._src_order = self._src[self._order]  # the warm start's source rows, in the factor's order
         # G [u; 0] = sign * w[src] with w = [u; P_st u; 0]: every row on U is +-a box row or +-a family row (the
         # slacks' bound rows are 0 on U); the vertex certificate's primal feasibility on every row from the stacked
         # families' mat-vec (a third of G's entries, and warm from the fast-path test) instead of G z
@@ -384,6 +387,8 @@ class ConstrainedTrackingQP:
             return True
         v = self._P_st @ U
         v += self._Fa_st @ xa
+        if self._unit_st:
+            return bool(_max(np.abs(v, out=v)) <= 1.0)
         return bool(_min(v - self._lo_st) >= 0.0 and _max(v - self._hi_st) <= 0.0)
 
     def solve(self, x0, r, ustar, u_prev: float = 0.0) -> ConstrainedSolution:
@@ -411,10 +416,15 @@ class ConstrainedTrackingQP:
         rs = np.abs(h)  # the rows' scales 1 + |h_i| (KKT certificate, dual active set)
         rs += 1.0
         N = self.horizon
-        z_unc = np.full(self.nz, -1.0)  # the slacks' unconstrained minimiser: rho (s + s^2/2) at s = -1
-        z_unc[:N] = u_unc
-        q = np.full(self.nz, self.rho)
-        np.negative(self._H @ u_unc, out=q[:N])
+        if self.ns:
+            z_unc = np.full(self.nz, -1.0)  # the slacks' unconstrained minimiser: rho (s + s^2/2) at s = -1
+            z_unc[:N] = u_unc
+            q = np.full(self.nz, self.rho)
+            np.negative(self._H @ u_unc, out=q[:N])
+        else:  # z = U (read only below)
+            z_unc = u_unc
+            q = self._H @ u_unc
+            np.negative(q, out=q)
         sol = None
         if self.solver != "piqp_direct":
             steps = self.max_iter if self.solver == "active_set" else min(self.max_iter, DEFAULT_PATH_STEPS)
@@ -429,13 +439,12 @@ class ConstrainedTrackingQP:
         """The start working set: the previous step's, shifted by one sample (row j now is row j + 1 of the
         previous step; index arithmetic on the per-sample blocks), else the rows the unconstrained plan with zero
         slacks violates and the slacks' bounds."""
-        if self._warm:
-            a = self._active[self._src]
-        else:
-            a = self._Gu @ u_unc > h  # G z > h at z = [u_unc; 0]
-            a[self.m - self.ns:] = True
         # in the factor's order: the rate rows last, the ones a warm start most often gets wrong (their runs move);
         # a leaving row then refactors only the short block behind it
+        if self._warm:
+            return self._order[self._active[self._src_order]]
+        a = self._Gu @ u_unc > h  # G z > h at z = [u_unc; 0]
+        a[self.m - self.ns:] = True
         return self._order[a[self._order]]
 
     def _vertex(self, A: np.ndarray, h: np.ndarray, rs: np.ndarray, q: np.ndarray) -> tuple[np.ndarray, ...] | None:
@@ -467,18 +476,18 @@ class ConstrainedTrackingQP:
         lamU, info = _trtrs(GT, rhs, lower=0)
         if info != 0:
             return None
-        z = np.zeros(self.nz)
-        z[:N] = u
-        Gl = np.empty(self.nz)  # G' lambda from the gathered block: G_A,U' lambda_U, and the slack's column
-        np.dot(GT, lamU, out=Gl[:N])
         if self.ns:
+            z = np.zeros(self.nz)
+            z[:N] = u
+            Gl = np.empty(self.nz)  # G' lambda from the gathered block: G_A,U' lambda_U, and the slack's column
+            np.dot(GT, lamU, out=Gl[:N])
             lam = np.empty(k)
             lam[:N] = lamU
             soft = float(lamU @ self._soft_f[rows])  # the soft rows' multipliers (their slack entry is -1)
             lam[N] = self.rho - soft
             Gl[N] = -soft - float(lam[N])  # the slack's column of G' lambda: -1 on the soft rows and on its bound
-        else:
-            lam = lamU
+        else:  # z = U
+            z, lam, Gl = u, lamU, GT @ lamU
         # (G z - h) / (1 + |h|) on every row, z = [u; 0]
         w = self._w
         w[:N] = u

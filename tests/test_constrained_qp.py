@@ -252,3 +252,22 @@ def test_non_finite_data_raise():
     qp = ConstrainedTrackingQP(A, B, C, horizon=10, qy=1.0, qu=1.0, u_min=-1.0, u_max=1.0, rate_max=0.1)
     with pytest.raises(SolverError, match="non-finite"):
         qp.solve_from_unconstrained(np.full(10, np.nan), np.zeros(3), 0.0)
+
+
+@pytest.mark.parametrize("speed", [(-1.5, 1.5), (-0.5, 1.5), (None, 1.5)])
+def test_fast_path_is_taken_exactly_when_every_row_holds(speed):
+    """The fast-path test (the families' rows stacked; |v| <= 1 when every family is symmetric) agrees with
+    rows_satisfied (family by family) on plans inside, near and outside the limits, symmetric speed rows or not."""
+    rng = np.random.default_rng(12)
+    A, B, C = random_model(rng, 4)
+    qp = ConstrainedTrackingQP(A, B, C, horizon=12, qy=10.0, qu=0.1, u_min=-1.0, u_max=1.0, rate_max=0.3,
+                               current=(rng.normal(size=4), 2.0), speed=speed)
+    seen = set()
+    for _ in range(300):
+        x0 = rng.normal(size=4) * rng.uniform(0.0, 1.0)
+        u_prev = rng.uniform(-0.2, 0.2)
+        U = np.clip(u_prev + np.cumsum(rng.uniform(-0.3, 0.3, 12)) * rng.uniform(0.0, 1.2), -1.0, 1.0)
+        inside = qp.rows_satisfied(U, x0, u_prev)
+        seen.add(inside)
+        assert (qp.solve_from_unconstrained(U, x0, u_prev).status == "fast_path") == inside
+    assert seen == {True, False}
