@@ -119,10 +119,10 @@ def check_kkt_rows(H: np.ndarray, q: np.ndarray, G: np.ndarray, h: np.ndarray, z
                    Gl: np.ndarray | None = None) -> KKTReport:
     """:func:`check_kkt` for multipliers ``lam_idx`` on the rows ``idx`` and zero on every other row (an active-set
     solution): the same residuals on the same scales, hence the same verdict, with fewer full-length operations.
-    Primal feasibility is measured on every row (one mat-vec ``G z``); dual feasibility, ``G' lambda`` and
-    complementarity only where lambda is nonzero (elsewhere their terms are exactly 0). ``row_scale`` must be
-    ``1 + |h|`` (the caller has it from its own use). Non-finite input, or sums of z or lambda that overflow, are
-    never ``ok``.
+    Primal feasibility is measured on every row (one mat-vec ``G z``, or the caller's ``violation``); dual
+    feasibility, ``G' lambda`` and complementarity only where lambda is nonzero (elsewhere their terms are exactly
+    0). ``row_scale`` must be ``1 + |h|`` (the caller has it from its own use). Non-finite input, or sums of z or
+    lambda that overflow, are never ``ok``.
 
     Products the caller already has by another route may be passed instead of being recomputed here:
     ``violation`` = ``(G z - h) / row_scale`` on every row (a dual active set's last violation vector), ``Hz`` =
