@@ -1,5 +1,6 @@
 """Controller contract, registry, LQI (33)-(45) and flat feed-forward PID (46)-(54)."""
 
+import dataclasses
 import math
 import textwrap
 
@@ -106,6 +107,60 @@ def test_contract_reset_determinism_finite_bounded(type_name):
     assert np.all(np.isfinite(a["u"])) and a["u"].between(ctx.u_min, ctx.u_max).all()
     assert math.isnan(c.xi_hat) != c.has_estimator
     assert isinstance(c.stats(), dict)
+
+
+def law_inputs(law, meas):
+    """The inputs of a ``LinearLaw`` on a measurement record, by its recursion (base.py's definition)."""
+    x = law.X0 @ meas[0] + law.x0
+    out = np.empty(len(meas))
+    for k in range(len(meas)):
+        out[k] = law.C @ x + law.D @ meas[k] + law.g[k]
+        x = law.A @ x + law.B @ meas[k] + law.f[k]
+    return out
+
+
+def step_inputs(controller, meas):
+    controller.reset()
+    return np.array([controller.step(k, float(m[0]), float(m[1])) for k, m in enumerate(meas)])
+
+
+def law_matches_step(controller, meas) -> bool:
+    """The contract of ``linear_law``: the same inputs as ``step`` from a fresh reset, while inside the limits."""
+    stepped = step_inputs(controller, meas)
+    inside = (stepped > controller.context.u_min) & (stepped < controller.context.u_max)
+    if not inside.all():
+        raise ValueError("the measurements drive the controller to a limit: the law does not hold there")
+    return bool(np.allclose(law_inputs(controller.linear_law(), meas), stepped, rtol=0,
+                            atol=1e-11 * np.max(np.abs(stepped))))
+
+
+def _measurements(ctx, seed=5):
+    """Speed and current of a PID closed loop (inside the limits) plus noise on both: not any one law's loop."""
+    pid = build_controller("pid", ctx, label="pid", params={})
+    series = simulate(pid, DiscretePlant(ctx.params, ctx.sampling_time), constant_load_signals(ctx, magnitude=1.0))
+    rng = np.random.default_rng(seed)
+    return np.column_stack([series["y"] + 0.01 * rng.normal(size=len(series)),
+                            series["current"] + 0.01 * rng.normal(size=len(series))])
+
+
+@pytest.mark.parametrize("type_name", _every_controller())
+def test_contract_a_linear_law_gives_the_inputs_of_step(type_name):
+    """Every registered controller either has no linear law (None) or one that reproduces ``step``."""
+    ctx = make_context(Ts=0.01, T=1.0, level=2.0)
+    c = build_controller(type_name, ctx, label="X", params=FAST_PARAMS.get(type_name, {}))
+    if c.linear_law() is not None:
+        assert law_matches_step(c, _measurements(ctx))
+
+
+def test_the_linear_law_contract_check_says_no_to_a_wrong_law():
+    ctx = make_context(Ts=0.01, T=1.0, level=2.0)
+    pid = build_controller("pid", ctx, label="X", params={})
+    meas = _measurements(ctx)
+    assert law_matches_step(pid, meas)
+    law = pid.linear_law()
+    wrong = dataclasses.replace(law, D=law.D * (1.0 + 1e-6))
+    pid.linear_law = lambda: wrong  # a plugin whose law is off by one part in a million
+    assert not law_matches_step(pid, meas)
 
 
 @pytest.mark.parametrize("type_name", _every_controller())
