@@ -1,7 +1,7 @@
 """Every job of the held-out refit (both splits) run one after the other in this process, each timed (wall and CPU).
 
     python benchmarks/bench_heldout_jobs.py                    # the table of jobs, longest chains first
-    python benchmarks/bench_heldout_jobs.py --out /tmp/held    # also each split's values and cells as CSV
+    python benchmarks/bench_heldout_jobs.py --out results/held    # also each split's values and cells as CSV
 
 Standalone (not part of ``run.py``): what ``motorbench heldout`` and ``motorbench reproduce`` spread over their
 workers, job by job, so that a change to one fit shows in its own row; with ``--out`` the result of two checkouts

@@ -20,7 +20,6 @@ an input limit (or is not finite), the result is None and :func:`fit_metrics` ru
 
 from __future__ import annotations
 
-import json
 from typing import NamedTuple
 
 import numpy as np
@@ -31,7 +30,7 @@ from .controllers import build_controller
 from .factory import build_context, build_plant, build_signals, initial_state
 from .lti import recursion
 from .plant import DiscreteModel
-from .results import jsonable
+from .recent import Recent, plant_key
 from .scenario import Scenario
 from .signals import ScenarioSignals
 from .simulate import SERIES_COLUMNS
@@ -96,22 +95,16 @@ class _World(NamedTuple):
 def _world(scenario: Scenario, seed: int) -> _World:
     """``_World`` of the scenario, kept per process for the last few (scenario without its controllers, seed): a fit
     varies only gains, so its evaluations share one."""
-    data = {k: v for k, v in scenario.to_dict().items() if k != "controllers"}
-    key = (json.dumps(jsonable(data), sort_keys=True), seed)
-    world = _WORLDS.pop(key, None)
-    if world is None:
+    def make() -> _World:
         signals = build_signals(scenario, seed)
         plant = build_plant(scenario)
         plant0 = np.array(initial_state(scenario, plant, signals), dtype=float)
-        world = _World(signals, plant.model, plant0, np.column_stack([signals.speed_noise, signals.current_noise]))
-    _WORLDS[key] = world  # most recently used last
-    while len(_WORLDS) > _WORLDS_KEPT:
-        del _WORLDS[next(iter(_WORLDS))]
-    return world
+        return _World(signals, plant.model, plant0, np.column_stack([signals.speed_noise, signals.current_noise]))
+
+    return _WORLDS.get(plant_key(scenario, seed), make)
 
 
-_WORLDS: dict[tuple[str, int], _World] = {}
-_WORLDS_KEPT = 8
+_WORLDS: Recent[_World] = Recent(8)
 
 
 def fit_metrics(scenario: Scenario, label: str, seed: int) -> dict[str, float]:

@@ -46,6 +46,7 @@ from .metrics import ESTIMATION_METRICS, estimation_metrics
 from .options import SeedSpec, apply_overrides, seed_spec
 from .paper import SWEEP_TABLE, paper_tables
 from .pipeline import FolderPlan, PlannedTask, PlotJob, check_workers, execute
+from .recent import Recent, plant_key
 from .results import TaskRecord, jsonable, task_fingerprint
 from .scenario import Scenario, parse_scenario
 from .validation import validate_scenario
@@ -66,24 +67,14 @@ def base_signals(scenario: Scenario, seed: int) -> tuple[np.ndarray, np.ndarray,
         if series is None:
             raise ValueError("the closed loop of the sweep controller returned no time series")
         return series["u"].to_numpy(), series["y_meas"].to_numpy(), series["tau_load"].to_numpy()
-    data = {k: v for k, v in scenario.to_dict().items() if k != "controllers"}
-    key = (json.dumps(jsonable(data), sort_keys=True), seed)
-    found = _OPEN_LOOP.pop(key, None)
-    if found is None:
-        found = _open_loop_signals(scenario, seed)
-        for array in found:
-            array.setflags(write=False)
-    _OPEN_LOOP[key] = found  # most recently used last
-    while len(_OPEN_LOOP) > _OPEN_LOOP_KEPT:
-        del _OPEN_LOOP[next(iter(_OPEN_LOOP))]
-    return found
+    return _OPEN_LOOP.get(plant_key(scenario, seed), lambda: _open_loop_signals(scenario, seed))
 
 
-_OPEN_LOOP: dict[tuple[str, int], tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
-_OPEN_LOOP_KEPT = 4
+_OPEN_LOOP: Recent[tuple[np.ndarray, np.ndarray, np.ndarray]] = Recent(4)
 
 
 def _open_loop_signals(scenario: Scenario, seed: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The open-loop (u, y_m, tau_L), read-only (shared by every caller)."""
     signals = build_signals(scenario, seed)
     plant = build_plant(scenario)
     context = build_context(scenario)
@@ -95,7 +86,10 @@ def _open_loop_signals(scenario: Scenario, seed: int) -> tuple[np.ndarray, np.nd
     for k, tau in enumerate(signals.tau_load.tolist()):
         y[k] = omega
         omega, current = plant.step(omega, current, u, tau)
-    return np.full(n, u), y + signals.speed_noise, signals.tau_load
+    found = (np.full(n, u), y + signals.speed_noise, signals.tau_load)
+    for array in found:
+        array.setflags(write=False)
+    return found
 
 
 def estimate_disturbance(scenario: Scenario, order: int, u: np.ndarray, y_meas: np.ndarray, *,
