@@ -8,6 +8,7 @@ every controller).
 
 from __future__ import annotations
 
+import json
 import math
 from collections.abc import Sequence
 
@@ -208,3 +209,10 @@ def initial_input(scenario: Scenario, plant: DiscretePlant, signals: ScenarioSig
     if scenario.plant.initial_state == "rest":
         return 0.0
     return float(plant.equilibrium(float(signals.y_ref[0]), float(signals.tau_load[0]))[2])
+
+
+def plant_key(scenario: Scenario, seed: int) -> tuple[str, int]:
+    """What a closed loop's signals (:func:`build_signals`), plant and initial state depend on: the resolved
+    scenario without its controllers (``Scenario.to_dict``: plain values), and the seed; a key for caching them."""
+    data = {k: v for k, v in scenario.to_dict().items() if k != "controllers"}
+    return json.dumps(data, sort_keys=True, default=repr), seed

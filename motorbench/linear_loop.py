@@ -27,10 +27,10 @@ import pandas as pd
 
 from .closed_loop import evaluate, run_scenario_controller
 from .controllers import build_controller
-from .factory import build_context, build_plant, build_signals, initial_state
+from .factory import build_context, build_plant, build_signals, initial_state, plant_key
 from .lti import recursion
 from .plant import DiscreteModel
-from .recent import Recent, plant_key
+from .recent import Recent
 from .scenario import Scenario
 from .signals import ScenarioSignals
 from .simulate import SERIES_COLUMNS

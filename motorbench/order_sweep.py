@@ -40,13 +40,13 @@ from .closed_loop import TaskOutput, estimated_cost, run_scenario_controller
 from .controllers.base import parse_params
 from .controllers.flat_mpc import FlatMPCParams, flat_kalman_filter
 from .executors import Executor
-from .factory import build_context, build_plant, build_signals, initial_state
+from .factory import build_context, build_plant, build_signals, initial_state, plant_key
 from .flat import TorqueReconstructor, feedforward
 from .metrics import ESTIMATION_METRICS, estimation_metrics
 from .options import SeedSpec, apply_overrides, seed_spec
 from .paper import SWEEP_TABLE, paper_tables
 from .pipeline import FolderPlan, PlannedTask, PlotJob, check_workers, execute
-from .recent import Recent, plant_key
+from .recent import Recent
 from .results import TaskRecord, jsonable, task_fingerprint
 from .scenario import Scenario, parse_scenario
 from .validation import validate_scenario

@@ -112,7 +112,6 @@ from __future__ import annotations
 
 import hashlib
 import math
-from collections import OrderedDict
 from dataclasses import dataclass
 from numbers import Integral, Real
 
@@ -122,6 +121,7 @@ import scipy.linalg
 
 from motorbench.errors import ParameterError
 from motorbench.kkt import KKT_EXACT, KKT_PIQP, check_box_kkt
+from motorbench.recent import Recent
 
 __all__ = ["QPSolution", "TrackingQP", "condense"]
 
@@ -142,20 +142,12 @@ _max, _min = np.maximum.reduce, np.minimum.reduce
 
 #: Tail matrices and run factors (per m, per a) per Cholesky factor, shared by the TrackingQPs of a process with the
 #: same H (e.g. the seeds of a scenario run one after the other in a worker); the few most recent factors are kept.
-_TAIL_CACHES: OrderedDict[bytes, tuple[dict[int, np.ndarray], dict[int, np.ndarray]]] = OrderedDict()
-_TAIL_CACHES_KEPT = 4
+_TAIL_CACHES: Recent[tuple[dict[int, np.ndarray], dict[int, np.ndarray]]] = Recent(4)
 
 
 def _tail_cache(L: np.ndarray) -> tuple[dict[int, np.ndarray], dict[int, np.ndarray]]:
     key = hashlib.blake2b(L.tobytes(), digest_size=16).digest() + str(L.shape).encode()
-    cache = _TAIL_CACHES.get(key)
-    if cache is None:
-        cache = _TAIL_CACHES[key] = ({}, {})
-        while len(_TAIL_CACHES) > _TAIL_CACHES_KEPT:
-            _TAIL_CACHES.popitem(last=False)
-    else:
-        _TAIL_CACHES.move_to_end(key)
-    return cache
+    return _TAIL_CACHES.get(key, lambda: ({}, {}))
 
 
 def _posv(M: np.ndarray, b: np.ndarray) -> np.ndarray | None:

@@ -1,30 +1,19 @@
 """A per-process cache of the last few values by key, for the inputs a fit's evaluations share.
 
 A fit varies only gains or filter tunings, so its hundreds of evaluations run on the same seeded signals, plant
-model and initial state; these depend on the scenario without its controllers and on the seed
-(:func:`plant_key`). :class:`Recent` keeps the most recently used few, so memory stays bounded in a long-lived
-worker that runs many scenarios.
+model and initial state (keyed by ``factory.plant_key``); the box QP's tail and run factors are shared by the QPs
+of a process with the same Hessian. :class:`Recent` keeps the most recently used few, so memory stays bounded in a
+long-lived worker that runs many scenarios.
 """
 
 from __future__ import annotations
 
-import json
 from collections.abc import Callable, Hashable
 from typing import Generic, TypeVar
 
-from .results import jsonable
-from .scenario import Scenario
-
-__all__ = ["Recent", "plant_key"]
+__all__ = ["Recent"]
 
 V = TypeVar("V")
-
-
-def plant_key(scenario: Scenario, seed: int) -> tuple[str, int]:
-    """What a closed loop's signals, plant and initial state depend on: the resolved scenario without its
-    controllers, and the seed."""
-    data = {k: v for k, v in scenario.to_dict().items() if k != "controllers"}
-    return json.dumps(jsonable(data), sort_keys=True), seed
 
 
 class Recent(Generic[V]):

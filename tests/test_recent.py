@@ -4,7 +4,8 @@ from pathlib import Path
 
 import pytest
 
-from motorbench.recent import Recent, plant_key
+from motorbench.factory import plant_key
+from motorbench.recent import Recent
 from motorbench.scenario import load_scenario
 
 CONFIGS = Path(__file__).resolve().parents[1] / "configs"
