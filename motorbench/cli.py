@@ -486,10 +486,10 @@ def reproduce(
 
     Example: motorbench reproduce --out results --report results/reproduction-report.md
     """
-    from .reproduce import reproduce as run_reproduction
-
     with _errors():
-        _check_executor(executor, scheduler, figures=plots)
+        _check_executor(executor, scheduler, figures=plots)  # the workers' imports overlap this command's own
+        from .reproduce import reproduce as run_reproduction
+
         figure_formats = _formats(formats)
         path = run_reproduction(configs_dir=_resolve_config(configs_dir), out=out, report=report_path,
                                 workers=_workers(workers), force=force, executor=executor, scheduler=scheduler,

@@ -52,14 +52,10 @@ class FittedValue:
     def expand(self, paper: pd.DataFrame) -> list[tuple[str, str, str]]:
         """The published cells (table, row, metric) this value was taken from, wildcards resolved on ``paper``."""
         out: list[tuple[str, str, str]] = []
-        for table, rows, metrics in self.cells:
-            cells = paper[paper["table"] == table]
-            if rows != "*":
-                cells = cells[cells["row"].isin(rows)]
-            if metrics != "*":
-                cells = cells[cells["metric"].isin(metrics)]
-            out.extend((str(t), str(r), str(m)) for t, r, m in cells[["table", "row", "metric"]].itertuples(
-                index=False))
+        published = list(zip(paper["table"].tolist(), paper["row"].tolist(), paper["metric"].tolist(), strict=True))
+        for table, rows, metrics in self.cells:  # (plain tuples: the report expands hundreds of these)
+            out.extend((str(t), str(r), str(m)) for t, r, m in published
+                       if t == table and (rows == "*" or r in rows) and (metrics == "*" or m in metrics))
         return list(dict.fromkeys(out))
 
 

@@ -112,12 +112,22 @@ def estimation_row(scenario: Scenario, order: int, u: np.ndarray, y_meas: np.nda
     return {"order": order, **estimation_metrics(tau_load, tau_hat)}
 
 
+def closed_loop_scenario(scenario: Scenario, order: int) -> Scenario:
+    """The closed loop of a row of the closed-loop variant: the sweep controller alone, with order ``order`` (its
+    tuning otherwise unchanged)."""
+    label = scenario.sweep_controller().label
+    return scenario.select([label]).with_overrides({f"controllers.{label}.params.order": order})
+
+
 def closed_loop_row(scenario: Scenario, order: int, seed: int) -> dict[str, float]:
-    """One row of the closed-loop variant: the sweep controller with order ``order`` (its tuning otherwise
-    unchanged) run on the scenario; tracking and estimation metrics and the step-time statistics."""
-    spec = scenario.sweep_controller()
-    run = scenario.select([spec.label]).with_overrides({f"controllers.{spec.label}.params.order": order})
-    out = run_scenario_controller(run, spec.label, seed)
+    """One row of the closed-loop variant: :func:`closed_loop_scenario` run on the scenario; tracking and
+    estimation metrics and the step-time statistics."""
+    run = closed_loop_scenario(scenario, order)
+    return closed_loop_metrics(order, run_scenario_controller(run, scenario.sweep_controller().label, seed))
+
+
+def closed_loop_metrics(order: int, out: TaskOutput) -> dict[str, float]:
+    """The row of order ``order`` from the output of its closed loop (``closed_loop.run_scenario_controller``)."""
     return {"order": order, **out.metrics, "step_time_median": out.stats["step_time_median"],
             "step_time_p99": out.stats["step_time_p99"], "qp_fallbacks": out.stats["qp_fallbacks"]}
 
@@ -188,6 +198,16 @@ class OrderTask:
         return TaskOutput(label=spec.label, type=spec.type, seed=self.seed, metrics=row, series=None,
                           stats={"wall_time": time.perf_counter() - t0})
 
+    def reuse(self, out: TaskOutput) -> TaskOutput:
+        """A closed-loop row from the output of the same closed loop run by another task of the same run (the
+        pipeline checks they are the same: the same ``results.task_fingerprint``); its step times are that run's,
+        its wall time 0. Only for ``CLOSED_LOOP`` rows (an ``ESTIMATE`` row has no identity, so it never gets here)."""
+        if self.kind != CLOSED_LOOP:
+            raise ValueError(f"only a closed-loop row is taken from a closed loop's output, not {self.key}")
+        spec = parse_scenario(self.scenario, source=self.source).sweep_controller()
+        return TaskOutput(label=spec.label, type=spec.type, seed=self.seed,
+                          metrics=closed_loop_metrics(self.order, out), series=None, stats={"wall_time": 0.0})
+
 
 def _rows(records: Sequence[TaskRecord], tasks: Sequence[PlannedTask], kind: str, several: bool) -> pd.DataFrame:
     rows = [{**({"seed": rec.seed} if several else {}),
@@ -218,6 +238,7 @@ def plan_order_sweep(scenario: Scenario, orders: Sequence[int] | None = None, *,
     closed_loop = scenario.order_sweep.closed_loop if closed_loop is None else closed_loop
     spec, data, several = scenario.sweep_controller(), scenario.to_dict(), len(scenario.seed_list) > 1
     kinds = [CLOSED_LOOP, ESTIMATE] if closed_loop else [ESTIMATE]
+    loops = {order: closed_loop_scenario(scenario, order) for order in orders} if closed_loop else {}
     tasks = []
     for kind in kinds:
         for order in orders:
@@ -225,9 +246,12 @@ def plan_order_sweep(scenario: Scenario, orders: Sequence[int] | None = None, *,
                 job = OrderTask(kind, data, scenario.source, order, seed)
                 extra = {"table": kind, "order": order, "signals": scenario.order_sweep.signals}
                 cost = estimated_cost(scenario, spec.type) if kind == CLOSED_LOOP else 2.0 * scenario.n_steps
+                # a closed-loop row is the closed loop of closed_loop_scenario: the same as another folder's task
+                # with the same fingerprint of that loop (reproduce: the run folder's controller at this order)
+                identity = task_fingerprint(loops[order].to_dict(), spec.label, seed) if kind == CLOSED_LOOP else ""
                 tasks.append(PlannedTask(key=job.key, file=job.key, label=spec.label, type=spec.type, seed=seed,
                                          fingerprint=task_fingerprint(data, spec.label, seed, extra), job=job,
-                                         cost=cost, info={"table": kind, "order": order}))
+                                         cost=cost, info={"table": kind, "order": order}, identity=identity))
 
     def write(folder: Path, records: Sequence[TaskRecord]) -> dict[str, str]:
         table = _rows(records, tasks, ESTIMATE, several).reindex(

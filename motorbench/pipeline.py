@@ -12,7 +12,11 @@ optionally, its plot jobs); :func:`execute` does the rest, the same way for ever
 2. Resume: a task whose complete record (same fingerprint) is in the staging area or in the existing folder
    is reused (``results.ScenarioStore.completed``) unless ``force``.
 3. Run the remaining tasks on the executor (inline, process pool, Dask), longest first; every finished task is
-   staged at once (``OUT/.staging/<name>/tasks/``), so Ctrl-C or a crash loses only the running tasks.
+   staged at once (``OUT/.staging/<name>/tasks/``), so Ctrl-C or a crash loses only the running tasks. Tasks of
+   different folders with the same ``identity`` (the same closed loop: ``reproduce``'s order-sweep row at the
+   configured order and the run folder's controller) run once: a task whose job can take its values from
+   another's output (``job.reuse(output)``) is derived from it in this process, and its record names the task
+   it was taken from (``TaskRecord.reused_from``, the manifest, the summary); if that task fails, it runs itself.
 4. When a folder's last task has finished, its plot jobs (if plots are on; one per figure or group of figures,
    so that every worker draws) are submitted to the same executor, so the figures of one folder are drawn while
    the tasks of the others still run; a plot job renders into a temporary folder of its worker, in every format
@@ -143,6 +147,9 @@ class PlannedTask:
     name in ``tasks/`` (``<file>.json``, and ``<file>.csv`` for its time series while staged; tasks of a folder
     with the same file are the same work, run once); ``info`` adds
     entries to its manifest entry (the grid point, the order, ...); ``cost`` orders the tasks (longest first).
+    ``identity`` (empty: none) names the computation behind the task (``results.task_fingerprint`` of the
+    closed loop it runs): of the tasks of one run with the same identity, one whose job has no ``reuse`` runs
+    and every one whose job has a ``reuse(output) -> TaskOutput`` is derived from its output instead of running.
     """
 
     key: str
@@ -155,6 +162,7 @@ class PlannedTask:
     cost: float = 1.0
     info: Mapping[str, Any] = field(default_factory=dict)
     name: str = ""  # in the summary and the progress messages (default: the key)
+    identity: str = ""
 
     def __str__(self) -> str:
         return self.name or self.key
@@ -401,6 +409,9 @@ def execute(
     # change): run once, one record for all of them
     todo = list({(id(f), t.file): (f, t) for f in folders for t in f.plan.tasks if t.file not in f.records}.values())
     todo.sort(key=lambda ft: -ft[1].cost)  # longest first: no long task starts last while the others idle
+    derived = _derived(todo)  # id(source task) -> the tasks taken from its output (not submitted)
+    waiting = {id(t) for group in derived.values() for _, t in group}
+    todo = [(f, t) for f, t in todo if id(t) not in waiting]
     units: list[Any] = [t for _, t in todo]
     owner: list[_Folder] = [f for f, _ in todo]
     plot_number: dict[int, int] = {}  # unit index of a plot job -> its number among its folder's plot jobs
@@ -450,6 +461,30 @@ def execute(
             plot_number[len(units) - 1] = number
         return jobs
 
+    described: dict[int, str] = {}  # id(job) -> its name in progress messages
+
+    def reused(f: _Folder, unit: PlannedTask, outcome: Outcome[Any, Any]) -> list[Any]:
+        """The tasks taken from ``unit``'s output, recorded now; run themselves instead if ``unit`` failed."""
+        follow: list[Any] = []
+        for g, task in derived.pop(id(unit), []):
+            taken = None
+            if outcome.ok and isinstance(outcome.result, TaskOutput):
+                with contextlib.suppress(KeyError, TypeError, ValueError):  # (then it runs itself)
+                    taken = task.job.reuse(outcome.result)
+            if taken is None:
+                units.append(task)
+                owner.append(g)
+                described[id(task.job)] = f"{g.plan.name}/{task}"
+                follow.append(task.job)
+                continue
+            record = _record(task, Outcome(outcome.index, task.job, taken), code)
+            record.reused_from = f"{f.plan.name}/{unit.key}"
+            g.records[task.file] = g.store.save(record, None, file=task.file)
+            bar.advance(bar_id)
+            if g.complete:
+                follow += after(g)
+        return follow
+
     def handle(outcome: Outcome[Any, Any]) -> list[Any]:
         f = owner[outcome.index]
         unit = units[outcome.index]
@@ -468,7 +503,8 @@ def execute(
             keep(f, unit.file, out.series)
         f.records[unit.file] = record
         bar.advance(bar_id)
-        return after(f) if f.complete else []
+        follow = reused(f, unit, outcome)
+        return follow + (after(f) if f.complete else [])
 
     bar = progress_bar(progress)
     try:
@@ -476,14 +512,15 @@ def execute(
             # after entering the executor: a Dask cluster's number of workers is known once connected
             run_info["executor"] = {"name": engine.name, "workers": getattr(engine, "workers", workers),
                                     **({"scheduler": scheduler} if scheduler is not None else {})}
-            bar_id = bar.add_task(title, total=total, completed=total - len(todo) - (len(folders) if plots else 0))
+            bar_id = bar.add_task(title, total=total, completed=total - len(todo) - len(waiting)
+                                  - (len(folders) if plots else 0))
             for f in folders:
                 if f.complete:  # everything resumed: only its plot job (if any) is left to run
                     after(f)
             # ``then`` runs in this process as each outcome arrives; the plot jobs it returns join the queue
             jobs = [u.job if isinstance(u, PlannedTask) else u for u in units]
-            described = {id(u.job): f"{f.plan.name}/{u}" for f, u in zip(owner, units, strict=True)
-                         if isinstance(u, PlannedTask)}
+            described.update({id(u.job): f"{f.plan.name}/{u}" for f, u in zip(owner, units, strict=True)
+                              if isinstance(u, PlannedTask)})
             for _ in engine.map_unordered(run_job, jobs, describe=lambda job: described.get(id(job), str(job)),
                                           then=handle):
                 pass
@@ -508,6 +545,22 @@ def execute(
         print_summary(result, title=title)
     _raise_failures(result)
     return result
+
+
+def _derived(todo: Sequence[tuple[_Folder, PlannedTask]]) -> dict[int, list[tuple[_Folder, PlannedTask]]]:
+    """Of the tasks with the same ``identity``: id(the first whose job has no ``reuse``, which runs) -> the ones
+    whose job has a ``reuse`` (taken from its output). A group without such a source runs every task."""
+    groups: dict[str, list[tuple[_Folder, PlannedTask]]] = {}
+    for f, t in todo:
+        if t.identity:
+            groups.setdefault(t.identity, []).append((f, t))
+    out: dict[int, list[tuple[_Folder, PlannedTask]]] = {}
+    for group in groups.values():
+        source = next((t for _, t in group if not hasattr(t.job, "reuse")), None)
+        taken = [(f, t) for f, t in group if t is not source and hasattr(t.job, "reuse")]
+        if source is not None and taken:
+            out[id(source)] = taken
+    return out
 
 
 def kept_figures(store: ScenarioStore, plan: FolderPlan, records: Sequence[TaskRecord], code: str,
@@ -643,6 +696,8 @@ def _manifest_task(task: PlannedTask, rec: TaskRecord) -> dict[str, Any]:
     entry: dict[str, Any] = {"key": rec.key, **dict(task.info), "label": rec.label, "type": rec.type,
                              "seed": rec.seed, "status": rec.status, "resumed": rec.resumed,
                              "fingerprint": rec.fingerprint, "code": rec.code or None}
+    if rec.reused_from is not None:
+        entry["reused_from"] = rec.reused_from
     if not rec.ok:
         entry["error"] = rec.error
         entry["error_details"] = rec.error_details
@@ -691,6 +746,8 @@ def print_summary(result: PipelineResult, *, title: str = "motorbench", console:
     stale = {id(r) for f in result.folders for r in result.other_code(f)}
     for f, rec, name in rows:
         resumed = " (resumed, other code)" if id(rec) in stale else " (resumed)" if rec.resumed else ""
+        if rec.reused_from is not None:
+            resumed += f" (taken from {rec.reused_from})"
         status = f"[green]ok[/green]{resumed}" if rec.ok else "[red]FAILED[/red]"
         table.add_row(escape(f.name), escape(name), str(rec.seed), *(_num(rec.record.get(k)) for k, _ in shown),
                       *(_micro(rec.stats.get(k, rec.record.get(k))) for k in ("step_time_median", "step_time_p99")),

@@ -14,6 +14,11 @@ taken from those folders' records (:func:`shipped_tables`) when every record is 
 (``PipelineResult.code``; a task resumed from other code is not) and belongs to the same resolved scenario; a
 table that cannot be taken so is computed by its held-out job on the same workers after the pipeline. If the
 pipeline itself fails (a task failed), the held-out result is not written; the next run refits it.
+
+The closed-loop order sweeps' row at the configured order (``sweep-order.yaml`` extends ``case3.yaml``, p = 4) is
+the same closed loop as the case folder's flat MPC task (same resolved scenario, controller and seed: the same
+``results.task_fingerprint``): the pipeline runs it once and takes the row from that task's output
+(``pipeline.PlannedTask.identity``); the row's record and the folder's manifest name the task (``reused_from``).
 """
 
 from __future__ import annotations

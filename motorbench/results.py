@@ -205,6 +205,7 @@ class TaskRecord:
     fingerprint: str = ""
     timeseries: str | None = None  # relative to the folder that holds tasks/ (scenario folder or staging)
     code: str = ""  # codebase.code_fingerprint of the code that computed it ("" : recorded before it was kept)
+    reused_from: str | None = None  # "<folder>/<key>": the task of the same run whose closed loop gave its values
 
     @property
     def ok(self) -> bool:

@@ -78,7 +78,8 @@ def plan_run(scenario: Scenario) -> FolderPlan:
             task = Task(scenario=data, source=scenario.source, label=label, seed=seed, csv=True)
             tasks.append(PlannedTask(key=task.key, file=task.key, label=label, type=type_name, seed=seed,
                                      fingerprint=task_fingerprint(data, label, seed), job=task,
-                                     cost=estimated_cost(scenario, type_name)))
+                                     cost=estimated_cost(scenario, type_name),
+                                     identity=task_fingerprint(data, label, seed)))
 
     def plots(records: Sequence[TaskRecord], series: Mapping[str, Any]) -> list[PlotJob]:
         first: dict[str, Any] = {}
