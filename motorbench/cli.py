@@ -25,14 +25,42 @@ from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 from typing import Annotated, Any, NoReturn
 
-import typer
+import typer  # registers no exit handler: quick_exit's, below, is the first and so runs last
 from typer.core import TyperGroup
 
-from . import __version__, blas_threads  # noqa: F401 - blas_threads: before numpy is imported
+# blas_threads: before numpy is imported; quick_exit: before any other module registers an exit handler
+from . import __version__, blas_threads, quick_exit  # noqa: F401
 from .errors import ConfigError, MotorbenchError, ParameterError
 
 BAD_INPUT = 2
 FAILED = 1
+
+#: The commands whose tasks run on the process pool unless ``--executor`` says otherwise.
+POOL_COMMANDS = frozenset({"run", "sweep", "sweep-order", "reproduce"})
+
+
+def _warm_up_early(argv: Sequence[str]) -> None:
+    """Start the process pool's forkserver before Typer builds and parses the command (0.1-0.15 s sooner than the
+    command's own ``_check_executor``, which then finds it running), for a command line that will ask for it: a
+    command of ``POOL_COMMANDS``, no ``--help``, ``--executor process`` (the default); with the figure modules
+    unless the last of ``--plots``/``--no-plots`` is ``--no-plots``. Any other command line starts nothing."""
+    args = list(argv)
+    if not args or args[0] not in POOL_COMMANDS or "--help" in args or "-h" in args:
+        return
+    executor, figures = "process", True
+    for i, arg in enumerate(args):
+        if arg == "--executor" and i + 1 < len(args):
+            executor = args[i + 1]
+        elif arg.startswith("--executor="):
+            executor = arg.partition("=")[2]
+        elif arg in ("--plots", "--no-plots"):
+            figures = arg == "--plots"
+    if executor != "process":
+        return
+    from .executors import warm_up
+
+    with contextlib.suppress(OSError):  # e.g. no processes left: the command's own start reports it
+        warm_up(executor, figures=figures)
 
 # Click's exception base: typer >= 0.29 vendors click and exposes it as typer.TyperException.
 _UsageErrorBase: type[Exception] = (
@@ -49,6 +77,18 @@ class _OneLineUsageErrors(TyperGroup):
         if not standalone_mode:
             return super().main(args=args, prog_name=prog_name, complete_var=complete_var, standalone_mode=False,
                                 windows_expand_args=windows_expand_args, **extra)
+        if args is not None:
+            self._main(args, prog_name, complete_var, windows_expand_args, **extra)
+        _warm_up_early(sys.argv[1:])  # this process's own command line (console script, python -m)
+        try:
+            self._main(args, prog_name, complete_var, windows_expand_args, **extra)
+        except SystemExit as exc:
+            if isinstance(exc.code, int) or exc.code is None:
+                quick_exit.arm(exc.code or 0)
+            raise
+
+    def _main(self, args: Sequence[str] | None, prog_name: str | None, complete_var: str | None,
+              windows_expand_args: bool, **extra: Any) -> NoReturn:
         try:
             code = super().main(args=args, prog_name=prog_name, complete_var=complete_var, standalone_mode=False,
                                 windows_expand_args=windows_expand_args, **extra)

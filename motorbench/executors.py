@@ -92,8 +92,8 @@ T = TypeVar("T")
 R = TypeVar("R")
 
 #: The modules every worker process imports up front (forkserver preload), in order: one BLAS thread per worker
-#: (set before numpy loads), then the worker.
-PRELOAD = ("motorbench.blas_threads", "motorbench.closed_loop")
+#: (set before numpy loads), the server's exit without teardown (``quick_exit``), then the worker.
+PRELOAD = ("motorbench.blas_threads", "motorbench.quick_exit", "motorbench.closed_loop")
 #: What :func:`warm_up` adds for a command that draws figures.
 FIGURE_PRELOAD = ("motorbench.plots",)
 

@@ -13,7 +13,7 @@ import pandas as pd
 import pytest
 from typer.testing import CliRunner
 
-from motorbench import __version__, cli
+from motorbench import __version__, cli, quick_exit
 from motorbench.cli import app
 from motorbench.options import parse_grid, parse_overrides
 
@@ -483,3 +483,37 @@ def test_sweep_order_set_and_sweep_only(tmp_path):
     result = invoke("sweep", config, "--set", "seed=1,2", "--only", "nope", "--out", out)
     assert result.exit_code == 2
     one_line_error(result, "--only: unknown controller label 'nope'")
+
+
+def test_console_script_output_is_complete_and_only_its_own_command_line_skips_the_teardown(tmp_path):
+    """A fresh process of the entry point ends without the interpreter's teardown, yet with its exit code and
+    every line of its output (stdout a pipe); the commands run in this process (CliRunner passes arguments) leave
+    the exit handler unarmed, so pytest's own exit is untouched."""
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join(
+        filter(None, [str(Path(cli.__file__).parent.parent), os.environ.get("PYTHONPATH")]))}
+    done = subprocess.run([sys.executable, "-c", "from motorbench.cli import app; app()", "controllers"],
+                          capture_output=True, text=True, env=env, timeout=60)
+    assert done.returncode == 0, done.stderr
+    assert done.stdout == invoke("controllers").stdout
+    assert quick_exit.armed() is None
+
+
+@pytest.mark.parametrize(("argv", "expected"), [
+    (["run", "c.yaml"], [("process", True)]),
+    (["run", "c.yaml", "--no-plots"], [("process", False)]),
+    (["reproduce", "--no-plots", "--plots", "--executor=process"], [("process", True)]),
+    (["sweep-order", "c.yaml", "--executor", "process", "--no-plots"], [("process", False)]),
+    (["run", "c.yaml", "--executor", "inline"], []),
+    (["run", "c.yaml", "--executor=dask"], []),
+    (["run", "--help"], []),
+    (["validate", "c.yaml"], []),
+    (["--version"], []),
+    ([], []),
+])
+def test_the_forkserver_starts_before_parsing_only_for_commands_that_use_it(monkeypatch, argv, expected):
+    import motorbench.executors
+
+    calls: list[tuple[str, bool]] = []
+    monkeypatch.setattr(motorbench.executors, "warm_up", lambda name, *, figures=False: calls.append((name, figures)))
+    cli._warm_up_early(argv)
+    assert calls == expected

@@ -236,3 +236,23 @@ def test_warm_up_starts_the_forkserver_with_the_figure_modules_only_when_asked(t
     done = subprocess.run([sys.executable, str(tmp_path / "probe.py"), mode], cwd=tmp_path, env=env,
                           capture_output=True, text=True, timeout=120)
     assert json.loads(done.stdout.strip().splitlines()[-1]) == {"worker": mode == "figures", "parent": False}, done
+
+
+def _forkserver_exit_active(_: object) -> bool:
+    import motorbench.quick_exit
+
+    return motorbench.quick_exit.armed() == 0
+
+
+@pytest.mark.skipif("forkserver" not in __import__("multiprocessing").get_all_start_methods(),
+                    reason="no forkserver on this platform")
+def test_only_the_forkserver_skips_its_teardown():
+    """The exit without teardown is armed in the forkserver (its workers inherit the flag), never in a process
+    that merely imports the module (this one)."""
+    import motorbench.quick_exit
+
+    assert motorbench.quick_exit.armed() is None
+    assert motorbench.quick_exit.in_forkserver_preload() is False
+    with ProcessExecutor(workers=1) as ex:
+        outcomes = list(ex.map_unordered(_forkserver_exit_active, [0]))
+    assert [o.result for o in outcomes] == [True]
