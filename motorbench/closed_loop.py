@@ -9,6 +9,7 @@ workers do that in parallel and the process that writes the results only writes 
 from __future__ import annotations
 
 import time
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -88,15 +89,18 @@ def step_time_stats(compute_time: np.ndarray, sampling_time: float) -> dict[str,
             "step_time_mean": float(compute_time.mean()), "real_time_factor": float(p99 / sampling_time)}
 
 
-def evaluate(scenario: Scenario, series: pd.DataFrame) -> dict[str, float]:
+def evaluate(scenario: Scenario, series: pd.DataFrame | Mapping[str, np.ndarray]) -> dict[str, float]:
     """Tracking metrics on the configured output, the estimation metrics of tau_hat, the step-response figures of
-    the true output (``step_response``), then the limit metrics (appended, so the earlier columns keep their place)."""
-    output = series["y_meas"] if scenario.metrics.output == "measured" else series["y"]
-    metrics = tracking_metrics(series["y_ref"].to_numpy(), output.to_numpy(), series["u"].to_numpy(),
-                               scenario.sampling_time)
-    metrics.update(estimation_metrics(series["tau_load"].to_numpy(), series["tau_hat"].to_numpy()))
-    metrics.update(step_response_metrics(series["t"].to_numpy(), series["y"].to_numpy(), build_reference(scenario)))
-    metrics.update(limit_metrics(series["current"].to_numpy(), series["u"].to_numpy(), scenario.sampling_time,
+    the true output (``step_response``), then the limit metrics (appended, so the earlier columns keep their place).
+    ``series``: the time series (``simulate``'s DataFrame, or its columns as arrays: the same values)."""
+    def col(name: str) -> np.ndarray:
+        return np.asarray(series[name], dtype=float)
+
+    output = col("y_meas") if scenario.metrics.output == "measured" else col("y")
+    metrics = tracking_metrics(col("y_ref"), output, col("u"), scenario.sampling_time)
+    metrics.update(estimation_metrics(col("tau_load"), col("tau_hat")))
+    metrics.update(step_response_metrics(col("t"), col("y"), build_reference(scenario)))
+    metrics.update(limit_metrics(col("current"), col("u"), scenario.sampling_time,
                                  u_min=scenario.input_limits.min, u_max=scenario.input_limits.max,
                                  current_max=build_constraints(scenario).current_max))
     return {k: float(v) for k, v in metrics.items()}

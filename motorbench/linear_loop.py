@@ -47,6 +47,12 @@ def linear_closed_loop(scenario: Scenario, label: str, seed: int) -> pd.DataFram
     per-step timing) computed as one linear recursion, or None when the loop is not linear: a controller without
     a ``linear_law`` or with an estimator, a nonlinear or delayed plant, an encoder, or an input that reaches an
     input limit (within ``SATURATION_MARGIN`` of the range)."""
+    columns = _linear_columns(scenario, label, seed)
+    return None if columns is None else pd.DataFrame(columns, columns=list(SERIES_COLUMNS))
+
+
+def _linear_columns(scenario: Scenario, label: str, seed: int) -> dict[str, np.ndarray] | None:
+    """The columns of :func:`linear_closed_loop`'s series as arrays (a fit's evaluation needs no DataFrame)."""
     cfg = scenario.plant
     if cfg.delay or scenario.measurement_noise.encoder_counts is not None:
         return None
@@ -76,10 +82,8 @@ def linear_closed_loop(scenario: Scenario, label: str, seed: int) -> pd.DataFram
         return None
     y = z[:, 0]
     nan = np.full(n, np.nan)
-    return pd.DataFrame({
-        "t": signals.t, "y_ref": signals.y_ref, "y": y, "y_meas": y + signals.speed_noise, "current": z[:, 1],
-        "u": u, "tau_load": signals.tau_load, "xi_hat": nan, "tau_hat": nan, "compute_time": nan,
-    }, columns=list(SERIES_COLUMNS))
+    return {"t": signals.t, "y_ref": signals.y_ref, "y": y, "y_meas": y + signals.speed_noise, "current": z[:, 1],
+            "u": u, "tau_load": signals.tau_load, "xi_hat": nan, "tau_hat": nan, "compute_time": nan}
 
 
 class _World(NamedTuple):
@@ -110,7 +114,7 @@ _WORLDS: Recent[_World] = Recent(8)
 def fit_metrics(scenario: Scenario, label: str, seed: int) -> dict[str, float]:
     """The metrics of ``closed_loop.run_scenario_controller(scenario, label, seed)``: from
     :func:`linear_closed_loop` where the loop is linear (to ~1e-10 relative), else from the exact Python loop."""
-    series = linear_closed_loop(scenario, label, seed)
-    if series is None:
+    columns = _linear_columns(scenario, label, seed)
+    if columns is None:
         return run_scenario_controller(scenario, label, seed).metrics
-    return evaluate(scenario, series)
+    return evaluate(scenario, columns)

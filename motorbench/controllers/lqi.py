@@ -72,17 +72,20 @@ class LQI(Controller):
         A, B, _, _ = lqi_augmented_model(context)
         self.gain = lqi_gain(A, B, np.diag([p.q_speed, p.q_current, p.q_integral]), p.r)
         self._k_speed, self._k_current, self._k_integral = (float(v) for v in self.gain[0])
-        self._ref = context.reference_samples().tolist()
         self._Ts = context.sampling_time
         n = context.n_steps
         if p.feedforward == "flat":
+            # y is reference_samples() (the same evaluation), so the reference is evaluated once
             y, dy, ddy = context.reference.evaluate(np.arange(n) * context.sampling_time)
             speed, current = physical_from_flat(context.params, y, dy, 0.0)
             # u*(k) + K_xe x_e*(k), so that the law keeps the form of (45): u = offset(k) - K_xe x_e - k_I x_I
             offset = feedforward(context.params, y, dy, ddy) + self._k_speed * speed + self._k_current * current
+            ref = y
         else:
-            offset = np.zeros(n)
-        self._offset = np.asarray(offset, dtype=float).tolist()
+            offset, ref = np.zeros(n), context.reference_samples()
+        # arrays for linear_law, lists for the per-step path (the same floats)
+        self._ref_array, self._offset_array = np.asarray(ref, dtype=float), np.asarray(offset, dtype=float)
+        self._ref, self._offset = self._ref_array.tolist(), self._offset_array.tolist()
         self.reset()
 
     def reset(self) -> None:
@@ -103,8 +106,8 @@ class LQI(Controller):
             B=np.array([[-Ts, 0.0]]),
             C=np.array([-self._k_integral]),
             D=np.array([-self._k_speed, -self._k_current]),
-            f=Ts * np.asarray(self._ref, dtype=float).reshape(-1, 1),
-            g=np.asarray(self._offset, dtype=float),
+            f=Ts * self._ref_array.reshape(-1, 1),
+            g=self._offset_array.copy(),
             X0=np.zeros((1, 2)),
             x0=np.zeros(1),
         )

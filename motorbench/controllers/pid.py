@@ -44,7 +44,8 @@ class FlatPID(Controller):
         p = self.params
         Ts = context.sampling_time
         self._ref = context.reference_samples(extra=2)
-        self._u_ff = self._feedforward(context, p.feedforward).tolist()
+        self._u_ff_array = np.asarray(self._feedforward(context, p.feedforward), dtype=float)  # for linear_law
+        self._u_ff = self._u_ff_array.tolist()
         self._r = self._ref.tolist()
         self._kp, self._ki_ts, self._kd_ts = p.kp, p.ki * Ts, p.kd / Ts
         self.reset()
@@ -93,7 +94,7 @@ class FlatPID(Controller):
             C=np.array([1.0, 0.0]),
             D=np.array([-g0, 0.0]),
             f=np.column_stack([(g0 + g1) * r, g2 * r]),
-            g=np.asarray(self._u_ff, dtype=float) + g0 * r,
+            g=self._u_ff_array + g0 * r,
             X0=np.array([[-(g1 + g2), 0.0], [-g2, 0.0]]),
             x0=np.array([(g1 + g2) * r[0], g2 * r[0]]),
         )
