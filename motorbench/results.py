@@ -35,7 +35,7 @@ Folders whose name starts with a dot are internal; scenario names cannot start w
 
 Numbers are written at full precision (pandas' shortest round-trip representation), so reading a CSV back
 gives the identical float64 values; a 50 000-row time series is about 8-10 MB. The time series are written by
-``timeseries.write_timeseries_csv`` (the bytes ``DataFrame.to_csv`` would write, about 2.5x faster) and read by
+``timeseries.write_timeseries_csv`` (the bytes ``DataFrame.to_csv`` would write, 2.8x faster) and read by
 ``timeseries.read_timeseries_csv``. ``metrics.csv`` and the time
 series are deterministic: the same config and seeds give byte-identical files whatever the executor or the
 number of workers, except the ``compute_time`` column (measured wall time). Timing statistics live in the

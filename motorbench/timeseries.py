@@ -2,10 +2,13 @@
 
 ``write_timeseries_csv`` writes what ``DataFrame.to_csv(index=False, lineterminator="\\n")`` writes, byte for
 byte (a header line, then one line per sample; every float as Python's shortest round-trip ``repr``, NaN as an
-empty field), about twice as fast: pandas formats each float through its generic object path, this module maps
-``float.__repr__`` over each column once (a column that is all NaN, or takes few distinct values, such as the
-reference or a load profile, costs next to nothing). ``read_timeseries_csv`` reads it with pandas; every float64
-comes back identical (pandas parses with round-trip precision), ``tests/test_timeseries.py`` checks both.
+empty field), 2.8 times as fast (Case III MPC_p series: 0.49 CPU-s, 0.17 here): pandas formats each float
+through its generic object path; here a column of long texts (a simulated signal's 16-17 digits) is formatted by
+``float_text.float_fields`` in numpy, the others by mapping ``float.__repr__`` over the column once (a column
+that is all NaN, or takes few distinct values, such as the reference or a load profile, costs next to nothing),
+and each piece of lines is one matrix of bytes whose padding is dropped. ``read_timeseries_csv`` reads it with
+pandas; every float64 comes back identical (pandas parses with round-trip precision), ``tests/test_timeseries.py``
+checks both.
 """
 
 from __future__ import annotations
@@ -19,6 +22,7 @@ import pandas as pd
 
 from .atomic import atomic_write_chunks
 from .errors import ParameterError
+from .float_text import EXTENDED, WIDTH, float_fields
 
 __all__ = ["csv_chunks", "format_csv", "read_timeseries_csv", "write_timeseries_csv"]
 
@@ -26,6 +30,8 @@ __all__ = ["csv_chunks", "format_csv", "read_timeseries_csv", "write_timeseries_
 CHUNK_ROWS = 20_000
 #: A column with at most this fraction of distinct values is formatted once per distinct value.
 _FEW_DISTINCT = 0.25
+#: Mean length of the first texts of a column from which ``float_text`` is faster than ``repr``.
+_LONG_TEXT = 14
 
 
 def _column_text(values: np.ndarray) -> list[str]:
@@ -50,9 +56,30 @@ def _column_text(values: np.ndarray) -> list[str]:
     return list(map(repr, arr.tolist()))
 
 
+def _vectorized(values: np.ndarray) -> bool:
+    """Whether ``float_text`` formats this column faster than ``repr``: float values whose texts are long (16-17
+    digits, as a simulated signal's; ``repr`` of a short decimal such as ``k * Ts`` is cheap), not a column of few
+    distinct values (formatted once per value below)."""
+    if not EXTENDED or values.dtype.kind != "f" or values.size < 64:
+        return False
+    head = values[:64].tolist()
+    if sum(len(repr(v)) for v in head) < _LONG_TEXT * len(head):
+        return False
+    return np.unique(head).size > _FEW_DISTINCT * len(head)
+
+
+def _fields(values: np.ndarray) -> np.ndarray:
+    """The CSV fields of one column as a ``(len(values), WIDTH)`` matrix of ASCII bytes padded with zeros."""
+    if _vectorized(values):
+        return float_fields(values)
+    text = _column_text(values)
+    return np.array(text, dtype=f"S{WIDTH}").view(np.uint8).reshape(len(text), WIDTH)
+
+
 def csv_chunks(frame: pd.DataFrame, rows: int = CHUNK_ROWS) -> Iterator[str]:
     """``frame.to_csv(index=False, lineterminator="\n")`` for a frame of numeric columns (the time series), in
-    pieces of at most ``rows`` lines (the header first), so memory stays bounded for long series."""
+    pieces of at most ``rows`` lines (the header first), so memory stays bounded for long series. Each piece is one
+    matrix of bytes (a row per line, ``WIDTH`` bytes per field and its separator) whose padding is dropped."""
     columns = [str(c) for c in frame.columns]
     for name in columns:
         if any(ch in name for ch in ',"\n\r'):
@@ -62,10 +89,15 @@ def csv_chunks(frame: pd.DataFrame, rows: int = CHUNK_ROWS) -> Iterator[str]:
         if a.dtype.kind not in "iubf":
             raise ParameterError(f"time-series columns must be numeric, got dtype {a.dtype}")
     yield ",".join(columns) + "\n"
+    step = WIDTH + 1
     for start in range(0, len(frame), rows):
-        fields = [_column_text(a[start : start + rows]) for a in arrays]
-        lines = fields[0] if len(fields) == 1 else list(map(",".join, zip(*fields, strict=True)))
-        yield "\n".join(lines) + "\n"
+        stop = min(start + rows, len(frame))
+        lines = np.zeros((stop - start, step * len(arrays)), dtype=np.uint8)
+        for i, a in enumerate(arrays):
+            lines[:, i * step : i * step + WIDTH] = _fields(a[start:stop])
+            lines[:, i * step + WIDTH] = ord(",")
+        lines[:, -1] = ord("\n")
+        yield lines[lines != 0].tobytes().decode("ascii")
 
 
 def format_csv(frame: pd.DataFrame) -> str:
