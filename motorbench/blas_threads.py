@@ -1,5 +1,5 @@
 """One BLAS thread per motorbench process: imported first by the command line (cli.py) and by every forkserver
-worker (executors.PRELOAD), before numpy loads.
+worker (pool_start.PRELOAD), before numpy loads.
 
 Process-level parallelism already uses every core; numpy's OpenBLAS would otherwise start one spinning thread per
 core in every process, and two workers on two cores then slow each other down (measured in docs/performance.md:

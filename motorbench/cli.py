@@ -25,42 +25,30 @@ from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 from typing import Annotated, Any, NoReturn
 
-import typer  # registers no exit handler: quick_exit's, below, is the first and so runs last
-from typer.core import TyperGroup
-
 # blas_threads: before numpy is imported; quick_exit: before any other module registers an exit handler
-from . import __version__, blas_threads, quick_exit  # noqa: F401
-from .errors import ConfigError, MotorbenchError, ParameterError
+from . import blas_threads, pool_start, quick_exit  # noqa: F401
+
+
+def _own_command_line() -> bool:
+    """Whether this module is being imported by the process's own command line: ``python -m motorbench.cli``, or
+    the console script running as ``__main__`` (not a worker re-importing it as ``__mp_main__``, whose
+    ``sys.argv`` is the parent's, nor an import from other code)."""
+    main = sys.modules.get("__main__")
+    return __name__ == "__main__" or (Path(sys.argv[0]).name == "motorbench"
+                                      and getattr(main, "__file__", None) == sys.argv[0])
+
+
+if _own_command_line():
+    pool_start.warm_up_for(sys.argv[1:])  # before importing Typer: the workers' imports start ~0.1 s sooner
+
+import typer  # noqa: E402 - registers no exit handler: quick_exit's is the first and so runs last
+from typer.core import TyperGroup  # noqa: E402
+
+from . import __version__  # noqa: E402
+from .errors import ConfigError, MotorbenchError, ParameterError  # noqa: E402
 
 BAD_INPUT = 2
 FAILED = 1
-
-#: The commands whose tasks run on the process pool unless ``--executor`` says otherwise.
-POOL_COMMANDS = frozenset({"run", "sweep", "sweep-order", "reproduce"})
-
-
-def _warm_up_early(argv: Sequence[str]) -> None:
-    """Start the process pool's forkserver before Typer builds and parses the command (0.1-0.15 s sooner than the
-    command's own ``_check_executor``, which then finds it running), for a command line that will ask for it: a
-    command of ``POOL_COMMANDS``, no ``--help``, ``--executor process`` (the default); with the figure modules
-    unless the last of ``--plots``/``--no-plots`` is ``--no-plots``. Any other command line starts nothing."""
-    args = list(argv)
-    if not args or args[0] not in POOL_COMMANDS or "--help" in args or "-h" in args:
-        return
-    executor, figures = "process", True
-    for i, arg in enumerate(args):
-        if arg == "--executor" and i + 1 < len(args):
-            executor = args[i + 1]
-        elif arg.startswith("--executor="):
-            executor = arg.partition("=")[2]
-        elif arg in ("--plots", "--no-plots"):
-            figures = arg == "--plots"
-    if executor != "process":
-        return
-    from .executors import warm_up
-
-    with contextlib.suppress(OSError):  # e.g. no processes left: the command's own start reports it
-        warm_up(executor, figures=figures)
 
 # Click's exception base: typer >= 0.29 vendors click and exposes it as typer.TyperException.
 _UsageErrorBase: type[Exception] = (
@@ -79,7 +67,7 @@ class _OneLineUsageErrors(TyperGroup):
                                 windows_expand_args=windows_expand_args, **extra)
         if args is not None:
             self._main(args, prog_name, complete_var, windows_expand_args, **extra)
-        _warm_up_early(sys.argv[1:])  # this process's own command line (console script, python -m)
+        pool_start.warm_up_for(sys.argv[1:])  # this process's own command line (if not started at import)
         try:
             self._main(args, prog_name, complete_var, windows_expand_args, **extra)
         except SystemExit as exc:

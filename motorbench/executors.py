@@ -67,36 +67,30 @@ from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any, Generic, Protocol, TypeAlias, TypeVar
 
 from .errors import ParameterError
+from .pool_start import FIGURE_PRELOAD, PRELOAD, default_context, warm_up
 
 if TYPE_CHECKING:
-    from multiprocessing.context import DefaultContext, ForkContext, ForkServerContext, SpawnContext
-
-    #: A start method's context, as ``multiprocessing.get_context`` returns it (``BaseContext`` has no ``Process``).
-    MPContext: TypeAlias = DefaultContext | SpawnContext | ForkContext | ForkServerContext
+    from .pool_start import MPContext
 
 __all__ = [
     "EXECUTORS",
     "DaskExecutor",
     "Executor",
+    "FIGURE_PRELOAD",
     "InlineExecutor",
     "Outcome",
+    "PRELOAD",
     "ProcessExecutor",
     "TaskError",
     "available_executors",
     "call_safely",
+    "default_context",
     "make_executor",
     "warm_up",
 ]
 
 T = TypeVar("T")
 R = TypeVar("R")
-
-#: The modules every worker process imports up front (forkserver preload), in order: one BLAS thread per worker
-#: (set before numpy loads), the server's exit without teardown (``quick_exit``), then the worker.
-PRELOAD = ("motorbench.blas_threads", "motorbench.quick_exit", "motorbench.closed_loop")
-#: What :func:`warm_up` adds for a command that draws figures.
-FIGURE_PRELOAD = ("motorbench.plots",)
-
 
 class TaskError(Exception):
     """Why one item failed: an exception inside ``fn`` (``kind='exception'``) or a dead worker (``'died'``).
@@ -233,28 +227,6 @@ class InlineExecutor(_Base):
             if then is not None:
                 queue.extend(then(outcome))
             yield outcome
-
-
-def default_context() -> MPContext:
-    """``forkserver`` (with ``motorbench.closed_loop`` preloaded) where available, else ``spawn``."""
-    if "forkserver" in multiprocessing.get_all_start_methods():
-        ctx = multiprocessing.get_context("forkserver")
-        ctx.set_forkserver_preload(list(PRELOAD))
-        return ctx
-    return multiprocessing.get_context("spawn")
-
-
-def warm_up(name: str, *, figures: bool = False) -> None:
-    """Start what the workers of executor ``name`` fork from, in the background, and return at once: for
-    ``process`` with ``forkserver``, the server process, which imports :data:`PRELOAD` (numpy, scipy, pandas,
-    the controllers: ~0.7 s) while the caller validates its configs, instead of after the first task is
-    submitted; with ``figures``, also :data:`FIGURE_PRELOAD` (matplotlib, ~0.45 s), imported once there instead
-    of once in every worker that draws. Only the first call in a process starts the server; other executors
-    and start methods need nothing."""
-    if name == "process" and default_context().get_start_method() == "forkserver":
-        if figures:
-            multiprocessing.get_context("forkserver").set_forkserver_preload([*PRELOAD, *FIGURE_PRELOAD])
-        multiprocessing.forkserver.ensure_running()
 
 
 def _init_worker(sys_path: Sequence[str]) -> None:

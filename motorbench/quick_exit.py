@@ -7,7 +7,7 @@ last line; whoever waits for the process, or reads its stdout and stderr to thei
 * the command line's own process: cli.py imports this module before anything else, so that the exit handler
   registered here runs after every other one (multiprocessing's, temporary folders', ...); ``arm(code)`` is
   called with the exit code of the process's own command line only (not for a CliRunner in a test);
-* the process pool's forkserver (``executors.PRELOAD``), which holds nothing to flush or clean up but keeps the
+* the process pool's forkserver (``pool_start.PRELOAD``), which holds nothing to flush or clean up but keeps the
   command's stdout and stderr open until it has torn down: armed when ``multiprocessing.forkserver.main`` (the
   server's preload) imports this module, and only then (its workers inherit the flag but end with
   ``os._exit`` anyway).

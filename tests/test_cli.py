@@ -511,9 +511,27 @@ def test_console_script_output_is_complete_and_only_its_own_command_line_skips_t
     ([], []),
 ])
 def test_the_forkserver_starts_before_parsing_only_for_commands_that_use_it(monkeypatch, argv, expected):
-    import motorbench.executors
+    from motorbench import pool_start
 
     calls: list[tuple[str, bool]] = []
-    monkeypatch.setattr(motorbench.executors, "warm_up", lambda name, *, figures=False: calls.append((name, figures)))
-    cli._warm_up_early(argv)
+    monkeypatch.setattr(pool_start, "warm_up", lambda name, *, figures=False: calls.append((name, figures)))
+    pool_start.warm_up_for(argv)
     assert calls == expected
+
+
+def test_console_script_runs_on_the_process_pool(tmp_path):
+    """The installed entry point's own script (``motorbench``, run as ``__main__``) starts the forkserver before
+    importing Typer; its workers import that script again as ``__mp_main__`` with the parent's ``sys.argv`` and
+    must not start a server of their own (they would die bootstrapping): every task runs, figures included."""
+    script = tmp_path / "bin" / "motorbench"
+    script.parent.mkdir()
+    script.write_text("import sys\nfrom motorbench.cli import app\nif __name__ == '__main__':\n    sys.exit(app())\n")
+    config = write_config(tmp_path)
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join(
+        filter(None, [str(Path(cli.__file__).parent.parent), os.environ.get("PYTHONPATH")]))}
+    done = subprocess.run([sys.executable, str(script), "run", str(config), "--out", str(tmp_path / "r"),
+                           "--workers", "2", "--no-progress"], capture_output=True, text=True, env=env, timeout=300)
+    assert done.returncode == 0, done.stderr
+    manifest = json.loads((tmp_path / "r" / "tiny" / "manifest.json").read_text())
+    assert manifest["status"] == "ok" and manifest["plots_error"] is None and manifest["files"]["plots"]
+    assert all(t["status"] == "ok" for t in manifest["tasks"])
