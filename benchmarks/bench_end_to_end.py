@@ -140,8 +140,17 @@ E2E_CHANGES = """What issue 14 changed around the controllers (each in its own m
   filters its records from the same schedule (`KalmanFilter.filter_record`, 1.1 -> 0.15-0.28 s per order).
 * **No scipy.signal** (`filters.py`, bit for bit `lfilter`), scipy.stats imported only for multi-seed statistics:
   `validate` and `--help` import neither (nor matplotlib; `tests/test_imports.py`).
-* **Time-series CSV** written by `timeseries.write_timeseries_csv`: the bytes `DataFrame.to_csv` writes, 2.5x
-  faster, in pieces of bounded memory.
+* **Time-series CSV** written by `timeseries.write_timeseries_csv`: the bytes `DataFrame.to_csv` writes, in
+  pieces of bounded memory; the signal columns by `float_text.float_fields`, Python's `repr` of a whole array in
+  numpy (the correctly rounded p-digit decimals in extended precision, the fewest digits that read back, `repr`
+  itself for the ~0.5 % of values the rounding bound cannot decide): a Case III MPC_p series 0.49 CPU-s with
+  pandas, 0.23 with `repr` per value, 0.16.
+* **Process start and end** (`pool_start.py`, `quick_exit.py`): the console script starts the forkserver
+  before importing Typer (its imports begin ~0.1-0.15 s sooner; the pipeline module, which every unit of work
+  needs, is preloaded there instead of in each worker); the command's process and the forkserver end without the
+  interpreter's teardown once their output is flushed: a caller reading the command's stdout/stderr to their end
+  (as this benchmark does) waited 0.45-0.5 s after the last line (the parent's teardown, then the forkserver's,
+  which held the pipes open), now 0.02-0.04 s.
 * **Figures**: each panel draws the min/max envelope of its pixel columns (every sample in the insets), and each
   figure is laid out once and drawn once (pixel-identical PNGs; the six Case III figures' CPU 2.8 -> 2.2 s). Then
   (`plots._place_axes`) the time-series figures and the order sweep get their margins from the measured sizes of
