@@ -15,12 +15,14 @@ zero and leaves (each step lowers the dual objective, so no cycling). A joining 
 rows (``M_WW`` would be singular) takes a pure dual step instead, which drives one working multiplier to zero; if
 none can reach zero the QP is infeasible.
 
-Cost per step: the Cholesky factor ``L`` of ``M_WW`` is built once (LAPACK ``potrf``); a joining row grows it by
-one row (one triangular solve, no factorisation); a leaving row refactors only the block behind it (or the whole
-factor when that is cheaper). Each solve is two triangular solves through LAPACK's ``trtrs`` (scipy.linalg.lapack,
-no argument checking), and the violation of every row is one mat-vec ``G (W_W lambda_W)``; ``M`` itself is only
-gathered on the working rows. A warm start that is nearly right leaves phase 1 one row at a time (the most
-negative multiplier first).
+Cost per step, which is mostly the number of numpy and LAPACK calls at these sizes (k <= ~100 working rows): the
+Cholesky factor ``M_WW = U'U`` is kept upper triangular in LAPACK's packed column storage in one preallocated
+buffer, so the factor of the first k working rows is the buffer's first k(k+1)/2 entries: a joining row appends its
+column (one packed triangular solve ``tpsv``, no copy of the factor), a solve is one ``pptrs``, and the start set
+is factored by one gather of M's packed upper triangle and one ``pptrf``. A leaving row keeps the columns before it
+and refactors only the block behind it (or the whole factor when that is cheaper). The violation of every row is
+one mat-vec ``G (W_W lambda_W)``; ``M`` itself is only gathered on the working rows. A warm start that is nearly
+right leaves phase 1 one row at a time (the most negative multiplier first).
 """
 
 from __future__ import annotations
@@ -36,7 +38,14 @@ __all__ = ["DualActiveSet", "DualResult"]
 #: (d^2 > PIVOT_MIN M_jj: the row's angle to the working rows' span, in the M metric, above ~1e-6 rad).
 PIVOT_MIN = 1e-12
 
-_potrf, _trtrs = scipy.linalg.lapack.get_lapack_funcs(("potrf", "trtrs"), (np.empty(1),))
+_ONE = (np.empty(1),)
+_pptrf, _pptrs, _potrf = scipy.linalg.lapack.get_lapack_funcs(("pptrf", "pptrs", "potrf"), _ONE)
+_tpsv = scipy.linalg.blas.get_blas_funcs("tpsv", _ONE)
+
+
+def _packed_position(i: np.ndarray, j: np.ndarray) -> np.ndarray:
+    """Position of entry (i, j), i <= j, of an upper triangle in LAPACK's packed column storage."""
+    return j * (j + 1) // 2 + i
 
 
 class DualResult:
@@ -60,62 +69,90 @@ class DualActiveSet:
         self.WT = np.ascontiguousarray(WT)
         self.G = np.ascontiguousarray(G)
         self._diag = np.ascontiguousarray(np.diag(self.M))
+        self._m = self.M.shape[0]
+        self._flat = self.M.reshape(-1)
+        # at most nz rows are independent; one more slot so a full set can still test a joining row (a start set
+        # with more rows, which must depend on each other, grows the buffers)
+        self._room(min(self._m, self.WT.shape[1]) + 1)
+
+    def _room(self, kmax: int) -> None:
+        self._kmax = kmax
+        cols = np.arange(kmax)
+        # (row, column) of every packed position, column by column: the first k(k+1)/2 are the leading k x k block
+        self._pj = np.repeat(cols, cols + 1)
+        self._pi = np.concatenate([np.arange(j + 1) for j in cols])
+        self._pdiag = _packed_position(cols, cols)
+        self._ap = np.zeros(kmax * (kmax + 1) // 2)  # the factor U of M_WW (packed upper), U'U = M_WW
 
     # ------------------------------------------------------------------------------------------------------
-    def _factor(self, idx: np.ndarray) -> tuple[np.ndarray, int]:
-        """Cholesky factor (lower, Fortran order) of M[idx, idx], or the position of the first row that depends on
-        the rows before it (then the factor is meaningless); -1 when all are independent."""
-        if not idx.size:
-            return np.zeros((0, 0), order="F"), -1
-        # M[idx, idx] by two takes (half the time of np.ix_'s gather here); symmetric, so its transpose is the
-        # Fortran-ordered copy potrf wants
-        MA = self.M.take(idx, axis=0).take(idx, axis=1)
-        L, info = _potrf(MA.T, lower=1, clean=1, overwrite_a=1)
+    def factor(self, idx: np.ndarray) -> int:
+        """Factor M[idx, idx] into the packed buffer; -1, or the position of the first row that depends on the rows
+        before it (then the factor is meaningless)."""
+        k = idx.size
+        if not k:
+            return -1
+        if k >= self._kmax:
+            self._room(k + 1)
+        nk = k * (k + 1) // 2
+        pos = idx.take(self._pj[:nk])
+        pos *= self._m
+        pos += idx.take(self._pi[:nk])
+        ap = self._ap[:nk]
+        self._flat.take(pos, out=ap)
+        ul, info = _pptrf(k, ap, lower=0, overwrite_ap=1)
+        if ul is not ap:  # f2py worked on a copy (it does not for a contiguous float64 view)
+            ap[:] = ul
         if info > 0:
-            return L, info - 1
-        piv = np.diagonal(L) ** 2
-        bad = np.flatnonzero(piv <= PIVOT_MIN * self._diag[idx])
-        return L, (int(bad[0]) if bad.size else -1)
+            return info - 1
+        piv = ap.take(self._pdiag[:k])
+        piv *= piv
+        bad = np.flatnonzero(piv <= PIVOT_MIN * self._diag.take(idx))
+        return int(bad[0]) if bad.size else -1
 
-    def _start(self, idx: np.ndarray, max_steps: int) -> tuple[np.ndarray, np.ndarray, int] | None:
-        """Factor the start set, dropping rows that depend on earlier ones."""
-        steps = 0
-        while True:
-            L, bad = self._factor(idx)
-            if bad < 0:
-                return L, idx, steps
-            steps += 1
-            if steps > max_steps:
-                return None
-            idx = np.delete(idx, bad)
+    def factor_dense(self, k: int) -> np.ndarray:
+        """The current factor of k working rows as a dense lower-triangular L = U' (L L' = M_WW; for tests)."""
+        L = np.zeros((k, k))
+        nk = k * (k + 1) // 2
+        L[self._pj[:nk], self._pi[:nk]] = self._ap[:nk]
+        return L
 
-    def _drop(self, L: np.ndarray, idx: np.ndarray, p: int) -> np.ndarray | None:
-        """The factor without row/column p (``idx``: the working set without it): the leading block and the rows
-        below it stay, the trailing block is refactored from ``L33 L33' + l l'`` (l = L[p+1:, p]), which costs
-        little when p is in the back half; else M[idx, idx] is factored afresh (fewer flops). None if rounding made
-        it indefinite."""
-        k = L.shape[0]
-        if 2 * (k - 1 - p) > k:
-            Lf, bad = self._factor(idx)
-            return None if bad >= 0 else Lf
-        Ln = np.zeros((k - 1, k - 1), order="F")
-        Ln[:p, :p] = L[:p, :p]
-        Ln[p:, :p] = L[p + 1:, :p]
-        if p < k - 1:
-            L33 = L[p + 1:, p + 1:]
-            lp = L[p + 1:, p]
-            S = L33 @ L33.T
-            S += np.outer(lp, lp)
-            T, info = _potrf(S, lower=1, clean=1, overwrite_a=1)
-            if info != 0:
-                return None
-            Ln[p:, p:] = T
-        return Ln
+    def drop(self, idx: np.ndarray, p: int) -> bool:
+        """Remove working row p from the factor of ``len(idx) + 1`` rows (``idx``: the working set without it).
+        Columns before p stay; the rows above p of the later columns move with them; the trailing block is
+        refactored from ``U33'U33 + u u'`` (u = U[p, p+1:]), which costs little when p is in the back half; else
+        M[idx, idx] is factored afresh (fewer flops). False if rounding made it indefinite."""
+        k1 = idx.size
+        t = k1 - p  # rows behind p
+        if 2 * t > k1 + 1:
+            return self.factor(idx) < 0
+        if t == 0:  # the last row: the leading block is the factor
+            return True
+        ap = self._ap
+        # old column p+1+c holds (rows 0..p-1: kept) U[p, p+1+c] (u) and the trailing block's column c
+        U33 = np.zeros((t, t), order="F")
+        u = np.empty(t)
+        for c in range(t):
+            src = (p + 1 + c) * (p + 2 + c) // 2
+            u[c] = ap[src + p]
+            U33[:c + 1, c] = ap[src + p + 1:src + p + 2 + c]
+        S = U33.T @ U33
+        S += np.multiply.outer(u, u)
+        T, info = _potrf(S, lower=0, clean=0, overwrite_a=1)
+        if info != 0:
+            return False
+        # new column p+c: the old column p+1+c's rows above p, then T's column c; it ends where the old column
+        # p+1+c starts, so nothing is overwritten before it is read
+        for c in range(t):
+            dst = (p + c) * (p + c + 1) // 2
+            src = dst + p + c + 1
+            ap[dst:dst + p] = ap[src:src + p]
+            ap[dst + p:src] = T[:c + 1, c]
+        return True
 
-    @staticmethod
-    def _solve(L: np.ndarray, rhs: np.ndarray) -> np.ndarray:
-        y = _trtrs(L, rhs, lower=1)[0]
-        return _trtrs(L, y, lower=1, trans=1)[0]
+    def _solve(self, k: int, rhs: np.ndarray) -> np.ndarray:
+        """M_WW x = rhs (rhs: a fresh array, overwritten)."""
+        x, _ = _pptrs(k, self._ap, rhs.reshape(k, 1), overwrite_b=1)
+        return x.reshape(k)
 
     # ------------------------------------------------------------------------------------------------------
     def solve(self, b: np.ndarray, z_unc: np.ndarray, start: np.ndarray, row_scale: np.ndarray, *,
@@ -124,93 +161,115 @@ class DualActiveSet:
         ``(G z - h)_i <= tol row_scale_i`` and every multiplier >= 0 (the caller's KKT check decides whether the
         plan is accepted). None if more than ``max_steps`` working-set changes would be needed, or the QP is
         infeasible (a pure dual step that no multiplier blocks)."""
-        M, WT, G = self.M, self.WT, self.G
-        got = self._start(np.asarray(start, dtype=np.intp), max_steps)
-        if got is None:
-            return None
-        L, idx, steps = got
-        lam = self._solve(L, b[idx]) if idx.size else np.zeros(0)
-        # phase 1: a working set with non-negative multipliers (the most negative leaves, one at a time: dropping
-        # them all at once can cascade through a nearly right warm start)
-        while lam.size and float(lam.min()) < 0.0:
+        M, WT, G, diag = self.M, self.WT, self.G, self._diag
+        idx = np.array(start, dtype=np.intp)
+        steps = 0
+        while True:  # factor the start set, dropping rows that depend on earlier ones
+            bad = self.factor(idx)
+            if bad < 0:
+                break
             steps += 1
             if steps > max_steps:
                 return None
-            p = int(np.argmin(lam))
-            idx = np.delete(idx, p)
-            Ld = self._drop(L, idx, p)
-            if Ld is None:
+            idx = np.delete(idx, bad)
+        ap, kmax = self._ap, self._kmax
+        k = idx.size
+        if k >= kmax:
+            return None
+        ib = np.empty(kmax, dtype=np.intp)  # the working rows, in the factor's order: ib[:k]
+        lb = np.empty(kmax)  # the multipliers a Lawson-Hanson step starts from: lb[:k]
+        ib[:k] = idx
+        lam = self._solve(k, b.take(idx)) if k else np.zeros(0)
+        # phase 1: a working set with non-negative multipliers (the most negative leaves, one at a time: dropping
+        # them all at once can cascade through a nearly right warm start)
+        while k and float(lam.min()) < 0.0:
+            steps += 1
+            if steps > max_steps:
                 return None
-            L = Ld
-            lam = self._solve(L, b[idx]) if idx.size else np.zeros(0)
+            p = int(lam.argmin())
+            ib[p:k - 1] = ib[p + 1:k]
+            k -= 1
+            if not self.drop(ib[:k], p):
+                return None
+            lam = self._solve(k, b.take(ib[:k])) if k else np.zeros(0)
         # phase 2: the most violated row joins; multipliers stay non-negative
         while True:
-            dz = lam @ WT.take(idx, axis=0) if idx.size else np.zeros(WT.shape[1])
-            v = b - G @ dz  # G z - h
+            idx = ib[:k]
+            dz = lam @ WT.take(idx, axis=0) if k else np.zeros(WT.shape[1])
+            v = G @ dz
+            np.subtract(b, v, out=v)  # G z - h
             v /= row_scale
-            v_w = v[idx]  # the working rows' own (~0), kept for the result
+            v_w = v.take(idx)  # the working rows' own (~0), kept for the result
             v[idx] = -np.inf
-            j = int(np.argmax(v))
+            j = int(v.argmax())
             if not v[j] > tol:
                 v[idx] = v_w
-                return DualResult(idx, lam, z_unc - dz, dz, steps, v)
+                return DualResult(idx.copy(), lam, z_unc - dz, dz, steps, v)
             lam_j = 0.0
             while True:  # join j (after pure dual steps if it depends on the working rows)
                 steps += 1
                 if steps > max_steps:
                     return None
-                k = idx.size
-                r = _trtrs(L, M[j, idx], lower=1)[0] if k else np.zeros(0)
-                d2 = float(self._diag[j] - r @ r)
-                if d2 > PIVOT_MIN * float(self._diag[j]):
+                if k:
+                    r = _tpsv(k, ap, M[j].take(idx), lower=0, trans=1, overwrite_x=1)  # U' r = M_Wj
+                    d2 = float(diag[j] - r @ r)
+                else:
+                    r, d2 = np.zeros(0), float(diag[j])
+                if d2 > PIVOT_MIN * float(diag[j]):
                     break
                 if k == 0:
                     return None  # a zero row violated: infeasible
                 # dependent: lambda_W(t) = lambda_W - t d, lambda_j = lam_j + t lowers the dual objective at the
                 # rate v_j with no curvature until a working multiplier reaches zero; that row leaves
-                d = _trtrs(L, r, lower=1, trans=1)[0]
+                d = _tpsv(k, ap, r, lower=0, trans=0)  # M_WW^-1 M_Wj
                 pos = np.flatnonzero(d > 0.0)
                 if pos.size == 0:
                     return None  # the dual is unbounded: no z satisfies the rows (infeasible QP)
                 ratios = lam[pos] / d[pos]
-                p = int(pos[int(np.argmin(ratios))])
-                t = float(ratios.min())
+                q = int(ratios.argmin())
+                p = int(pos[q])
+                t = float(ratios[q])
                 lam = lam - t * d
                 lam_j += t
                 lam = np.delete(lam, p)
-                idx = np.delete(idx, p)
-                Ld = self._drop(L, idx, p)
-                if Ld is None:
+                ib[p:k - 1] = ib[p + 1:k]
+                k -= 1
+                idx = ib[:k]
+                if not self.drop(idx, p):
                     return None
-                L = Ld
-            Ln = np.zeros((k + 1, k + 1), order="F")
-            Ln[:k, :k] = L
-            Ln[k, :k] = r
-            Ln[k, k] = math.sqrt(d2)
-            L = Ln
-            idx = np.append(idx, j)
-            lam_old = np.append(lam, lam_j)
-            trial = self._solve(L, b[idx])
+            if k + 1 >= kmax:
+                return None
+            nk = k * (k + 1) // 2
+            ap[nk:nk + k] = r
+            ap[nk + k] = math.sqrt(d2)
+            ib[k] = j
+            k += 1
+            idx = ib[:k]
+            lb[:k - 1] = lam
+            lb[k - 1] = lam_j
+            lam_old = lb[:k]
+            trial = self._solve(k, b.take(idx))
             while True:  # Lawson-Hanson: step towards the trial until a multiplier reaches zero
-                bad_rows = np.flatnonzero(trial < 0.0)
-                if bad_rows.size == 0:
+                if not k or float(trial.min()) >= 0.0:
                     lam = trial
                     break
-                if idx[-1] == j and bad_rows[-1] == idx.size - 1 and lam_old[-1] <= 0.0:
+                bad_rows = np.flatnonzero(trial < 0.0)
+                if ib[k - 1] == j and bad_rows[-1] == k - 1 and lb[k - 1] <= 0.0:
                     return None  # the joining row's own multiplier negative: rounding; let the caller fall back
                 steps += 1
                 if steps > max_steps:
                     return None
                 lo = lam_old[bad_rows]
                 ratios = lo / (lo - trial[bad_rows])
-                q = int(np.argmin(ratios))
+                q = int(ratios.argmin())
                 t = float(ratios[q])
                 p = int(bad_rows[q])
-                lam_old = lam_old + t * (trial - lam_old)
-                lam_old = np.delete(lam_old, p)
-                idx = np.delete(idx, p)
-                Ld = self._drop(L, idx, p)
-                if Ld is None:
+                lam_old += t * (trial - lam_old)
+                lb[p:k - 1] = lb[p + 1:k]
+                ib[p:k - 1] = ib[p + 1:k]
+                k -= 1
+                idx = ib[:k]
+                lam_old = lb[:k]
+                if not self.drop(idx, p):
                     return None
-                L = Ld
-                trial = self._solve(L, b[idx]) if idx.size else np.zeros(0)
+                trial = self._solve(k, b.take(idx)) if k else np.zeros(0)

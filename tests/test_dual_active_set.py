@@ -60,6 +60,29 @@ def test_random_qps_match_quadprog_and_daqp_from_any_start(dependent):
             np.testing.assert_allclose(res.violation, (G @ res.z - h) / (1.0 + np.abs(h)), rtol=0, atol=1e-12)
 
 
+def test_larger_random_qps_match_daqp_from_warm_and_wrong_starts():
+    """Sizes like the MPC's (up to 40 variables, 120 rows): many joins and leaves, drops anywhere in the packed
+    factor; from the right set, a perturbed one (rows swapped) and a wrong one the result equals DAQP's."""
+    rng = np.random.default_rng(21)
+    for trial in range(12):
+        n, m = int(rng.integers(15, 41)), int(rng.integers(40, 121))
+        H, q, G, h = random_qp(rng, n, m)
+        q *= 4.0  # far from feasible: many active rows
+        das, z_unc = dual_data(H, q, G)
+        ref, _, flag, _ = daqp.solve(H, q, G, h, np.full(m, -1e30))
+        assert flag >= 1
+        b = G @ z_unc - h
+        act = np.flatnonzero(G @ ref - h > -1e-9 * (1 + np.abs(h)))
+        swapped = np.union1d(act[1:], rng.choice(m, size=3, replace=False))
+        for start in (act, swapped, rng.choice(m, size=min(m, n), replace=False), np.zeros(0, dtype=int)):
+            res = das.solve(b, z_unc, rng.permutation(start), 1.0 + np.abs(h), max_steps=400)
+            assert res is not None, (trial, start)
+            assert np.max(np.abs(res.z - ref)) < TOL * max(1.0, np.max(np.abs(ref)))
+            lam = np.zeros(m)
+            lam[res.idx] = res.lam
+            assert check_kkt(H, q, G, h, res.z, lam, KKT_EXACT).ok
+
+
 def test_infeasible_rows_are_reported_as_none():
     H = np.eye(2)
     G = np.array([[1.0, 0.0], [-1.0, 0.0]])
@@ -176,16 +199,35 @@ def test_path_counts_sum_to_the_steps_and_name_every_path(solver):
 
 def test_dropping_a_row_updates_the_factor_to_the_reduced_matrix():
     """Both ways of removing a working row (trailing-block update behind it, or a fresh factor when that is cheaper)
-    give the Cholesky factor of the reduced matrix."""
+    give the Cholesky factor of the reduced matrix, also after rows joined the packed factor one by one."""
     rng = np.random.default_rng(4)
     X = rng.normal(size=(12, 20))
     M = X @ X.T
     das = DualActiveSet(M, np.eye(12), np.eye(12))
     idx = np.arange(12)
-    L, bad = das._factor(idx)
-    assert bad < 0
     for p in range(12):
+        assert das.factor(idx) < 0
         rest = np.delete(idx, p)
-        Ld = das._drop(L, rest, p)
-        assert Ld is not None
-        np.testing.assert_allclose(np.tril(Ld), np.linalg.cholesky(M[np.ix_(rest, rest)]), rtol=0, atol=1e-10)
+        assert das.drop(rest, p)
+        np.testing.assert_allclose(das.factor_dense(11), np.linalg.cholesky(M[np.ix_(rest, rest)]), rtol=0,
+                                   atol=1e-10)
+    # repeated drops from a factor of permuted rows
+    order = rng.permutation(12)
+    assert das.factor(order) < 0
+    for p in (3, 9, 0, 7, 5):
+        order = np.delete(order, p)
+        assert das.drop(order, p)
+        np.testing.assert_allclose(das.factor_dense(order.size), np.linalg.cholesky(M[np.ix_(order, order)]),
+                                   rtol=0, atol=1e-10)
+
+
+def test_a_start_row_that_depends_on_earlier_ones_is_found():
+    """The start factor names the first working row in the span of the rows before it (the solve drops it)."""
+    rng = np.random.default_rng(8)
+    G = rng.normal(size=(6, 4))
+    G[4] = G[0] - 2.0 * G[2]
+    M = G @ G.T
+    das = DualActiveSet(M, G, G)
+    assert das.factor(np.array([0, 1, 2, 3])) < 0
+    assert das.factor(np.array([0, 2, 4, 1])) == 2
+    assert das.factor(np.array([4, 5, 0, 2])) == 3
