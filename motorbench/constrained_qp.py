@@ -317,6 +317,7 @@ class ConstrainedTrackingQP:
         self._Hz_buf = np.zeros(nz)  # H_z z of a vertex (its slack part stays 0)
 
         self._active = np.zeros(self.m, dtype=bool)
+        self._lam_prev = np.zeros(self.m)  # the multipliers of the last exact solve (for the next warm start)
         self._warm = False
         self.counts = dict.fromkeys(PATHS, 0)
         self.soft_steps = 0  # steps whose plan uses a slack > 0
@@ -345,6 +346,7 @@ class ConstrainedTrackingQP:
 
     def reset(self) -> None:
         self._active[:] = False
+        self._lam_prev[:] = 0.0
         self._warm = False
         self.counts = dict.fromkeys(PATHS, 0)
         self.soft_steps = 0
@@ -499,33 +501,41 @@ class ConstrainedTrackingQP:
         v /= rs
         return z, sel, lam, Hz, Gl, v
 
-    def _exact(self, z_unc, h, rs, q, start, status: str, tries: int,
-               max_steps: int) -> ConstrainedSolution | None:
+    def _exact(self, z_unc, h, rs, q, start, status: str, tries: int, max_steps: int,
+               start_lam: np.ndarray | None = None) -> ConstrainedSolution | None:
         """The dual active-set solve (dual_active_set) from ``start``, KKT-certified; None if it did not settle in
         ``max_steps`` working-set changes or its plan fails the certificate. A start with one row per sample is
-        first solved as a vertex (:meth:`_vertex`) and accepted if it passes the certificate."""
+        first solved as a vertex (:meth:`_vertex`) and accepted if it passes the certificate. ``start_lam``:
+        multipliers (one per row) the dual leaves phase 1 from; by default the previous exact solve's, shifted by one
+        sample."""
         if self._warm and self.ns <= 1:
             vert = self._vertex(start, h, rs, q)
             if vert is not None:
                 sol = self._certify_rows(vert[0], vert[1], vert[2], q, h, rs, status, tries + 1,
                                          violation=vert[5], Hz=vert[3], Gl=vert[4])
                 if sol is not None:
-                    self._active[:] = False
-                    self._active[vert[1]] = True
-                    self._warm = True
+                    self._keep(vert[1], vert[2])
                     return sol
         b = self.G @ z_unc  # the dual's linear term (not needed when the vertex solve is accepted)
         b -= h
-        res = self._das.solve(b, z_unc, start, rs, max_steps=max_steps)
+        if start_lam is None and self._warm:  # the previous multipliers, shifted as the working set is
+            start_lam = self._lam_prev.take(self._src)
+        res = self._das.solve(b, z_unc, start, rs, max_steps=max_steps, start_lam=start_lam)
         if res is None:
             return None
         sol = self._certify_rows(res.z, res.idx, res.lam, q, h, rs, status, tries + res.steps + 1,
                                  violation=res.violation)
         if sol is not None:
-            self._active[:] = False
-            self._active[res.idx] = True
-            self._warm = True
+            self._keep(res.idx, res.lam)
         return sol
+
+    def _keep(self, rows: np.ndarray, lam: np.ndarray) -> None:
+        """Keep an accepted exact solve's working set and multipliers for the next step's warm start."""
+        self._active[:] = False
+        self._active[rows] = True
+        self._lam_prev[:] = 0.0
+        self._lam_prev[rows] = lam
+        self._warm = True
 
     def _certify_rows(self, z, idx, lam_idx, q, h, rs, status, iterations, **products) -> ConstrainedSolution | None:
         """An exact solve's (z, multipliers on the rows idx) certified by ``kkt.check_kkt_rows`` with ``KKT_EXACT``
@@ -583,7 +593,7 @@ class ConstrainedTrackingQP:
         scale = max(1.0, float(np.max(np.abs(lam))))
         guess = np.flatnonzero(lam / scale > resid / (1.0 + np.abs(h)))
         sol = self._exact(z_unc, h, rs, q, guess, "last_resort" if last_resort else "piqp_polished",
-                          int(res.info.iter), self.max_iter)
+                          int(res.info.iter), self.max_iter, start_lam=lam)
         if sol is not None:
             return sol
         sol = self._certify(z, np.maximum(lam, 0.0), q, h, "last_resort" if last_resort else "piqp",

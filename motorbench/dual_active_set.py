@@ -9,11 +9,16 @@ QP: ``min 1/2 z'Hz + q'z  s.t.  G z <= h`` with H positive definite and ``z_unc 
 whose optimality conditions (``lambda >= 0``, ``v = b - M lambda = G z - h <= 0``, ``lambda' v = 0``) are the QP's
 KKT conditions (stationarity holds by construction). :class:`DualActiveSet` solves it with Lawson and Hanson's
 active-set scheme (the NNLS structure of Goldfarb and Idnani's dual method): from a start working set (rows held
-with equality; the receding-horizon caller passes the previous step's set shifted by one sample), negative
-multipliers leave; then the most violated row joins, and a multiplier that would turn negative stops the step at
-zero and leaves (each step lowers the dual objective, so no cycling). A joining row that depends on the working
-rows (``M_WW`` would be singular) takes a pure dual step instead, which drives one working multiplier to zero; if
-none can reach zero the QP is infeasible.
+with equality; the receding-horizon caller passes the previous step's set and multipliers shifted by one sample),
+phase 1 reaches non-negative multipliers: from the caller's multipliers (a feasible dual point) it steps towards the
+working set's solution until a multiplier reaches zero, and that row leaves (without them, the most negative
+leaves). Then a violated row joins, and a multiplier that would turn negative stops the step at zero and leaves
+(each step lowers the dual objective, so no cycling). The joining row is the one whose violation would take the
+largest multiplier on its own, ``v_j / M_jj`` (any violated row is a valid choice). On the recorded limits-case3
+sequence (379 dual solves) the two choices together need 408 working-set changes instead of 588 (most negative
+leaves, most violated row per unit limit joins), and no solve more than 5 instead of up to 36. A joining row
+that depends on the working rows (``M_WW`` would be singular) takes a pure dual step instead, which drives one
+working multiplier to zero; if none can reach zero the QP is infeasible.
 
 Cost per step, which is mostly the number of numpy and LAPACK calls at these sizes (k <= ~100 working rows): the
 Cholesky factor ``M_WW = U'U`` is kept upper triangular in LAPACK's packed column storage in one preallocated
@@ -21,8 +26,7 @@ buffer, so the factor of the first k working rows is the buffer's first k(k+1)/2
 column (one packed triangular solve ``tpsv``, no copy of the factor), a solve is one ``pptrs``, and the start set
 is factored by one gather of M's packed upper triangle and one ``pptrf``. A leaving row keeps the columns before it
 and refactors only the block behind it (or the whole factor when that is cheaper). The violation of every row is
-one mat-vec ``G (W_W lambda_W)``; ``M`` itself is only gathered on the working rows. A warm start that is nearly
-right leaves phase 1 one row at a time (the most negative multiplier first).
+one mat-vec ``G (W_W lambda_W)``; ``M`` itself is only gathered on the working rows.
 """
 
 from __future__ import annotations
@@ -69,6 +73,8 @@ class DualActiveSet:
         self.WT = np.ascontiguousarray(WT)
         self.G = np.ascontiguousarray(G)
         self._diag = np.ascontiguousarray(np.diag(self.M))
+        pos = self._diag > 0.0
+        self._inv_diag = np.divide(1.0, self._diag, out=np.zeros_like(self._diag), where=pos)
         self._m = self.M.shape[0]
         self._flat = self.M.reshape(-1)
         # at most nz rows are independent; one more slot so a full set can still test a joining row (a start set
@@ -82,6 +88,8 @@ class DualActiveSet:
         self._pj = np.repeat(cols, cols + 1)
         self._pi = np.concatenate([np.arange(j + 1) for j in cols])
         self._pdiag = _packed_position(cols, cols)
+        self._cs = cols * (cols + 1) // 2  # where each column starts
+        self._ar = cols
         self._ap = np.zeros(kmax * (kmax + 1) // 2)  # the factor U of M_WW (packed upper), U'U = M_WW
 
     # ------------------------------------------------------------------------------------------------------
@@ -127,14 +135,19 @@ class DualActiveSet:
             return self.factor(idx) < 0
         if t == 0:  # the last row: the leading block is the factor
             return True
-        ap = self._ap
-        # old column p+1+c holds (rows 0..p-1: kept) U[p, p+1+c] (u) and the trailing block's column c
-        U33 = np.zeros((t, t), order="F")
-        u = np.empty(t)
-        for c in range(t):
-            src = (p + 1 + c) * (p + 2 + c) // 2
-            u[c] = ap[src + p]
-            U33[:c + 1, c] = ap[src + p + 1:src + p + 2 + c]
+        ap, cs, ar = self._ap, self._cs, self._ar
+        # the trailing block: old columns p+1..k1 below row p (their rows above p are kept) and u = U[p, p+1:]
+        if t <= 4:  # slices per column (fewer numpy calls for a short tail)
+            U33 = np.zeros((t, t), order="F")
+            u = np.empty(t)
+            for c in range(t):
+                src = (p + 1 + c) * (p + 2 + c) // 2
+                u[c] = ap[src + p]
+                U33[:c + 1, c] = ap[src + p + 1:src + p + 2 + c]
+        else:
+            starts = cs[p + 1:k1 + 1]
+            u = ap.take(starts + p)
+            U33 = np.triu(ap.take(starts + (ar[p + 1:p + 1 + t])[:, None]))
         S = U33.T @ U33
         S += np.multiply.outer(u, u)
         T, info = _potrf(S, lower=0, clean=0, overwrite_a=1)
@@ -142,11 +155,19 @@ class DualActiveSet:
             return False
         # new column p+c: the old column p+1+c's rows above p, then T's column c; it ends where the old column
         # p+1+c starts, so nothing is overwritten before it is read
-        for c in range(t):
-            dst = (p + c) * (p + c + 1) // 2
-            src = dst + p + c + 1
-            ap[dst:dst + p] = ap[src:src + p]
-            ap[dst + p:src] = T[:c + 1, c]
+        if t <= 4:
+            for c in range(t):
+                dst = (p + c) * (p + c + 1) // 2
+                src = dst + p + c + 1
+                ap[dst:dst + p] = ap[src:src + p]
+                ap[dst + p:src] = T[:c + 1, c]
+        else:
+            if p:
+                top = cs[p:k1][:, None] + ar[:p]
+                ap[top] = ap[top + ar[p + 1:k1 + 1][:, None]]
+            nt = t * (t + 1) // 2
+            ti, tj = self._pi[:nt], self._pj[:nt]
+            ap[cs.take(tj + p) + (ti + p)] = T[ti, tj]
         return True
 
     def _solve(self, k: int, rhs: np.ndarray) -> np.ndarray:
@@ -156,11 +177,12 @@ class DualActiveSet:
 
     # ------------------------------------------------------------------------------------------------------
     def solve(self, b: np.ndarray, z_unc: np.ndarray, start: np.ndarray, row_scale: np.ndarray, *,
-              max_steps: int, tol: float = 1e-10) -> DualResult | None:
+              max_steps: int, tol: float = 1e-10, start_lam: np.ndarray | None = None) -> DualResult | None:
         """Solve the dual for ``b = G z_unc - h`` from the working set ``start``. Settled: every row's violation
         ``(G z - h)_i <= tol row_scale_i`` and every multiplier >= 0 (the caller's KKT check decides whether the
         plan is accepted). None if more than ``max_steps`` working-set changes would be needed, or the QP is
-        infeasible (a pure dual step that no multiplier blocks)."""
+        infeasible (a pure dual step that no multiplier blocks). ``start_lam`` (one entry per row, negative ones
+        read as 0): multipliers to leave phase 1 from, e.g. the previous step's shifted by one sample."""
         M, WT, G, diag = self.M, self.WT, self.G, self._diag
         idx = np.array(start, dtype=np.intp)
         steps = 0
@@ -177,16 +199,46 @@ class DualActiveSet:
         if k >= kmax:
             return None
         ib = np.empty(kmax, dtype=np.intp)  # the working rows, in the factor's order: ib[:k]
+        inw = np.zeros(self._m, dtype=bool)  # membership of the working set
+        inw[idx] = True
+        sel = row_scale * self._inv_diag  # (G z - h)_j / row_scale_j * sel_j = b_j - (M lambda)_j over M_jj
         lb = np.empty(kmax)  # the multipliers a Lawson-Hanson step starts from: lb[:k]
         ib[:k] = idx
         lam = self._solve(k, b.take(idx)) if k else np.zeros(0)
-        # phase 1: a working set with non-negative multipliers (the most negative leaves, one at a time: dropping
-        # them all at once can cascade through a nearly right warm start)
+        # phase 1: a working set with non-negative multipliers
+        if start_lam is not None and k:
+            # Lawson-Hanson from the caller's feasible multipliers: step towards the start set's solution until a
+            # multiplier reaches zero, that row leaves; the dual objective falls all the way (dropping the most
+            # negative solution entry instead can cascade through a run of rows when one row is missing)
+            lam_old = lb[:k]
+            np.maximum(start_lam.take(idx), 0.0, out=lam_old)
+            while k and float(lam.min()) < 0.0:
+                steps += 1
+                if steps > max_steps:
+                    return None
+                bad_rows = np.flatnonzero(lam < 0.0)
+                lo = lam_old[bad_rows]
+                ratios = lo / (lo - lam[bad_rows])
+                q = int(ratios.argmin())
+                t = float(ratios[q])
+                p = int(bad_rows[q])
+                lam_old += t * (lam - lam_old)
+                lb[p:k - 1] = lb[p + 1:k]
+                inw[ib[p]] = False
+                ib[p:k - 1] = ib[p + 1:k]
+                k -= 1
+                lam_old = lb[:k]
+                if not self.drop(ib[:k], p):
+                    return None
+                lam = self._solve(k, b.take(ib[:k])) if k else np.zeros(0)
+        # without them the most negative leaves, one at a time (dropping them all at once can cascade through a
+        # nearly right warm start)
         while k and float(lam.min()) < 0.0:
             steps += 1
             if steps > max_steps:
                 return None
             p = int(lam.argmin())
+            inw[ib[p]] = False
             ib[p:k - 1] = ib[p + 1:k]
             k -= 1
             if not self.drop(ib[:k], p):
@@ -199,12 +251,14 @@ class DualActiveSet:
             v = G @ dz
             np.subtract(b, v, out=v)  # G z - h
             v /= row_scale
-            v_w = v.take(idx)  # the working rows' own (~0), kept for the result
-            v[idx] = -np.inf
-            j = int(v.argmax())
-            if not v[j] > tol:
-                v[idx] = v_w
+            if not float(v.max()) > tol:
                 return DualResult(idx.copy(), lam, z_unc - dz, dz, steps, v)
+            j = int((v * sel).argmax())
+            if inw[j] or not v[j] > tol:  # a working row's own residual (~0), or a row within tol, scored highest
+                v_w = v.take(idx)  # kept for the result
+                v[idx] = -np.inf
+                j = int(v.argmax())
+                v[idx] = v_w
             lam_j = 0.0
             while True:  # join j (after pure dual steps if it depends on the working rows)
                 steps += 1
@@ -232,6 +286,7 @@ class DualActiveSet:
                 lam = lam - t * d
                 lam_j += t
                 lam = np.delete(lam, p)
+                inw[ib[p]] = False
                 ib[p:k - 1] = ib[p + 1:k]
                 k -= 1
                 idx = ib[:k]
@@ -243,6 +298,7 @@ class DualActiveSet:
             ap[nk:nk + k] = r
             ap[nk + k] = math.sqrt(d2)
             ib[k] = j
+            inw[j] = True
             k += 1
             idx = ib[:k]
             lb[:k - 1] = lam
@@ -266,6 +322,7 @@ class DualActiveSet:
                 p = int(bad_rows[q])
                 lam_old += t * (trial - lam_old)
                 lb[p:k - 1] = lb[p + 1:k]
+                inw[ib[p]] = False
                 ib[p:k - 1] = ib[p + 1:k]
                 k -= 1
                 idx = ib[:k]

@@ -62,7 +62,8 @@ def test_random_qps_match_quadprog_and_daqp_from_any_start(dependent):
 
 def test_larger_random_qps_match_daqp_from_warm_and_wrong_starts():
     """Sizes like the MPC's (up to 40 variables, 120 rows): many joins and leaves, drops anywhere in the packed
-    factor; from the right set, a perturbed one (rows swapped) and a wrong one the result equals DAQP's."""
+    factor; from the right set, a perturbed one (rows swapped), a wrong one and none, with and without start
+    multipliers for phase 1, the result equals DAQP's."""
     rng = np.random.default_rng(21)
     for trial in range(12):
         n, m = int(rng.integers(15, 41)), int(rng.integers(40, 121))
@@ -74,8 +75,10 @@ def test_larger_random_qps_match_daqp_from_warm_and_wrong_starts():
         b = G @ z_unc - h
         act = np.flatnonzero(G @ ref - h > -1e-9 * (1 + np.abs(h)))
         swapped = np.union1d(act[1:], rng.choice(m, size=3, replace=False))
-        for start in (act, swapped, rng.choice(m, size=min(m, n), replace=False), np.zeros(0, dtype=int)):
-            res = das.solve(b, z_unc, rng.permutation(start), 1.0 + np.abs(h), max_steps=400)
+        starts = (act, swapped, rng.choice(m, size=min(m, n), replace=False), np.zeros(0, dtype=int))
+        # phase 1 from multipliers given per row (negative ones read as 0) or by dropping the most negative
+        for start, start_lam in [(s, None) for s in starts] + [(s, rng.normal(size=m)) for s in starts]:
+            res = das.solve(b, z_unc, rng.permutation(start), 1.0 + np.abs(h), max_steps=400, start_lam=start_lam)
             assert res is not None, (trial, start)
             assert np.max(np.abs(res.z - ref)) < TOL * max(1.0, np.max(np.abs(ref)))
             lam = np.zeros(m)
