@@ -316,9 +316,9 @@ class ConstrainedTrackingQP:
         self._w_src, self._w_sign = src, sign
         self._Hz_buf = np.zeros(nz)  # H_z z of a vertex (its slack part stays 0)
 
-        self._active = np.zeros(self.m, dtype=bool)
-        self._lam_prev = np.zeros(self.m)  # the multipliers of the last exact solve (for the next warm start)
-        self._warm = False
+        # the last accepted exact solve, for the next step's warm start: its working rows, their multipliers and
+        # whether the rows are a vertex's (in slot order); None after the fast path or PIQP's own iterate
+        self._prev: tuple[np.ndarray, np.ndarray, bool] | None = None
         self.counts = dict.fromkeys(PATHS, 0)
         self.soft_steps = 0  # steps whose plan uses a slack > 0
         self.soft_multiplier_max = 0.0  # largest dual norm of the soft rows' multipliers on steps without slack
@@ -345,9 +345,7 @@ class ConstrainedTrackingQP:
         return self.base.gains
 
     def reset(self) -> None:
-        self._active[:] = False
-        self._lam_prev[:] = 0.0
-        self._warm = False
+        self._prev = None
         self.counts = dict.fromkeys(PATHS, 0)
         self.soft_steps = 0
         self.soft_multiplier_max = 0.0
@@ -410,7 +408,7 @@ class ConstrainedTrackingQP:
             raise SolverError(f"{self._pre}the QP data are non-finite (state estimate or plan)")
         if self._satisfied(u_unc, xa):  # with zero slacks every row holds: the optimum
             self.counts["fast_path"] += 1
-            self._warm = False
+            self._prev = None
             return ConstrainedSolution(u=u_unc.copy(), s=np.zeros(self.ns), lam=np.zeros(0), status="fast_path",
                                        iterations=0, kkt=None)
         h = self._Fxa @ xa
@@ -430,41 +428,53 @@ class ConstrainedTrackingQP:
         sol = None
         if self.solver != "piqp_direct":
             steps = self.max_iter if self.solver == "active_set" else min(self.max_iter, DEFAULT_PATH_STEPS)
-            sol = self._exact(z_unc, h, rs, q, self._start(u_unc, h), "active_set", 0, steps)
+            sol = self._exact(z_unc, h, rs, q, None, "active_set", 0, steps, u_unc=u_unc)
         if sol is None:
             sol = self._piqp(q, h, rs, z_unc, last_resort=self.solver == "active_set")
         self._record(sol)
         return sol
 
     # ------------------------------------------------------------------------------------------------------
-    def _start(self, u_unc: np.ndarray, h: np.ndarray) -> np.ndarray:
+    def _start(self, u_unc: np.ndarray | None, h: np.ndarray) -> np.ndarray:
         """The start working set: the previous step's, shifted by one sample (row j now is row j + 1 of the
         previous step; index arithmetic on the per-sample blocks), else the rows the unconstrained plan with zero
         slacks violates and the slacks' bounds."""
         # in the factor's order: the rate rows last, the ones a warm start most often gets wrong (their runs move);
         # a leaving row then refactors only the short block behind it
-        if self._warm:
-            return self._order[self._active[self._src_order]]
+        if self._prev is not None:
+            a = np.zeros(self.m, dtype=bool)
+            a[self._prev[0]] = True
+            return self._order[a[self._src_order]]
+        if u_unc is None:
+            raise ValueError("a cold start needs the unconstrained plan")
         a = self._Gu @ u_unc > h  # G z > h at z = [u_unc; 0]
         a[self.m - self.ns:] = True
         return self._order[a[self._order]]
 
-    def _vertex(self, A: np.ndarray, h: np.ndarray, rs: np.ndarray, q: np.ndarray) -> tuple[np.ndarray, ...] | None:
+    def _vertex(self, A: np.ndarray | None, h: np.ndarray, rs: np.ndarray,
+                q: np.ndarray) -> tuple[np.ndarray, ...] | None:
         """The plan, the rows and their multipliers of a working set with one row per sample (and the slack's bound,
         if there is one slack): sorted by sample, the rows on U form a lower-triangular matrix (row j involves
         u(k..k+j)), so ``G_A u = h_A`` and ``G_A' lambda_A = H (u_unc - u)`` are two triangular solves (no
         factorisation); the slack's bound takes ``rho - sum of the soft rows' multipliers`` (stationarity in s at
         s = 0). Also returns the certificate's products by the same blocks (H_z z, G' lambda and the scaled row
-        violations (G z - h) / rs on every row); None for any other working set."""
+        violations (G z - h) / rs on every row); None for any other working set (``A`` None: the previous vertex's
+        rows shifted by one sample)."""
         N = self.horizon
         k = N + self.ns  # N rows on U (and the slack's bound)
-        if A.size != k:
-            return None
-        # k rows, and every slot (a sample, or the slack's bound: slot N) gets one: then each has exactly one
-        sel = np.full(k, -1, dtype=np.intp)
-        sel[self._slot[A]] = A
-        if _min(sel) < 0:
-            return None
+        if A is None:  # the previous vertex shifted by one sample: row j is the previous row j + 1 (index - 1 in its
+            # block), the last sample keeps its own; again one row per slot
+            old = self._prev[0]  # type: ignore[index]
+            sel = old.copy()
+            np.subtract(old[1:N], 1, out=sel[:N - 1])
+        else:
+            if A.size != k:
+                return None
+            # k rows, and every slot (a sample, or the slack's bound: slot N) gets one: then each has exactly one
+            sel = np.full(k, -1, dtype=np.intp)
+            sel[self._slot[A]] = A
+            if _min(sel) < 0:
+                return None
         rows = sel[:N]  # in sample order
         GT = self._Gu.take(rows, axis=0).T  # Fortran-ordered view of G_A (upper triangular as G_A')
         u, info = _trtrs(GT, h[rows], lower=0, trans=1)
@@ -501,41 +511,41 @@ class ConstrainedTrackingQP:
         v /= rs
         return z, sel, lam, Hz, Gl, v
 
-    def _exact(self, z_unc, h, rs, q, start, status: str, tries: int, max_steps: int,
-               start_lam: np.ndarray | None = None) -> ConstrainedSolution | None:
-        """The dual active-set solve (dual_active_set) from ``start``, KKT-certified; None if it did not settle in
-        ``max_steps`` working-set changes or its plan fails the certificate. A start with one row per sample is
-        first solved as a vertex (:meth:`_vertex`) and accepted if it passes the certificate. ``start_lam``:
-        multipliers (one per row) the dual leaves phase 1 from; by default the previous exact solve's, shifted by one
-        sample."""
-        if self._warm and self.ns <= 1:
+    def _exact(self, z_unc, h, rs, q, start: np.ndarray | None, status: str, tries: int, max_steps: int,
+               start_lam: np.ndarray | None = None, u_unc: np.ndarray | None = None) -> ConstrainedSolution | None:
+        """The dual active-set solve (dual_active_set) from ``start`` (None: :meth:`_start` for the plan ``u_unc``,
+        the previous step's set shifted by one sample), KKT-certified; None if it did not settle in ``max_steps``
+        working-set changes or its plan fails the certificate. A start with one row per sample is first solved as
+        a vertex (:meth:`_vertex`) and accepted if it passes the certificate. ``start_lam``: multipliers (one per
+        row) the dual leaves phase 1 from; by default the previous exact solve's, shifted by one sample."""
+        prev = self._prev
+        if start is None and (prev is None or not prev[2]):
+            start = self._start(u_unc, h)
+        if prev is not None and self.ns <= 1:
+            # a previous vertex shifted is one again: solved from its rows without forming the start set (start None)
             vert = self._vertex(start, h, rs, q)
             if vert is not None:
                 sol = self._certify_rows(vert[0], vert[1], vert[2], q, h, rs, status, tries + 1,
                                          violation=vert[5], Hz=vert[3], Gl=vert[4])
                 if sol is not None:
-                    self._keep(vert[1], vert[2])
+                    self._prev = (vert[1], vert[2], True)
                     return sol
+        if start is None:
+            start = self._start(u_unc, h)
         b = self.G @ z_unc  # the dual's linear term (not needed when the vertex solve is accepted)
         b -= h
-        if start_lam is None and self._warm:  # the previous multipliers, shifted as the working set is
-            start_lam = self._lam_prev.take(self._src)
+        if start_lam is None and prev is not None:  # the previous multipliers, shifted as the working set is
+            lam_prev = np.zeros(self.m)
+            lam_prev[prev[0]] = prev[1]
+            start_lam = lam_prev.take(self._src)
         res = self._das.solve(b, z_unc, start, rs, max_steps=max_steps, start_lam=start_lam)
         if res is None:
             return None
         sol = self._certify_rows(res.z, res.idx, res.lam, q, h, rs, status, tries + res.steps + 1,
                                  violation=res.violation)
         if sol is not None:
-            self._keep(res.idx, res.lam)
+            self._prev = (res.idx, res.lam, False)
         return sol
-
-    def _keep(self, rows: np.ndarray, lam: np.ndarray) -> None:
-        """Keep an accepted exact solve's working set and multipliers for the next step's warm start."""
-        self._active[:] = False
-        self._active[rows] = True
-        self._lam_prev[:] = 0.0
-        self._lam_prev[rows] = lam
-        self._warm = True
 
     def _certify_rows(self, z, idx, lam_idx, q, h, rs, status, iterations, **products) -> ConstrainedSolution | None:
         """An exact solve's (z, multipliers on the rows idx) certified by ``kkt.check_kkt_rows`` with ``KKT_EXACT``
@@ -601,7 +611,7 @@ class ConstrainedTrackingQP:
         if sol is None:
             rep = check_kkt(self.Hz, q, self.G, h, z, lam, KKT_PIQP)
             raise SolverError(f"{self._pre}the constrained QP's solution failed its KKT check ({rep.describe()})")
-        self._warm = False
+        self._prev = None
         return sol
 
     def _record(self, sol: ConstrainedSolution) -> None:

@@ -24,9 +24,9 @@ Cost per step, which is mostly the number of numpy and LAPACK calls at these siz
 Cholesky factor ``M_WW = U'U`` is kept upper triangular in LAPACK's packed column storage in one preallocated
 buffer, so the factor of the first k working rows is the buffer's first k(k+1)/2 entries: a joining row appends its
 column (one packed triangular solve ``tpsv``, no copy of the factor), a solve is one ``pptrs``, and the start set
-is factored by one gather of M's packed upper triangle and one ``pptrf``. A leaving row keeps the columns before it
-and refactors only the block behind it (or the whole factor when that is cheaper). The violation of every row is
-one mat-vec ``G (W_W lambda_W)``; ``M`` itself is only gathered on the working rows.
+is factored by one gather of M_WW, the blocked ``potrf`` and one gather into packed storage. A leaving row keeps
+the columns before it and refactors only the block behind it (or the whole factor when that is cheaper). The
+violation of every row is one mat-vec ``G (W_W lambda_W)``; ``M`` itself is only gathered on the working rows.
 """
 
 from __future__ import annotations
@@ -43,7 +43,7 @@ __all__ = ["DualActiveSet", "DualResult"]
 PIVOT_MIN = 1e-12
 
 _ONE = (np.empty(1),)
-_pptrf, _pptrs, _potrf = scipy.linalg.lapack.get_lapack_funcs(("pptrf", "pptrs", "potrf"), _ONE)
+_pptrs, _potrf = scipy.linalg.lapack.get_lapack_funcs(("pptrs", "potrf"), _ONE)
 _tpsv = scipy.linalg.blas.get_blas_funcs("tpsv", _ONE)
 
 
@@ -102,16 +102,17 @@ class DualActiveSet:
         if k >= self._kmax:
             self._room(k + 1)
         nk = k * (k + 1) // 2
-        pos = idx.take(self._pj[:nk])
-        pos *= self._m
-        pos += idx.take(self._pi[:nk])
-        ap = self._ap[:nk]
-        self._flat.take(pos, out=ap)
-        ul, info = _pptrf(k, ap, lower=0, overwrite_ap=1)
-        if ul is not ap:  # f2py worked on a copy (it does not for a contiguous float64 view)
-            ap[:] = ul
+        # M[idx, idx] by one gather (symmetric, so its transpose is the Fortran-ordered copy potrf wants), factored
+        # by the blocked potrf (the packed pptrf is 3-5x slower at k >= 60) and packed by one gather
+        rows = idx * self._m
+        MA = self._flat.take(rows[:, None] + idx)
+        U, info = _potrf(MA.T, lower=0, clean=0, overwrite_a=1)
         if info > 0:
             return info - 1
+        ap = self._ap[:nk]
+        pos = self._pj[:nk] * k
+        pos += self._pi[:nk]
+        U.reshape(-1, order="F").take(pos, out=ap)
         piv = ap.take(self._pdiag[:k])
         piv *= piv
         bad = np.flatnonzero(piv <= PIVOT_MIN * self._diag.take(idx))

@@ -128,11 +128,15 @@ def test_warm_started_and_vertex_solves_equal_a_cold_solve(solver, soft):
     """Every step of a closed loop, solved warm (the previous working set shifted by one sample; one-row-per-sample
     sets as a triangular vertex solve), equals the same QP solved by a fresh instance (cold start)."""
     qp = make(solver, soft)
-    vertex = []
+    vertex, shifted = [], []
     original = qp._vertex
 
     def checked(A, h, rs, q):  # count the vertex solves the loop takes; their products are the dense ones
         got = original(A, h, rs, q)
+        if A is None:  # the previous vertex's rows shifted directly: the same set as the shifted start's
+            assert got is not None
+            np.testing.assert_array_equal(np.sort(got[1]), np.sort(qp._start(None, h)))
+            shifted.append(got)
         vertex.append(got)
         if got is not None:
             z, idx, lam_idx, Hz, Gl, v = got
@@ -150,6 +154,7 @@ def test_warm_started_and_vertex_solves_equal_a_cold_solve(solver, soft):
         np.testing.assert_allclose(warm.u, cold.u, rtol=0, atol=1e-9)
     assert qp.counts["active_set"] >= 20
     assert sum(v is not None for v in vertex) >= 5  # the vertex solve was taken
+    assert len(shifted) >= 3  # ... also from the previous vertex's rows
 
 
 def test_a_wrong_vertex_working_set_is_rejected_and_the_solve_recovers():
