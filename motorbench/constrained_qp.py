@@ -314,11 +314,12 @@ class ConstrainedTrackingQP:
                     src[sl] = N + i * N + np.arange(N)
                     sign[sl] = sg
         self._w_src, self._w_sign = src, sign
-        self._Hz_buf = np.zeros(nz)  # H_z z of a vertex (its slack part stays 0)
 
         # the last accepted exact solve, for the next step's warm start: its working rows, their multipliers and
         # whether the rows are a vertex's (in slot order); None after the fast path or PIQP's own iterate
         self._prev: tuple[np.ndarray, np.ndarray, bool] | None = None
+        self._no_slack = np.zeros(0)
+        self._no_slack.setflags(write=False)
         self.counts = dict.fromkeys(PATHS, 0)
         self.soft_steps = 0  # steps whose plan uses a slack > 0
         self.soft_multiplier_max = 0.0  # largest dual norm of the soft rows' multipliers on steps without slack
@@ -457,9 +458,9 @@ class ConstrainedTrackingQP:
         if there is one slack): sorted by sample, the rows on U form a lower-triangular matrix (row j involves
         u(k..k+j)), so ``G_A u = h_A`` and ``G_A' lambda_A = H (u_unc - u)`` are two triangular solves (no
         factorisation); the slack's bound takes ``rho - sum of the soft rows' multipliers`` (stationarity in s at
-        s = 0). Also returns the certificate's products by the same blocks (H_z z, G' lambda and the scaled row
-        violations (G z - h) / rs on every row); None for any other working set (``A`` None: the previous vertex's
-        rows shifted by one sample)."""
+        s = 0). Also returns the certificate's products by the same blocks (``check_kkt_rows``' terms: rows H_z z, q
+        and G' lambda; and the scaled row violations (G z - h) / rs on every row); None for any other working set
+        (``A`` None: the previous vertex's rows shifted by one sample)."""
         N = self.horizon
         k = N + self.ns  # N rows on U (and the slack's bound)
         if A is None:  # the previous vertex shifted by one sample: row j is the previous row j + 1 (index - 1 in its
@@ -480,26 +481,28 @@ class ConstrainedTrackingQP:
         u, info = _trtrs(GT, h[rows], lower=0, trans=1)
         if info != 0:
             return None
-        Hz = self._Hz_buf
-        Hu = Hz[:N]
+        # the certificate's stationarity terms in place: rows H_z z, q and G' lambda (check_kkt_rows' terms)
+        terms = np.empty((3, self.nz))
+        Hu = terms[0, :N]
         np.dot(self._H, u, out=Hu)
+        terms[1] = q
         rhs = q[:N] + Hu  # -H (u_unc - u), as q_U = -H u_unc
         np.negative(rhs, out=rhs)
         lamU, info = _trtrs(GT, rhs, lower=0)
         if info != 0:
             return None
+        np.dot(GT, lamU, out=terms[2, :N])  # G' lambda from the gathered block: G_A,U' lambda_U
         if self.ns:
+            terms[0, N:] = 0.0  # the slack's part of H_z z at s = 0
             z = np.zeros(self.nz)
             z[:N] = u
-            Gl = np.empty(self.nz)  # G' lambda from the gathered block: G_A,U' lambda_U, and the slack's column
-            np.dot(GT, lamU, out=Gl[:N])
             lam = np.empty(k)
             lam[:N] = lamU
             soft = float(lamU @ self._soft_f[rows])  # the soft rows' multipliers (their slack entry is -1)
             lam[N] = self.rho - soft
-            Gl[N] = -soft - float(lam[N])  # the slack's column of G' lambda: -1 on the soft rows and on its bound
+            terms[2, N] = -soft - float(lam[N])  # the slack's column of G' lambda: -1 on the soft rows and its bound
         else:  # z = U
-            z, lam, Gl = u, lamU, GT @ lamU
+            z, lam = u, lamU
         # (G z - h) / (1 + |h|) on every row, z = [u; 0]
         w = self._w
         w[:N] = u
@@ -509,7 +512,7 @@ class ConstrainedTrackingQP:
         v *= self._w_sign
         v -= h
         v /= rs
-        return z, sel, lam, Hz, Gl, v
+        return z, sel, lam, terms, v
 
     def _exact(self, z_unc, h, rs, q, start: np.ndarray | None, status: str, tries: int, max_steps: int,
                start_lam: np.ndarray | None = None, u_unc: np.ndarray | None = None) -> ConstrainedSolution | None:
@@ -526,7 +529,7 @@ class ConstrainedTrackingQP:
             vert = self._vertex(start, h, rs, q)
             if vert is not None:
                 sol = self._certify_rows(vert[0], vert[1], vert[2], q, h, rs, status, tries + 1,
-                                         violation=vert[5], Hz=vert[3], Gl=vert[4])
+                                         violation=vert[4], terms=vert[3])
                 if sol is not None:
                     self._prev = (vert[1], vert[2], True)
                     return sol
@@ -550,7 +553,8 @@ class ConstrainedTrackingQP:
     def _certify_rows(self, z, idx, lam_idx, q, h, rs, status, iterations, **products) -> ConstrainedSolution | None:
         """An exact solve's (z, multipliers on the rows idx) certified by ``kkt.check_kkt_rows`` with ``KKT_EXACT``
         (the same verdict as ``check_kkt`` on the scattered multipliers) and the wrong-sign plan tolerance;
-        ``products``: the solve's own G z - h, H_z z or G' lambda (``check_kkt_rows``'s keywords)."""
+        ``products``: the solve's own G z - h, H_z z, G' lambda or all stationarity terms (``check_kkt_rows``'s
+        keywords)."""
         if lam_idx.size and float(_min(lam_idx)) < 0.0 and bool(np.any(lam_idx < -self._lam_tol[idx])):
             return None
         rep = check_kkt_rows(self.Hz, q, self.G, h, z, idx, lam_idx, rs, KKT_EXACT, **products)
@@ -561,8 +565,8 @@ class ConstrainedTrackingQP:
         N = self.horizon
         u = np.maximum(z[:N], self.u_min)  # within 1e-9 (1 + |u_max|) of the box by the check
         np.minimum(u, self.u_max, out=u)
-        return ConstrainedSolution(u=u, s=np.maximum(z[N:], 0.0), lam=lam, status=status, iterations=iterations,
-                                   kkt=rep)
+        return ConstrainedSolution(u=u, s=np.maximum(z[N:], 0.0) if self.ns else self._no_slack, lam=lam,
+                                   status=status, iterations=iterations, kkt=rep)
 
     def _certify(self, z, lam, q, h, status, iterations, tol) -> ConstrainedSolution | None:
         if tol is KKT_EXACT and float(_min(lam)) < 0.0 and bool(np.any(lam < -self._lam_tol)):

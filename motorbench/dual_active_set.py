@@ -91,6 +91,8 @@ class DualActiveSet:
         self._cs = cols * (cols + 1) // 2  # where each column starts
         self._ar = cols
         self._ap = np.zeros(kmax * (kmax + 1) // 2)  # the factor U of M_WW (packed upper), U'U = M_WW
+        self._ib = np.empty(kmax, dtype=np.intp)  # a solve's working rows, in the factor's order
+        self._lb = np.empty(kmax)  # a solve's multipliers a Lawson-Hanson step starts from
 
     # ------------------------------------------------------------------------------------------------------
     def factor(self, idx: np.ndarray) -> int:
@@ -195,15 +197,13 @@ class DualActiveSet:
             if steps > max_steps:
                 return None
             idx = np.delete(idx, bad)
-        ap, kmax = self._ap, self._kmax
+        ap, kmax, ib, lb = self._ap, self._kmax, self._ib, self._lb  # working rows ib[:k]; lb[:k] (Lawson-Hanson)
         k = idx.size
         if k >= kmax:
             return None
-        ib = np.empty(kmax, dtype=np.intp)  # the working rows, in the factor's order: ib[:k]
         inw = np.zeros(self._m, dtype=bool)  # membership of the working set
         inw[idx] = True
         sel = row_scale * self._inv_diag  # (G z - h)_j / row_scale_j * sel_j = b_j - (M lambda)_j over M_jj
-        lb = np.empty(kmax)  # the multipliers a Lawson-Hanson step starts from: lb[:k]
         ib[:k] = idx
         lam = self._solve(k, b.take(idx)) if k else np.zeros(0)
         # phase 1: a working set with non-negative multipliers

@@ -187,9 +187,13 @@ def test_kkt_check_on_the_working_rows_equals_the_full_check_and_says_no():
         # the same with the products passed in (as the exact paths pass their own)
         c = check_kkt_rows(qp.Hz, q, qp.G, h, zz, ii, ll, rs, KKT_EXACT, violation=(qp.G @ zz - h) / rs,
                            Hz=qp.Hz @ zz, Gl=ll @ qp.G[ii])
-        assert a.ok == b.ok == c.ok == ok
-        assert (a.primal, a.dual, a.stationarity, a.complementarity) == (c.primal, c.dual, c.stationarity,
-                                                                         c.complementarity) or not np.isfinite(zz).all()
+        # ... or all three stationarity terms in place
+        d = check_kkt_rows(qp.Hz, q, qp.G, h, zz, ii, ll, rs, KKT_EXACT, violation=(qp.G @ zz - h) / rs,
+                           terms=np.array([qp.Hz @ zz, q, ll @ qp.G[ii] if ii.size else np.zeros_like(q)]))
+        assert a.ok == b.ok == c.ok == d.ok == ok
+        for e in (c, d):
+            assert (a.primal, a.dual, a.stationarity, a.complementarity) == (
+                e.primal, e.dual, e.stationarity, e.complementarity) or not np.isfinite(zz).all()
         if np.isfinite(zz).all():
             np.testing.assert_allclose([a.primal, a.dual, a.stationarity, a.complementarity],
                                        [b.primal, b.dual, b.stationarity, b.complementarity], rtol=1e-9, atol=1e-15)
