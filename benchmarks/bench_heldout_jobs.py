@@ -30,7 +30,8 @@ def main() -> None:
     args = ap.parse_args()
     t0 = time.perf_counter()
     plan = HeldoutPlan(configs=args.configs, splits=list(SPLITS.values()), max_evaluations=100)
-    print(f"{'wall [s]':>9} {'CPU [s]':>8}  job  (plan: T and reference, {time.perf_counter() - t0:.2f} s)")
+    print(f"{'wall [s]':>9} {'CPU [s]':>8}  job  (plan {time.perf_counter() - t0:.2f} s; each split's first job, "
+          "prepare, fits T and the reference)")
     queue, wall_sum, cpu_sum = list(plan.jobs), 0.0, 0.0
     while queue:
         job = queue.pop(0)

@@ -23,7 +23,6 @@ from functools import cache
 
 import numpy as np
 import pandas as pd
-from scipy.optimize import minimize
 
 from .errors import ConfigError
 from .factory import build_reference, design_parameters, deterministic_load
@@ -157,6 +156,8 @@ def minimise(cost: Callable[[dict[str, float]], float], *, free: Sequence[FreePa
         nonlocal count
         count += 1
         return cost({**fixed, **{p.key: p.from_unit(x) for p, x in zip(free, u, strict=True)}})
+
+    from scipy.optimize import minimize  # deferred: a command that only plans fits does not import scipy.optimize
 
     u0 = np.array([p.to_unit(start[p.key]) for p in free])
     res = minimize(unit_cost, u0, method="Nelder-Mead",

@@ -200,7 +200,8 @@ FormatOpt = Annotated[
 ProgressOpt = Annotated[bool, typer.Option("--progress/--no-progress", help="Show a progress bar (on a terminal).")]
 
 
-def _check_executor(executor: str, scheduler: str | None, *, figures: bool = False) -> None:
+def _check_executor(executor: str, scheduler: str | None, *, figures: bool = False,
+                    modules: Sequence[str] = ()) -> None:
     """--executor and --scheduler, as every command that runs tasks takes them; then the process executor's
     forkserver is started (with the figure modules if the command draws), so that the workers' imports overlap
     the command's own imports and validation."""
@@ -212,7 +213,7 @@ def _check_executor(executor: str, scheduler: str | None, *, figures: bool = Fal
         raise ParameterError("--executor: 'dask' is not available in this version of motorbench; use process or inline")
     if scheduler is not None and executor != "dask":
         raise ParameterError("--scheduler: only allowed with --executor dask")
-    warm_up(executor, figures=figures)
+    warm_up(executor, figures=figures, modules=modules)
 
 
 def _seeds(text: str | None) -> Any:
@@ -515,7 +516,8 @@ def reproduce(
     Example: motorbench reproduce --out results --report results/reproduction-report.md
     """
     with _errors():
-        _check_executor(executor, scheduler, figures=plots)  # the workers' imports overlap this command's own
+        # the workers' imports overlap this command's own (and the held-out jobs' modules are the server's)
+        _check_executor(executor, scheduler, figures=plots, modules=pool_start.WORKER_MODULES["reproduce"])
         from .reproduce import reproduce as run_reproduction
 
         figure_formats = _formats(formats)

@@ -33,7 +33,6 @@ from typing import Any
 import numpy as np
 import pandas as pd
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
-from scipy.optimize import least_squares, minimize_scalar
 
 from .atomic import atomic_write_text, replace_folder
 from .calibration import TRACKING_TARGETS, FreeParameter, fit, ideal_input_norms, noise_floor
@@ -47,7 +46,7 @@ from .report import metrics_table
 from .results import now_iso, provenance
 from .scenario import Scenario, load_scenario
 
-__all__ = ["SPLITS", "HeldoutJob", "HeldoutPlan", "HeldoutResult", "HeldoutRun", "JobResult", "Split",
+__all__ = ["PREPARE", "SPLITS", "HeldoutJob", "HeldoutPlan", "HeldoutResult", "HeldoutRun", "JobResult", "Split",
            "heldout_fit", "run_heldout", "run_heldout_job"]
 
 CASE_CONFIGS = {"Table 3": "case1.yaml", "Table 4": "case2.yaml", "Table 5": "case3.yaml"}
@@ -162,6 +161,8 @@ class _Refit:
                       "not identifiable without the ||u||2 and ||du||2 cells of Table 4 or 5")
             return
 
+        from scipy.optimize import least_squares  # deferred: the jobs need it, the command's own process does not
+
         def residuals(x: np.ndarray) -> np.ndarray:
             level, end = float(x[0]), float(x[1])
             out = []
@@ -215,6 +216,8 @@ class _Refit:
         return {int(r.order): float(r.rmse_tau) for r in table.itertuples()}
 
     def _fit_log(self, order: int, target: float, bounds: tuple[float, float], make: Any) -> float:
+        from scipy.optimize import minimize_scalar
+
         def cost(log10: float) -> float:
             return math.log(self._rmse([order], **make(10.0**log10))[order] / target) ** 2
 
@@ -279,7 +282,8 @@ class _Refit:
 # The refit as independent jobs
 # ----------------------------------------------------------------------------------------------------------
 #
-# After T and the reference (closed forms and a small least-squares fit, done when the jobs are planned), the PID
+# T and the reference (closed forms and a small least-squares fit) are a first job per split ("prepare", in a
+# worker: the command's own process needs neither the fit nor scipy.optimize); after it the PID
 # gains, the LQI weights and the Kalman tuning are independent: a baseline's fit runs its own controller alone
 # (``calibration.evaluate`` selects it), and the order sweep holds only its sweep controller, so none of them sees
 # the others' values. They are three jobs per split; the reruns with every refit value (one job per case and one
@@ -288,13 +292,15 @@ class _Refit:
 # values its runs depend on.
 
 FIT_STAGES = ("PID", "LQI", "kalman")
+PREPARE = "prepare"
 
 
 @dataclass
 class HeldoutJob:
     """One picklable unit of the held-out refit; ``run()`` returns a :class:`JobResult`.
 
-    ``stage``: ``"PID"``, ``"LQI"`` or ``"kalman"`` (a fit on ``split``'s cells, starting from ``overrides``),
+    ``stage``: ``"prepare"`` (T and the reference of ``split``), ``"PID"``, ``"LQI"`` or ``"kalman"`` (a fit on
+    ``split``'s cells, starting from ``overrides``: the prepared values),
     ``"case"`` (the metrics of ``CASE_CONFIGS[table]``) or ``"sweep"`` (Table 1), with ``overrides`` applied
     (``split`` None: the shipped configs)."""
 
@@ -314,7 +320,10 @@ class HeldoutJob:
         refit = _Refit(self.split if self.split is not None else _SHIPPED, Path(self.configs), self.max_evaluations)
         refit.overrides = dict(self.overrides)
         table: pd.DataFrame | None = None
-        if self.stage == "PID":
+        if self.stage == PREPARE:
+            refit.duration()
+            refit.reference()
+        elif self.stage == "PID":
             refit.baseline("PID", PID_BOX, "PID gains")
         elif self.stage == "LQI":
             refit.baseline("LQI", LQI_BOX, "LQI weights")
@@ -367,14 +376,9 @@ class HeldoutPlan:
         self.configs, self.max_evaluations = str(configs), max_evaluations
         self.state: dict[str, _SplitState] = {}
         self.jobs: list[HeldoutJob] = []
-        for split in splits:
-            refit = _Refit(split, Path(configs), max_evaluations)
-            t0 = time.perf_counter()
-            refit.duration()
-            refit.reference()
-            self.state[split.name] = _SplitState(refit, time.perf_counter() - t0)
-            self.jobs += [self._job(stage, split, refit.overrides) for stage in FIT_STAGES]
-        self.jobs.sort(key=lambda job: -self._fit_cost(job))  # longest first: they are the longest chains
+        for split in splits:  # each split's chain starts with T and the reference (PREPARE), then its fits
+            self.state[split.name] = _SplitState(_Refit(split, Path(configs), max_evaluations))
+            self.jobs.append(self._job(PREPARE, split, {}))
         self.shipped: dict[str, pd.DataFrame] = {}
         self.shipped_seconds = 0.0
         shipped = _Refit(_SHIPPED, Path(configs), max_evaluations)
@@ -390,7 +394,7 @@ class HeldoutPlan:
     def total(self) -> int:
         """Every job of the plan (those not yet submitted included)."""
         shipped = len(CASE_CONFIGS) + 1 if self.shipped_jobs else 0
-        return len(self.state) * (len(CASE_CONFIGS) + 1 + len(FIT_STAGES)) + shipped
+        return len(self.state) * (1 + len(FIT_STAGES) + len(CASE_CONFIGS) + 1) + shipped
 
     @property
     def done(self) -> bool:
@@ -415,7 +419,7 @@ class HeldoutPlan:
     def _fit_cost(self, job: HeldoutJob) -> float:
         """A rough cost of a fit (simulated samples), for ordering only: a baseline's fit runs its controller on
         every fit table per evaluation; the Kalman fit is a few dozen order-sweep rows when Table 1 is fitted."""
-        if job.split is None:
+        if job.split is None or job.stage not in FIT_STAGES:
             return 0.0
         refit = self.state[job.split.name].refit
         if job.stage == "kalman":
@@ -447,6 +451,13 @@ class HeldoutPlan:
         state = self.state[job.split.name]
         state.seconds += result.seconds
         state.refit.evaluations += result.evaluations
+        if job.stage == PREPARE:  # T and the reference first in the values table, then the fits (longest first)
+            state.refit.overrides.update(result.overrides)
+            state.refit.rows += result.rows
+            ready = sorted((self._job(stage, job.split, state.refit.overrides) for stage in FIT_STAGES),
+                           key=lambda fit: -self._fit_cost(fit))
+            self.running += len(ready)
+            return ready
         if job.stage in FIT_STAGES:
             state.fits[job.stage] = result
             if len(state.fits) < len(FIT_STAGES):

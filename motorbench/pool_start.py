@@ -19,7 +19,8 @@ if TYPE_CHECKING:
     #: A start method's context, as ``multiprocessing.get_context`` returns it (``BaseContext`` has no ``Process``).
     MPContext: TypeAlias = DefaultContext | SpawnContext | ForkContext | ForkServerContext
 
-__all__ = ["FIGURE_PRELOAD", "POOL_COMMANDS", "PRELOAD", "default_context", "warm_up", "warm_up_for"]
+__all__ = ["FIGURE_PRELOAD", "POOL_COMMANDS", "PRELOAD", "WORKER_MODULES", "default_context", "warm_up",
+           "warm_up_for"]
 
 #: The modules every worker process imports up front (forkserver preload), in order: one BLAS thread per worker
 #: (set before numpy loads), the server's exit without teardown (``quick_exit``), then the worker and the
@@ -29,6 +30,9 @@ PRELOAD = ("motorbench.blas_threads", "motorbench.quick_exit", "motorbench.close
 FIGURE_PRELOAD = ("motorbench.plots",)
 #: The commands whose tasks run on the process pool unless ``--executor`` says otherwise.
 POOL_COMMANDS = frozenset({"run", "sweep", "sweep-order", "reproduce"})
+#: What a command's workers import beyond :data:`PRELOAD` (imported once in the server instead of once per
+#: worker): reproduce's held-out jobs (scipy.optimize, the fits; ~0.25 CPU-s per worker).
+WORKER_MODULES = {"reproduce": ("motorbench.shared_pool", "motorbench.heldout")}
 
 
 def default_context() -> MPContext:
@@ -42,19 +46,21 @@ def default_context() -> MPContext:
     return multiprocessing.get_context("spawn")
 
 
-def warm_up(name: str, *, figures: bool = False) -> None:
+def warm_up(name: str, *, figures: bool = False, modules: Sequence[str] = ()) -> None:
     """Start what the workers of executor ``name`` fork from, in the background, and return at once: for
     ``process`` with ``forkserver``, the server process, which imports :data:`PRELOAD` (numpy, scipy, pandas,
     the controllers: ~0.55 CPU-s) while the caller validates its configs, instead of after the first task is
     submitted; with ``figures``, also :data:`FIGURE_PRELOAD` (matplotlib, ~0.3 CPU-s), imported once there
-    instead of once in every worker that draws. Only the first call in a process starts the server; other
-    executors and start methods need nothing."""
+    instead of once in every worker that draws; ``modules``: further modules every worker of the command imports
+    (its jobs' own, :data:`WORKER_MODULES`), likewise imported once. Only the first call in a process starts the
+    server; other executors and start methods need nothing."""
     import multiprocessing
     import multiprocessing.forkserver
 
     if name == "process" and default_context().get_start_method() == "forkserver":
-        if figures:
-            multiprocessing.get_context("forkserver").set_forkserver_preload([*PRELOAD, *FIGURE_PRELOAD])
+        if figures or modules:
+            multiprocessing.get_context("forkserver").set_forkserver_preload(
+                [*PRELOAD, *(FIGURE_PRELOAD if figures else ()), *modules])
         multiprocessing.forkserver.ensure_running()
 
 
@@ -76,6 +82,6 @@ def warm_up_for(argv: Sequence[str]) -> None:
             figures = arg == "--plots"
     if executor == "process":
         try:
-            warm_up(executor, figures=figures)
+            warm_up(executor, figures=figures, modules=WORKER_MODULES.get(args[0], ()))
         except OSError:  # e.g. no processes left: the command's own start reports it
             pass

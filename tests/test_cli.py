@@ -514,9 +514,18 @@ def test_the_forkserver_starts_before_parsing_only_for_commands_that_use_it(monk
     from motorbench import pool_start
 
     calls: list[tuple[str, bool]] = []
-    monkeypatch.setattr(pool_start, "warm_up", lambda name, *, figures=False: calls.append((name, figures)))
+    preloaded: list[tuple[str, ...]] = []
+
+    def warm_up(name, *, figures=False, modules=()):
+        calls.append((name, figures))
+        preloaded.append(tuple(modules))
+
+    monkeypatch.setattr(pool_start, "warm_up", warm_up)
     pool_start.warm_up_for(argv)
     assert calls == expected
+    # reproduce's workers also get the held-out jobs' modules from the forkserver (imported there once)
+    assert preloaded == [("motorbench.shared_pool", "motorbench.heldout") if argv[0] == "reproduce" else ()
+                         for _ in expected]
 
 
 def test_console_script_runs_on_the_process_pool(tmp_path):

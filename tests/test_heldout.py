@@ -15,6 +15,7 @@ from motorbench import report
 from motorbench.calibration import ideal_input_norms, noise_floor
 from motorbench.errors import ConfigError, ResultsConflict
 from motorbench.heldout import (
+    PREPARE,
     SPLITS,
     HeldoutJob,
     HeldoutPlan,
@@ -130,8 +131,9 @@ def _fake_heldout_folder(folder: Path, fingerprint: str) -> None:
 def test_a_heldout_result_is_kept_only_with_the_same_fingerprint(tmp_path):
     out = tmp_path / "heldout"
     fresh = HeldoutRun(configs=CONFIGS, out=out)
-    assert not fresh.kept and fresh.plan is not None and len(fresh.jobs) == 2 * 3 + 4  # fits + shipped reruns
-    assert fresh.plan.total == 2 * 3 + 3 * 4 and "refitting" in fresh.describe()
+    # each split's first job (T and the reference) and the shipped configs' runs; then 3 fits and 4 reruns a split
+    assert not fresh.kept and fresh.plan is not None and len(fresh.jobs) == 2 * 1 + 4
+    assert fresh.plan.total == 2 * (1 + 3 + 4) + 4 and "refitting" in fresh.describe()
     _fake_heldout_folder(out, fresh.fingerprint)
     kept = HeldoutRun(configs=CONFIGS, out=out)
     assert kept.kept and kept.plan is None and kept.jobs == [] and fresh.fingerprint in kept.describe()
@@ -155,11 +157,14 @@ def test_a_folder_that_is_not_a_heldout_result_is_never_replaced(tmp_path):
 
 
 def test_the_plan_reruns_a_split_after_its_three_fits_with_their_values_in_order(monkeypatch):
-    """The jobs' dependencies and the merge of their values (the fits themselves are stubbed)."""
+    """The jobs' dependencies and the merge of their values (T and the reference computed, the fits stubbed)."""
     fitted = {"PID": {"controllers.PID.params.kp": 0.5}, "LQI": {"controllers.LQI.params.r": 2.0},
               "kalman": {"controllers.MPC_p.params.qw_scale": 1e-9}}
+    real_run = HeldoutJob.run
 
     def fake_run(job):
+        if job.stage == PREPARE:
+            return real_run(job)
         if job.stage in fitted:
             return JobResult(fitted[job.stage], [{"value": job.stage}], 3, 1.0)
         return JobResult({}, [], 0, 0.5, pd.DataFrame({"x": [dict(job.overrides).get("duration", 0.0)]}))
@@ -167,11 +172,14 @@ def test_the_plan_reruns_a_split_after_its_three_fits_with_their_values_in_order
     monkeypatch.setattr(HeldoutJob, "run", fake_run)
     plan = HeldoutPlan(configs=CONFIGS, splits=[SPLITS["A"]], max_evaluations=1)
     first = list(plan.jobs)
-    assert sorted(j.stage for j in first if j.split is not None) == ["LQI", "PID", "kalman"]
-    assert all(j.overrides.get("duration") == 51.0 for j in first if j.split is not None)
+    assert [j.stage for j in first if j.split is not None] == [PREPARE]  # T and the reference first
     assert sorted(j.stage for j in first if j.split is None) == ["case", "case", "case", "sweep"]
+    prepare = first[0]
+    fits = plan.finished(prepare, prepare.run())
+    assert sorted(j.stage for j in fits) == ["LQI", "PID", "kalman"]
+    assert all(j.overrides.get("duration") == 51.0 for j in fits)  # the prepared values
     ready = []
-    for job in first:
+    for job in [*fits, *first[1:]]:
         ready += plan.finished(job, job.run())
     assert not plan.done and len(ready) == 4 and all(j.split is not None for j in ready)
     merged = ready[0].overrides
@@ -179,12 +187,14 @@ def test_the_plan_reruns_a_split_after_its_three_fits_with_their_values_in_order
     for job in ready:
         plan.finished(job, job.run())
     assert plan.done and plan.state["A"].refit.evaluations == 9
-    assert [r["value"] for r in plan.state["A"].refit.rows][-3:] == ["PID", "LQI", "kalman"]
+    assert [r["value"] for r in plan.state["A"].refit.rows] == [
+        "simulation length T", "reference level and transition", "PID", "LQI", "kalman"]
 
 
 def test_a_failed_fit_fails_the_validation_with_its_name(monkeypatch):
     plan = HeldoutPlan(configs=CONFIGS, splits=[SPLITS["A"]], max_evaluations=1)
-    for job in list(plan.jobs):
+    prepare = plan.jobs[0]
+    for job in plan.finished(prepare, prepare.run()) + plan.jobs[1:]:
         assert plan.finished(job, None, "ValueError: boom") == []
     assert plan.done and any("split A: PID: ValueError: boom" in f for f in plan.failures)
     with pytest.raises(ConfigError, match="held-out validation failed"):
@@ -199,7 +209,7 @@ def test_shipped_tables_given_by_the_caller_complete_the_plan(monkeypatch):
 
     monkeypatch.setattr(HeldoutJob, "run", fake_run)
     plan = HeldoutPlan(configs=CONFIGS, splits=[SPLITS["B"]], max_evaluations=1, shipped_jobs=False)
-    assert all(j.split is not None for j in plan.jobs) and plan.total == 7
+    assert all(j.split is not None for j in plan.jobs) and plan.total == 8
     queue = list(plan.jobs)
     while queue:
         job = queue.pop()
