@@ -23,9 +23,9 @@ __all__ = ["FIGURE_PRELOAD", "POOL_COMMANDS", "PRELOAD", "WORKER_MODULES", "defa
            "warm_up_for"]
 
 #: The modules every worker process imports up front (forkserver preload), in order: one BLAS thread per worker
-#: (set before numpy loads), the server's exit without teardown (``quick_exit``), then the worker and the
+#: (set before numpy loads), the server's exit without teardown (``forkserver_exit``), then the worker and the
 #: pipeline (the module of the function every unit of work runs, ``pipeline.run_job``).
-PRELOAD = ("motorbench.blas_threads", "motorbench.quick_exit", "motorbench.closed_loop", "motorbench.pipeline")
+PRELOAD = ("motorbench.blas_threads", "motorbench.forkserver_exit", "motorbench.closed_loop", "motorbench.pipeline")
 #: What :func:`warm_up` adds for a command that draws figures.
 FIGURE_PRELOAD = ("motorbench.plots",)
 #: The commands whose tasks run on the process pool unless ``--executor`` says otherwise.

@@ -17,11 +17,10 @@ from __future__ import annotations
 
 import atexit
 import contextlib
-import inspect
 import os
 import sys
 
-__all__ = ["arm", "armed", "in_forkserver_preload"]
+__all__ = ["arm", "armed"]
 
 _CODE: dict[str, int] = {}
 
@@ -36,18 +35,6 @@ def armed() -> int | None:
     return _CODE.get("code")
 
 
-def in_forkserver_preload() -> bool:
-    """True while ``multiprocessing.forkserver.main`` (the server's preload) is on the call stack."""
-    main = getattr(sys.modules.get("multiprocessing.forkserver"), "main", None)
-    code = getattr(main, "__code__", None)
-    frame = inspect.currentframe()
-    while code is not None and frame is not None:
-        if frame.f_code is code:
-            return True
-        frame = frame.f_back
-    return False
-
-
 def _leave() -> None:
     if "code" not in _CODE:
         return
@@ -58,5 +45,3 @@ def _leave() -> None:
 
 
 atexit.register(_leave)
-if in_forkserver_preload():
-    arm(0)

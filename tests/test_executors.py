@@ -252,7 +252,6 @@ def test_only_the_forkserver_skips_its_teardown():
     import motorbench.quick_exit
 
     assert motorbench.quick_exit.armed() is None
-    assert motorbench.quick_exit.in_forkserver_preload() is False
     with ProcessExecutor(workers=1) as ex:
         outcomes = list(ex.map_unordered(_forkserver_exit_active, [0]))
     assert [o.result for o in outcomes] == [True]
