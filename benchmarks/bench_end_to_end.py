@@ -163,6 +163,17 @@ E2E_CHANGES = """What issue 14 changed around the controllers (each in its own m
   of 3). Most figures' pixels are unchanged; where the computed margins differ from constrained layout's by a
   fraction of a pixel, up to 0.1 % of the pixels differ (antialiased edges).
 * **Memory guard** (`memory.py`): a task whose matrices or series would not fit is refused before any work.
+* **`reproduce` without duplicate or serial work** (`pipeline.PlannedTask.identity`, `order_sweep.OrderTask.reuse`,
+  `heldout.py`, `linear_loop.py`): the closed-loop order sweeps' p = 4 rows (sweep-order, sweep-order-forensic) are
+  the same closed loops as case3's and case3-forensic's MPC_p tasks (the same `task_fingerprint` of the loop:
+  resolved scenario, controller, seed), so each runs once and the row is taken from the task's output
+  (`reused_from` in its record, the manifest and the summary; the row runs itself if that task fails); each
+  split's T and reference are its first held-out job, in a worker, and the command's process no longer imports
+  scipy.optimize (~0.45 CPU-s less before the first job); the forkserver preloads the held-out jobs' modules once
+  (`pool_start.WORKER_MODULES`); a linear baseline's fit evaluation skips the list round trips and the DataFrame
+  (case3 LQI 12.9 -> 9.7 ms); the report expands the fitted cells on tuples (1.1 -> 0.6 CPU-s). Both workers are
+  busy 98 % of the pool's time (longest first, held-out jobs interleaved); heldout_values.csv and
+  heldout_cells.csv byte-identical, every metric too (step times aside).
 
 Every metric of every shipped config (`run --no-plots` / `sweep-order` of configs/*.yaml before and after,
 metrics.csv and order_sweep*.csv compared): LQI and PID rows byte-identical; every paper and limit metric of the

@@ -1,7 +1,7 @@
 """One closed loop for tasks of different folders that are the same computation (pipeline ``identity``): the
 order sweep's closed-loop row at the run folder's configured order is taken from the run folder's task, says so,
 and equals a fresh row to the bit (step times aside); a scenario that differs in anything the loop depends on is
-not taken from it."""
+not taken from it; a row whose source task fails runs itself."""
 
 from __future__ import annotations
 
@@ -9,7 +9,10 @@ import json
 from pathlib import Path
 
 import pandas as pd
+import pytest
 
+from motorbench.closed_loop import Task
+from motorbench.errors import TaskFailed
 from motorbench.order_sweep import plan_order_sweep
 from motorbench.pipeline import execute
 from motorbench.runner import plan_run
@@ -63,3 +66,17 @@ def test_a_scenario_that_differs_is_not_reused(tmp_path):
     execute([plan_run(case3), plan_order_sweep(sweep, orders=[4], closed_loop=True)], out=tmp_path,
             executor="inline", plots=False, progress=False, summary=False)
     assert all("reused_from" not in t for t in _tasks(tmp_path).values())
+
+
+def test_a_row_whose_source_task_fails_runs_itself(tmp_path, monkeypatch):
+    def broken(self):
+        raise RuntimeError("the run folder's task broke")
+
+    monkeypatch.setattr(Task, "run", broken)  # only the run folder's tasks (the order sweep's rows run their own)
+    case3, sweep = _scenarios()
+    with pytest.raises(TaskFailed):
+        execute([plan_run(case3), plan_order_sweep(sweep, orders=[4], closed_loop=True)], out=tmp_path,
+                executor="inline", plots=False, progress=False, summary=False)
+    row = _tasks(tmp_path)["closed_loop-p4@seed1"]
+    assert row["status"] == "ok" and "reused_from" not in row
+    assert len(_closed(tmp_path)) == 1
