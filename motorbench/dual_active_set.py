@@ -43,7 +43,7 @@ __all__ = ["DualActiveSet", "DualResult"]
 PIVOT_MIN = 1e-12
 
 _ONE = (np.empty(1),)
-_pptrs, _potrf = scipy.linalg.lapack.get_lapack_funcs(("pptrs", "potrf"), _ONE)
+_pptrs, _potrf, _trttp, _tpttr = scipy.linalg.lapack.get_lapack_funcs(("pptrs", "potrf", "trttp", "tpttr"), _ONE)
 _tpsv = scipy.linalg.blas.get_blas_funcs("tpsv", _ONE)
 
 
@@ -87,9 +87,6 @@ class DualActiveSet:
         # (row, column) of every packed position, column by column: the first k(k+1)/2 are the leading k x k block
         self._pj = np.repeat(cols, cols + 1)
         self._pi = np.concatenate([np.arange(j + 1) for j in cols])
-        self._pdiag = _packed_position(cols, cols)
-        self._cs = cols * (cols + 1) // 2  # where each column starts
-        self._ar = cols
         self._ap = np.zeros(kmax * (kmax + 1) // 2)  # the factor U of M_WW (packed upper), U'U = M_WW
         self._ib = np.empty(kmax, dtype=np.intp)  # a solve's working rows, in the factor's order
         self._lb = np.empty(kmax)  # a solve's multipliers a Lawson-Hanson step starts from
@@ -111,13 +108,10 @@ class DualActiveSet:
         U, info = _potrf(MA.T, lower=0, clean=0, overwrite_a=1)
         if info > 0:
             return info - 1
-        ap = self._ap[:nk]
-        pos = self._pj[:nk] * k
-        pos += self._pi[:nk]
-        U.reshape(-1, order="F").take(pos, out=ap)
-        piv = ap.take(self._pdiag[:k])
-        piv *= piv
-        bad = np.flatnonzero(piv <= PIVOT_MIN * self._diag.take(idx))
+        packed, _ = _trttp(U)  # reads the upper triangle only (potrf leaves M's entries below it)
+        self._ap[:nk] = packed
+        piv = np.diagonal(U)
+        bad = np.flatnonzero(piv * piv <= PIVOT_MIN * self._diag.take(idx))
         return int(bad[0]) if bad.size else -1
 
     def factor_dense(self, k: int) -> np.ndarray:
@@ -138,7 +132,7 @@ class DualActiveSet:
             return self.factor(idx) < 0
         if t == 0:  # the last row: the leading block is the factor
             return True
-        ap, cs, ar = self._ap, self._cs, self._ar
+        ap = self._ap
         # the trailing block: old columns p+1..k1 below row p (their rows above p are kept) and u = U[p, p+1:]
         if t <= 4:  # slices per column (fewer numpy calls for a short tail)
             U33 = np.zeros((t, t), order="F")
@@ -147,10 +141,10 @@ class DualActiveSet:
                 src = (p + 1 + c) * (p + 2 + c) // 2
                 u[c] = ap[src + p]
                 U33[:c + 1, c] = ap[src + p + 1:src + p + 2 + c]
-        else:
-            starts = cs[p + 1:k1 + 1]
-            u = ap.take(starts + p)
-            U33 = np.triu(ap.take(starts + (ar[p + 1:p + 1 + t])[:, None]))
+        else:  # the factor unpacked (tpttr zero-fills below the diagonal), its trailing block and row p
+            Uf, _ = _tpttr(k1 + 1, ap[:(k1 + 1) * (k1 + 2) // 2])
+            u = Uf[p, p + 1:]
+            U33 = Uf[p + 1:, p + 1:]
         S = U33.T @ U33
         S += np.multiply.outer(u, u)
         T, info = _potrf(S, lower=0, clean=0, overwrite_a=1)
@@ -164,13 +158,11 @@ class DualActiveSet:
                 src = dst + p + c + 1
                 ap[dst:dst + p] = ap[src:src + p]
                 ap[dst + p:src] = T[:c + 1, c]
-        else:
-            if p:
-                top = cs[p:k1][:, None] + ar[:p]
-                ap[top] = ap[top + ar[p + 1:k1 + 1][:, None]]
-            nt = t * (t + 1) // 2
-            ti, tj = self._pi[:nt], self._pj[:nt]
-            ap[cs.take(tj + p) + (ti + p)] = T[ti, tj]
+        else:  # column p+1.. move one to the left (rows above p kept), the trailing block becomes T; packed again
+            Uf[:p, p:k1] = Uf[:p, p + 1:]
+            Uf[p:k1, p:k1] = T
+            packed, _ = _trttp(Uf[:k1, :k1])
+            ap[:k1 * (k1 + 1) // 2] = packed
         return True
 
     def _solve(self, k: int, rhs: np.ndarray) -> np.ndarray:

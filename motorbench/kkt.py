@@ -150,7 +150,7 @@ def check_kkt_rows(H: np.ndarray, q: np.ndarray, G: np.ndarray, h: np.ndarray, z
     if lam_idx.size:
         if not given:
             if Gl is None:
-                np.dot(lam_idx, G[idx], out=terms[2])
+                np.dot(lam_idx, G.take(idx, axis=0), out=terms[2])
             else:
                 terms[2] = Gl
         lmin, lmax = float(_min(lam_idx)), float(_max(lam_idx))

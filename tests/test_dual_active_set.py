@@ -228,6 +228,18 @@ def test_dropping_a_row_updates_the_factor_to_the_reduced_matrix():
         assert das.drop(order, p)
         np.testing.assert_allclose(das.factor_dense(order.size), np.linalg.cholesky(M[np.ix_(order, order)]),
                                    rtol=0, atol=1e-10)
+    # a long tail behind the leaving row (the unpacked trailing update, t > 4) on a larger factor, whose buffer
+    # holds stale entries beyond the current factor
+    X = rng.normal(size=(70, 90))
+    M = X @ X.T / 90.0
+    das = DualActiveSet(M, np.eye(70), np.eye(70))
+    order = rng.permutation(70)
+    assert das.factor(order) < 0
+    for p in (60, 45, 50, 40, 62, 30):
+        order = np.delete(order, p)
+        assert das.drop(order, p)
+        np.testing.assert_allclose(das.factor_dense(order.size), np.linalg.cholesky(M[np.ix_(order, order)]),
+                                   rtol=0, atol=1e-10)
 
 
 def test_a_start_row_that_depends_on_earlier_ones_is_found():
