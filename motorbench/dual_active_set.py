@@ -74,6 +74,7 @@ class DualActiveSet:
         self.G = np.ascontiguousarray(G)
         self._diag = np.ascontiguousarray(np.diag(self.M))
         pos = self._diag > 0.0
+        self._pivot_min = PIVOT_MIN * self._diag  # the smallest squared pivot a row joins with
         self._inv_diag = np.divide(1.0, self._diag, out=np.zeros_like(self._diag), where=pos)
         self._m = self.M.shape[0]
         self._flat = self.M.reshape(-1)
@@ -110,8 +111,9 @@ class DualActiveSet:
             return info - 1
         packed, _ = _trttp(U)  # reads the upper triangle only (potrf leaves M's entries below it)
         self._ap[:nk] = packed
-        piv = np.diagonal(U)
-        bad = np.flatnonzero(piv * piv <= PIVOT_MIN * self._diag.take(idx))
+        piv = U.diagonal()
+        piv = piv * piv
+        bad = np.flatnonzero(piv <= self._pivot_min.take(idx))
         return int(bad[0]) if bad.size else -1
 
     def factor_dense(self, k: int) -> np.ndarray:

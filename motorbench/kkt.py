@@ -156,7 +156,7 @@ def check_kkt_rows(H: np.ndarray, q: np.ndarray, G: np.ndarray, h: np.ndarray, z
         lmin, lmax = float(_min(lam_idx)), float(_max(lam_idx))
         lam_scale = max(lmax, -lmin, 1.0)
         dual = max(-lmin, 0.0) / lam_scale
-        c = lam_idx * violation[idx]
+        c = lam_idx * violation.take(idx)
         comp = max(float(_max(c)), -float(_min(c))) / lam_scale
     else:
         terms[2] = 0.0
