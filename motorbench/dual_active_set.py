@@ -24,8 +24,9 @@ Cost per step, which is mostly the number of numpy and LAPACK calls at these siz
 Cholesky factor ``M_WW = U'U`` is kept upper triangular in LAPACK's packed column storage in one preallocated
 buffer, so the factor of the first k working rows is the buffer's first k(k+1)/2 entries: a joining row appends its
 column (one packed triangular solve ``tpsv``, no copy of the factor), a solve is one ``pptrs``, and the start set
-is factored by one gather of M_WW, the blocked ``potrf`` and one gather into packed storage. A leaving row keeps
-the columns before it and refactors only the block behind it (or the whole factor when that is cheaper). The
+is factored by one gather of M_WW, the blocked ``potrf`` and LAPACK's ``trttp`` into packed storage. A leaving row
+keeps the columns before it and refactors only the block behind it (or the whole factor when that is cheaper; a
+long block on the factor unpacked by ``tpttr`` and packed again, a short one by slices of the packed columns). The
 violation of every row is one mat-vec ``G (W_W lambda_W)``; ``M`` itself is only gathered on the working rows.
 """
 
