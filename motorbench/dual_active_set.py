@@ -173,6 +173,24 @@ class DualActiveSet:
         x, _ = _pptrs(k, self._ap, rhs.reshape(k, 1), overwrite_b=1)
         return x.reshape(k)
 
+    def _blocked_step(self, k: int, trial: np.ndarray, inw: np.ndarray) -> bool:
+        """Lawson-Hanson's blocked step: move the working multipliers ``lb[:k]`` (all >= 0) towards ``trial`` until
+        the first of them reaches zero; that row leaves (``lb``, ``ib``, ``inw`` and the factor, now of k - 1
+        rows). False if the factor cannot lose the row."""
+        lb, ib = self._lb, self._ib
+        lam_old = lb[:k]
+        bad_rows = np.flatnonzero(trial < 0.0)
+        lo = lam_old[bad_rows]
+        ratios = lo / (lo - trial[bad_rows])
+        q = int(ratios.argmin())
+        t = float(ratios[q])
+        p = int(bad_rows[q])
+        lam_old += t * (trial - lam_old)
+        lb[p:k - 1] = lb[p + 1:k]
+        inw[ib[p]] = False
+        ib[p:k - 1] = ib[p + 1:k]
+        return self.drop(ib[:k - 1], p)
+
     # ------------------------------------------------------------------------------------------------------
     def solve(self, b: np.ndarray, z_unc: np.ndarray, start: np.ndarray, row_scale: np.ndarray, *,
               max_steps: int, tol: float = 1e-10, start_lam: np.ndarray | None = None) -> DualResult | None:
@@ -212,20 +230,10 @@ class DualActiveSet:
                 steps += 1
                 if steps > max_steps:
                     return None
-                bad_rows = np.flatnonzero(lam < 0.0)
-                lo = lam_old[bad_rows]
-                ratios = lo / (lo - lam[bad_rows])
-                q = int(ratios.argmin())
-                t = float(ratios[q])
-                p = int(bad_rows[q])
-                lam_old += t * (lam - lam_old)
-                lb[p:k - 1] = lb[p + 1:k]
-                inw[ib[p]] = False
-                ib[p:k - 1] = ib[p + 1:k]
+                if not self._blocked_step(k, lam, inw):
+                    return None
                 k -= 1
                 lam_old = lb[:k]
-                if not self.drop(ib[:k], p):
-                    return None
                 lam = self._solve(k, b.take(ib[:k])) if k else np.zeros(0)
         # without them the most negative leaves, one at a time (dropping them all at once can cascade through a
         # nearly right warm start)
@@ -305,24 +313,14 @@ class DualActiveSet:
                 if not k or float(trial.min()) >= 0.0:
                     lam = trial
                     break
-                bad_rows = np.flatnonzero(trial < 0.0)
-                if ib[k - 1] == j and bad_rows[-1] == k - 1 and lb[k - 1] <= 0.0:
+                if ib[k - 1] == j and trial[k - 1] < 0.0 and lb[k - 1] <= 0.0:
                     return None  # the joining row's own multiplier negative: rounding; let the caller fall back
                 steps += 1
                 if steps > max_steps:
                     return None
-                lo = lam_old[bad_rows]
-                ratios = lo / (lo - trial[bad_rows])
-                q = int(ratios.argmin())
-                t = float(ratios[q])
-                p = int(bad_rows[q])
-                lam_old += t * (trial - lam_old)
-                lb[p:k - 1] = lb[p + 1:k]
-                inw[ib[p]] = False
-                ib[p:k - 1] = ib[p + 1:k]
+                if not self._blocked_step(k, trial, inw):
+                    return None
                 k -= 1
                 idx = ib[:k]
                 lam_old = lb[:k]
-                if not self.drop(idx, p):
-                    return None
                 trial = self._solve(k, b.take(idx)) if k else np.zeros(0)
