@@ -429,14 +429,14 @@ class ConstrainedTrackingQP:
         sol = None
         if self.solver != "piqp_direct":
             steps = self.max_iter if self.solver == "active_set" else min(self.max_iter, DEFAULT_PATH_STEPS)
-            sol = self._exact(z_unc, h, rs, q, None, "active_set", 0, steps, u_unc=u_unc)
+            sol = self._exact(z_unc, h, rs, q, None, "active_set", 0, steps)
         if sol is None:
             sol = self._piqp(q, h, rs, z_unc, last_resort=self.solver == "active_set")
         self._record(sol)
         return sol
 
     # ------------------------------------------------------------------------------------------------------
-    def _start(self, u_unc: np.ndarray | None, h: np.ndarray) -> np.ndarray:
+    def _start(self, u_unc: np.ndarray, h: np.ndarray) -> np.ndarray:
         """The start working set: the previous step's, shifted by one sample (row j now is row j + 1 of the
         previous step; index arithmetic on the per-sample blocks), else the rows the unconstrained plan with zero
         slacks violates and the slacks' bounds."""
@@ -446,8 +446,6 @@ class ConstrainedTrackingQP:
             a = np.zeros(self.m, dtype=bool)
             a[self._prev[0]] = True
             return self._order[a[self._src_order]]
-        if u_unc is None:
-            raise ValueError("a cold start needs the unconstrained plan")
         a = self._Gu @ u_unc > h  # G z > h at z = [u_unc; 0]
         a[self.m - self.ns:] = True
         return self._order[a[self._order]]
@@ -515,15 +513,16 @@ class ConstrainedTrackingQP:
         return z, sel, lam, terms, v
 
     def _exact(self, z_unc, h, rs, q, start: np.ndarray | None, status: str, tries: int, max_steps: int,
-               start_lam: np.ndarray | None = None, u_unc: np.ndarray | None = None) -> ConstrainedSolution | None:
-        """The dual active-set solve (dual_active_set) from ``start`` (None: :meth:`_start` for the plan ``u_unc``,
-        the previous step's set shifted by one sample), KKT-certified; None if it did not settle in ``max_steps``
-        working-set changes or its plan fails the certificate. A start with one row per sample is first solved as
-        a vertex (:meth:`_vertex`) and accepted if it passes the certificate. ``start_lam``: multipliers (one per
-        row) the dual leaves phase 1 from; by default the previous exact solve's, shifted by one sample."""
+               start_lam: np.ndarray | None = None) -> ConstrainedSolution | None:
+        """The dual active-set solve (dual_active_set) from ``start`` (None: :meth:`_start`, the previous step's set
+        shifted by one sample, or the rows the unconstrained plan violates), KKT-certified; None if it did not
+        settle in ``max_steps`` working-set changes or its plan fails the certificate. A start with one row per
+        sample is first solved as a vertex (:meth:`_vertex`) and accepted if it passes the certificate.
+        ``start_lam``: multipliers (one per row) the dual leaves phase 1 from; by default the previous exact
+        solve's, shifted by one sample."""
         prev = self._prev
         if start is None and (prev is None or not prev[2]):
-            start = self._start(u_unc, h)
+            start = self._start(z_unc[:self.horizon], h)
         if prev is not None and self.ns <= 1:
             # a previous vertex shifted is one again: solved from its rows without forming the start set (start None)
             vert = self._vertex(start, h, rs, q)
@@ -534,7 +533,7 @@ class ConstrainedTrackingQP:
                     self._prev = (vert[1], vert[2], True)
                     return sol
         if start is None:
-            start = self._start(u_unc, h)
+            start = self._start(z_unc[:self.horizon], h)
         b = self.G @ z_unc  # the dual's linear term (not needed when the vertex solve is accepted)
         b -= h
         if start_lam is None and prev is not None:  # the previous multipliers, shifted as the working set is
@@ -568,10 +567,9 @@ class ConstrainedTrackingQP:
         return ConstrainedSolution(u=u, s=np.maximum(z[N:], 0.0) if self.ns else self._no_slack, lam=lam,
                                    status=status, iterations=iterations, kkt=rep)
 
-    def _certify(self, z, lam, q, h, status, iterations, tol) -> ConstrainedSolution | None:
-        if tol is KKT_EXACT and float(_min(lam)) < 0.0 and bool(np.any(lam < -self._lam_tol)):
-            return None
-        rep = check_kkt(self.Hz, q, self.G, h, z, lam, tol)
+    def _certify_piqp(self, z, lam, q, h, status, iterations) -> ConstrainedSolution | None:
+        """PIQP's (z, lambda >= 0) certified by ``kkt.check_kkt`` with ``KKT_PIQP``."""
+        rep = check_kkt(self.Hz, q, self.G, h, z, lam, KKT_PIQP)
         if not rep.ok:
             return None
         N = self.horizon
@@ -605,13 +603,13 @@ class ConstrainedTrackingQP:
             lam[self.m - self.ns:] = zbl[N:]
         resid = h - self.G @ z
         scale = max(1.0, float(np.max(np.abs(lam))))
-        guess = np.flatnonzero(lam / scale > resid / (1.0 + np.abs(h)))
+        guess = np.flatnonzero(lam / scale > resid / rs)
         sol = self._exact(z_unc, h, rs, q, guess, "last_resort" if last_resort else "piqp_polished",
                           int(res.info.iter), self.max_iter, start_lam=lam)
         if sol is not None:
             return sol
-        sol = self._certify(z, np.maximum(lam, 0.0), q, h, "last_resort" if last_resort else "piqp",
-                            int(res.info.iter), KKT_PIQP)
+        sol = self._certify_piqp(z, np.maximum(lam, 0.0), q, h, "last_resort" if last_resort else "piqp",
+                                 int(res.info.iter))
         if sol is None:
             rep = check_kkt(self.Hz, q, self.G, h, z, lam, KKT_PIQP)
             raise SolverError(f"{self._pre}the constrained QP's solution failed its KKT check ({rep.describe()})")

@@ -48,11 +48,6 @@ _pptrs, _potrf, _trttp, _tpttr = scipy.linalg.lapack.get_lapack_funcs(("pptrs", 
 _tpsv = scipy.linalg.blas.get_blas_funcs("tpsv", _ONE)
 
 
-def _packed_position(i: np.ndarray, j: np.ndarray) -> np.ndarray:
-    """Position of entry (i, j), i <= j, of an upper triangle in LAPACK's packed column storage."""
-    return j * (j + 1) // 2 + i
-
-
 class DualResult:
     """The settled working set ``idx`` (row indices), its multipliers ``lam`` (aligned with idx), the plan ``z``
     and ``dz = W_W lam`` (so ``z = z_unc - dz``), the number of working-set changes ``steps`` and the last
@@ -85,10 +80,6 @@ class DualActiveSet:
 
     def _room(self, kmax: int) -> None:
         self._kmax = kmax
-        cols = np.arange(kmax)
-        # (row, column) of every packed position, column by column: the first k(k+1)/2 are the leading k x k block
-        self._pj = np.repeat(cols, cols + 1)
-        self._pi = np.concatenate([np.arange(j + 1) for j in cols])
         self._ap = np.zeros(kmax * (kmax + 1) // 2)  # the factor U of M_WW (packed upper), U'U = M_WW
         self._ib = np.empty(kmax, dtype=np.intp)  # a solve's working rows, in the factor's order
         self._lb = np.empty(kmax)  # a solve's multipliers a Lawson-Hanson step starts from
@@ -119,10 +110,8 @@ class DualActiveSet:
 
     def factor_dense(self, k: int) -> np.ndarray:
         """The current factor of k working rows as a dense lower-triangular L = U' (L L' = M_WW; for tests)."""
-        L = np.zeros((k, k))
-        nk = k * (k + 1) // 2
-        L[self._pj[:nk], self._pi[:nk]] = self._ap[:nk]
-        return L
+        U, _ = _tpttr(k, self._ap[:k * (k + 1) // 2])
+        return np.triu(U).T
 
     def drop(self, idx: np.ndarray, p: int) -> bool:
         """Remove working row p from the factor of ``len(idx) + 1`` rows (``idx``: the working set without it).
@@ -211,9 +200,7 @@ class DualActiveSet:
                 return None
             idx = np.delete(idx, bad)
         ap, kmax, ib, lb = self._ap, self._kmax, self._ib, self._lb  # working rows ib[:k]; lb[:k] (Lawson-Hanson)
-        k = idx.size
-        if k >= kmax:
-            return None
+        k = idx.size  # < kmax: factor() made room for one more row
         inw = np.zeros(self._m, dtype=bool)  # membership of the working set
         inw[idx] = True
         sel = row_scale * self._inv_diag  # (G z - h)_j / row_scale_j * sel_j = b_j - (M lambda)_j over M_jj
@@ -224,8 +211,7 @@ class DualActiveSet:
             # Lawson-Hanson from the caller's feasible multipliers: step towards the start set's solution until a
             # multiplier reaches zero, that row leaves; the dual objective falls all the way (dropping the most
             # negative solution entry instead can cascade through a run of rows when one row is missing)
-            lam_old = lb[:k]
-            np.maximum(start_lam.take(idx), 0.0, out=lam_old)
+            np.maximum(start_lam.take(idx), 0.0, out=lb[:k])
             while k and float(lam.min()) < 0.0:
                 steps += 1
                 if steps > max_steps:
@@ -233,7 +219,6 @@ class DualActiveSet:
                 if not self._blocked_step(k, lam, inw):
                     return None
                 k -= 1
-                lam_old = lb[:k]
                 lam = self._solve(k, b.take(ib[:k])) if k else np.zeros(0)
         # without them the most negative leaves, one at a time (dropping them all at once can cascade through a
         # nearly right warm start)
@@ -248,7 +233,8 @@ class DualActiveSet:
             if not self.drop(ib[:k], p):
                 return None
             lam = self._solve(k, b.take(ib[:k])) if k else np.zeros(0)
-        # phase 2: the most violated row joins; multipliers stay non-negative
+        # phase 2: the row whose violation alone would take the largest multiplier (v_j / M_jj) joins;
+        # multipliers stay non-negative
         while True:
             idx = ib[:k]
             dz = lam @ WT.take(idx, axis=0) if k else np.zeros(WT.shape[1])
@@ -296,7 +282,7 @@ class DualActiveSet:
                 idx = ib[:k]
                 if not self.drop(idx, p):
                     return None
-            if k + 1 >= kmax:
+            if k >= kmax:  # no room for one more row (cannot happen while the rows are independent: k < nz)
                 return None
             nk = k * (k + 1) // 2
             ap[nk:nk + k] = r
@@ -307,7 +293,6 @@ class DualActiveSet:
             idx = ib[:k]
             lb[:k - 1] = lam
             lb[k - 1] = lam_j
-            lam_old = lb[:k]
             trial = self._solve(k, b.take(idx))
             while True:  # Lawson-Hanson: step towards the trial until a multiplier reaches zero
                 if not k or float(trial.min()) >= 0.0:
@@ -322,5 +307,4 @@ class DualActiveSet:
                     return None
                 k -= 1
                 idx = ib[:k]
-                lam_old = lb[:k]
                 trial = self._solve(k, b.take(idx)) if k else np.zeros(0)

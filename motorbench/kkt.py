@@ -115,8 +115,7 @@ def check_box_kkt(H: np.ndarray, q: np.ndarray, lo: float, hi: float, z: np.ndar
 
 def check_kkt_rows(H: np.ndarray, q: np.ndarray, G: np.ndarray, h: np.ndarray, z: np.ndarray, idx: np.ndarray,
                    lam_idx: np.ndarray, row_scale: np.ndarray, tol: KKTTolerances | None = None, *,
-                   violation: np.ndarray | None = None, Hz: np.ndarray | None = None,
-                   Gl: np.ndarray | None = None, terms: np.ndarray | None = None) -> KKTReport:
+                   violation: np.ndarray | None = None, terms: np.ndarray | None = None) -> KKTReport:
     """:func:`check_kkt` for multipliers ``lam_idx`` on the rows ``idx`` and zero on every other row (an active-set
     solution): the same residuals on the same scales, hence the same verdict, with fewer full-length operations.
     Primal feasibility is measured on every row (one mat-vec ``G z``, or the caller's ``violation``); dual
@@ -125,10 +124,9 @@ def check_kkt_rows(H: np.ndarray, q: np.ndarray, G: np.ndarray, h: np.ndarray, z
     lambda that overflow, are never ``ok``.
 
     Products the caller already has by another route may be passed instead of being recomputed here:
-    ``violation`` = ``(G z - h) / row_scale`` on every row (a dual active set's last violation vector), ``Hz`` =
-    ``H z``, ``Gl`` = ``G' lambda`` (e.g. from the working rows' block the caller gathered for its solve), or
-    ``terms``, a (3, n) array whose rows already are ``H z``, ``q`` and ``G' lambda`` (then Hz and Gl are not read).
-    The residuals are then the same up to rounding (tests compare them)."""
+    ``violation`` = ``(G z - h) / row_scale`` on every row (a dual active set's last violation vector), and
+    ``terms``, a (3, n) array whose rows already are ``H z``, ``q`` and ``G' lambda`` (e.g. from the working rows'
+    block the caller gathered for its solve). The residuals are then the same up to rounding (tests compare them)."""
     tol = tol or KKTTolerances()
     if not math.isfinite(float(_sum(z)) + (float(_sum(lam_idx)) if lam_idx.size else 0.0)):
         inf = float("inf")
@@ -142,17 +140,11 @@ def check_kkt_rows(H: np.ndarray, q: np.ndarray, G: np.ndarray, h: np.ndarray, z
     given = terms is not None
     if terms is None:
         terms = np.empty((3, z.size))
-        if Hz is None:
-            np.dot(H, z, out=terms[0])
-        else:
-            terms[0] = Hz
+        np.dot(H, z, out=terms[0])
         terms[1] = q
     if lam_idx.size:
         if not given:
-            if Gl is None:
-                np.dot(lam_idx, G.take(idx, axis=0), out=terms[2])
-            else:
-                terms[2] = Gl
+            np.dot(lam_idx, G.take(idx, axis=0), out=terms[2])
         lmin, lmax = float(_min(lam_idx)), float(_max(lam_idx))
         lam_scale = max(lmax, -lmin, 1.0)
         dual = max(-lmin, 0.0) / lam_scale

@@ -658,7 +658,7 @@ class TrackingQP:
     def _single_run(self, u_unc: np.ndarray, tries: int) -> tuple[QPSolution | None, int]:
         """The masks' set if it is one run {a..b-1} at one bound: ``lambda_A = ((H^-1)_AA)^-1 delta_A`` from
         :meth:`_run_factor`, ``U = u_unc - (H^-1)_{:,A} lambda_A``: the primal-dual iteration's step from this set
-        without its gathered factorisation. Accepted with the certificate of :meth:`_tail` (free entries within
+        without its gathered factorisation. Accepted with the certificate of :meth:`_run_certified` (free entries within
         1e-9 V of the box, the multipliers measured as ``H (u_unc - U)`` on the run with the right sign, stationarity
         off the run). If a free entry leaves the box or a multiplier has the wrong sign, the masks get the
         iteration's update (violating entries join, wrong-signed bounds leave), so :meth:`_pdas` continues from its
@@ -689,15 +689,22 @@ class TrackingQP:
             np.logical_or(up, U > hi + _TOL_X, out=up)
             np.logical_or(low, U < lo - _TOL_X, out=low)
             return None, 1
-        r = np.subtract(u_unc, U, out=self._buf_t)
-        r = self._Hc @ r
-        lam = r[a:b]
-        if (_min(lam) < -tol_l) if upper else (_max(lam) > tol_l):
-            return None, 1
-        if not self._stationary(np.r_[r[:a], r[b:]], lam, n):
+        if not self._run_certified(U, u_unc, a, b, upper):
             return None, 1
         np.clip(U, lo, hi, out=U)
         return QPSolution(u=U, status="active_set", fallback=False, iterations=tries + 1), 1
+
+    def _run_certified(self, U: np.ndarray, u_unc: np.ndarray, a: int, b: int, upper: bool) -> bool:
+        """The certificate of a plan whose active set is the one run ``a..b-1`` at the upper (or lower) bound: the
+        multipliers measured, ``r = H (u_unc - U) = -(H U + g)``, have the bound's sign on the run (within
+        1e-10 lambda_min(H)) and vanish off it (:meth:`_stationary`); the free entries' feasibility is the caller's."""
+        r = np.subtract(u_unc, U, out=self._buf_t)
+        r = self._Hc @ r
+        lam = r[a:b]
+        tol = _TOL_LAMBDA * self._lam_min
+        if (_min(lam) < -tol) if upper else (_max(lam) > tol):
+            return False
+        return self._stationary(r[:a] if b == r.size else np.r_[r[:a], r[b:]], lam, lam.size)
 
     def _certified(self, U: np.ndarray, lam: np.ndarray, u_unc: np.ndarray) -> bool:
         """Stationarity of an active-set plan, measured: ``H U + g + lambda = 0`` with ``g = -H u_unc`` and the
@@ -747,7 +754,7 @@ class TrackingQP:
     def _tail(self, u_unc: np.ndarray, b: float) -> tuple[QPSolution | None, int]:
         """Try the active set ``{m..N-1}`` at the bound b (the far end of the plan saturated, the common case of
         the receding horizon): bisection for the largest m whose free head stays on the feasible side of b,
-        then the full KKT check (:meth:`solve_from_unconstrained`). Returns (solution or None, number of
+        then the certificate of that one run (:meth:`_run_certified`). Returns (solution or None, number of
         candidate sets evaluated)."""
         N = self.horizon
         lo, hi = self.u_min, self.u_max
@@ -799,14 +806,7 @@ class TrackingQP:
         U[m:] = b
         if m > 0:
             U[:m] = best
-        # the multipliers measured: r = H (u_unc - U) = -(H U + g) is lambda on the tail (the bounds) and must vanish
-        # on the head (stationarity, _certified's test for this set)
-        r = np.subtract(u_unc, U, out=self._buf_t)
-        r = self._Hc @ r
-        lam = r[m:]
-        if (_min(lam) < -_TOL_LAMBDA * self._lam_min) if upper else (_max(lam) > _TOL_LAMBDA * self._lam_min):
-            return None, tries + 1
-        if not self._stationary(r[:m], lam, lam.size):
+        if not self._run_certified(U, u_unc, m, N, upper):
             return None, tries + 1
         if m > 0:
             np.clip(U[:m], lo, hi, out=U[:m])

@@ -184,9 +184,8 @@ def test_kkt_check_on_the_working_rows_equals_the_full_check_and_says_no():
         full[ii] = ll
         a = check_kkt_rows(qp.Hz, q, qp.G, h, zz, ii, ll, rs, KKT_EXACT)
         b = check_kkt(qp.Hz, q, qp.G, h, zz, full, KKT_EXACT)
-        # the same with the products passed in (as the exact paths pass their own)
-        c = check_kkt_rows(qp.Hz, q, qp.G, h, zz, ii, ll, rs, KKT_EXACT, violation=(qp.G @ zz - h) / rs,
-                           Hz=qp.Hz @ zz, Gl=ll @ qp.G[ii])
+        # the same with the violation passed in (as the dual active set passes its own)
+        c = check_kkt_rows(qp.Hz, q, qp.G, h, zz, ii, ll, rs, KKT_EXACT, violation=(qp.G @ zz - h) / rs)
         # ... or all three stationarity terms in place
         d = check_kkt_rows(qp.Hz, q, qp.G, h, zz, ii, ll, rs, KKT_EXACT, violation=(qp.G @ zz - h) / rs,
                            terms=np.array([qp.Hz @ zz, q, ll @ qp.G[ii] if ii.size else np.zeros_like(q)]))

@@ -140,7 +140,8 @@ def test_warm_started_and_vertex_solves_equal_a_cold_solve(solver, soft):
         vertex.append(got)
         if got is not None:
             z, idx, lam_idx, (Hz, q_, Gl), v = got
-            np.testing.assert_array_equal(q_, q)
+            # stationarity holds in the vertex's own terms (Hz and Gl are checked against dense products below)
+            np.testing.assert_allclose(Hz + q_ + Gl, 0.0, rtol=0, atol=1e-9 * max(1.0, np.max(np.abs([Hz, q_, Gl]))))
             np.testing.assert_allclose(Hz, qp.Hz @ z, rtol=0, atol=1e-12 * np.max(np.abs(qp.Hz @ z)))
             Gl_ref = lam_idx @ qp.G[idx]
             np.testing.assert_allclose(Gl, Gl_ref, rtol=0, atol=1e-12 * max(1.0, np.max(np.abs(Gl_ref))))
@@ -171,7 +172,8 @@ def test_a_wrong_vertex_working_set_is_rejected_and_the_solve_recovers():
     wrong = np.r_[np.arange(N), qp.m - 1]  # u <= u_max held everywhere, slack at zero
     q = np.r_[-(qp.base.hessian @ U), np.full(qp.ns, qp.rho)]
     rs = 1.0 + np.abs(h)
-    z, idx, lam_idx, (Hz, _, Gl), v = qp._vertex(wrong, h, rs, q)
+    z, idx, lam_idx, terms, v = qp._vertex(wrong, h, rs, q)
+    Hz, Gl = terms[0], terms[2]
     lam = np.zeros(qp.m)
     lam[idx] = lam_idx
     np.testing.assert_allclose(z[:N], qp.u_max, rtol=0, atol=1e-9)
@@ -182,7 +184,7 @@ def test_a_wrong_vertex_working_set_is_rejected_and_the_solve_recovers():
     np.testing.assert_allclose(Hz, qp.Hz @ z, rtol=0, atol=1e-12 * np.max(np.abs(qp.Hz @ z)))
     np.testing.assert_allclose(Gl, lam_idx @ qp.G[idx], rtol=0, atol=1e-12 * np.max(np.abs(lam_idx @ qp.G[idx])))
     np.testing.assert_allclose(v, (qp.G @ z - h) / rs, rtol=0, atol=1e-13)
-    assert not check_kkt_rows(qp.Hz, q, qp.G, h, z, idx, lam_idx, rs, KKT_EXACT, violation=v, Hz=Hz, Gl=Gl).ok
+    assert not check_kkt_rows(qp.Hz, q, qp.G, h, z, idx, lam_idx, rs, KKT_EXACT, violation=v, terms=terms).ok
     qp._prev = (wrong, np.zeros(wrong.size), False)  # the wrong set as this step's warm start (no multipliers)
     qp._start = lambda u_unc, h: wrong
     sol = qp.solve_from_unconstrained(U, x, u_prev)

@@ -38,7 +38,6 @@ tests/test_performance_equivalence.py):
 
 from __future__ import annotations
 
-from collections import OrderedDict
 from typing import Annotated
 
 import numpy as np
@@ -50,6 +49,7 @@ from ..errors import MotorbenchError, ParameterError, SolverError
 from ..estimation import KalmanFilter, augmented_flat_model, polynomial_chain, scaled_covariances
 from ..flat import FlatCoefficients, discrete_flat_model
 from ..qp import CONSTRAINED_SOLVERS, TrackingQP
+from ..recent import Recent
 from .base import ControlContext, Controller, ParamsModel, check_number
 
 _max, _min = np.maximum.reduce, np.minimum.reduce
@@ -63,8 +63,7 @@ KALMAN_STARTS = ("prior", "posterior")
 #: two samples (tests/test_performance_equivalence.py bounds the effect on the inputs).
 GAIN_FREEZE_TOL = 1e-13
 #: Gain schedules of the lean loop (per filter and run length), the few most recent kept per process.
-_SCHEDULES: OrderedDict[bytes, tuple[np.ndarray, int | None]] = OrderedDict()
-_SCHEDULES_KEPT = 4
+_SCHEDULES: Recent[tuple[np.ndarray, int | None]] = Recent(4)
 #: Largest table of precomputed preview vectors w(k) of the moving windows (floats; 2.5e6 = 20 MB).
 _MOVING_MAX = 2_500_000
 
@@ -259,10 +258,10 @@ class FlatMPC(Controller):
         if kf.steady_state:
             self._tv = None
             return
-        key = kf.fingerprint + str(self.context.n_steps).encode()
-        entry = _SCHEDULES.get(key)
-        if entry is None:
-            gains, frozen_at = kf.gain_schedule(self.context.n_steps)
+        n_steps = self.context.n_steps
+
+        def make() -> tuple[np.ndarray, int | None]:
+            gains, frozen_at = kf.gain_schedule(n_steps)
             A, b, c = kf.model
             n = A.shape[0]
             IKc = np.eye(n)[None, :, :] - gains[:, :, None] * c[None, None, :]
@@ -271,12 +270,9 @@ class FlatMPC(Controller):
             G[:, :, n] = IKc @ b
             G[:, :, n + 1] = gains
             G.setflags(write=False)
-            entry = _SCHEDULES[key] = (G, frozen_at)
-            while len(_SCHEDULES) > _SCHEDULES_KEPT:
-                _SCHEDULES.popitem(last=False)
-        else:
-            _SCHEDULES.move_to_end(key)
-        self._tv, self._tv_frozen_at = entry
+            return G, frozen_at
+
+        self._tv, self._tv_frozen_at = _SCHEDULES.get(kf.fingerprint + str(n_steps).encode(), make)
 
     def _enter_fused(self, x: np.ndarray, u: float, K: np.ndarray | None = None) -> None:
         """The Kalman gain is constant from now on: one mat-vec per sample gives x(k|k) and U - w(k)."""
