@@ -469,7 +469,7 @@ def execute(
         for g, task in derived.pop(id(unit), []):
             taken = None
             if outcome.ok and isinstance(outcome.result, TaskOutput):
-                with contextlib.suppress(KeyError, TypeError, ValueError):  # (then it runs itself)
+                with contextlib.suppress(ValueError):  # a row reuse refuses (then it runs itself); others are bugs
                     taken = task.job.reuse(outcome.result)
             if taken is None:
                 units.append(task)

@@ -76,10 +76,10 @@ def plan_run(scenario: Scenario) -> FolderPlan:
         type_name = scenario.controller(label).type
         for seed in scenario.seed_list:
             task = Task(scenario=data, source=scenario.source, label=label, seed=seed, csv=True)
+            fingerprint = task_fingerprint(data, label, seed)  # also its identity: the closed loop it runs
             tasks.append(PlannedTask(key=task.key, file=task.key, label=label, type=type_name, seed=seed,
-                                     fingerprint=task_fingerprint(data, label, seed), job=task,
-                                     cost=estimated_cost(scenario, type_name),
-                                     identity=task_fingerprint(data, label, seed)))
+                                     fingerprint=fingerprint, job=task, cost=estimated_cost(scenario, type_name),
+                                     identity=fingerprint))
 
     def plots(records: Sequence[TaskRecord], series: Mapping[str, Any]) -> list[PlotJob]:
         first: dict[str, Any] = {}

@@ -491,9 +491,12 @@ def test_console_script_output_is_complete_and_only_its_own_command_line_skips_t
     the exit handler unarmed, so pytest's own exit is untouched."""
     env = {**os.environ, "PYTHONPATH": os.pathsep.join(
         filter(None, [str(Path(cli.__file__).parent.parent), os.environ.get("PYTHONPATH")]))}
-    done = subprocess.run([sys.executable, "-c", "from motorbench.cli import app; app()", "controllers"],
+    # an exit handler registered before motorbench's runs after it: it prints only if the teardown is not skipped
+    script = "import atexit; atexit.register(print, 'teardown ran'); from motorbench.cli import app; app()"
+    done = subprocess.run([sys.executable, "-c", script, "controllers"],
                           capture_output=True, text=True, env=env, timeout=60)
     assert done.returncode == 0, done.stderr
+    assert "teardown ran" not in done.stdout
     assert done.stdout == invoke("controllers").stdout
     assert quick_exit.armed() is None
 
