@@ -25,27 +25,12 @@ from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 from typing import Annotated, Any, NoReturn
 
+import typer  # registers no exit handler: quick_exit's, below, is the first and so runs last
+from typer.core import TyperGroup
+
 # blas_threads: before numpy is imported; quick_exit: before any other module registers an exit handler
-from . import blas_threads, pool_start, quick_exit  # noqa: F401
-
-
-def _own_command_line() -> bool:
-    """Whether this module is being imported by the process's own command line: ``python -m motorbench.cli``, or
-    the console script running as ``__main__`` (not a worker re-importing it as ``__mp_main__``, whose
-    ``sys.argv`` is the parent's, nor an import from other code)."""
-    main = sys.modules.get("__main__")
-    return __name__ == "__main__" or (Path(sys.argv[0]).name == "motorbench"
-                                      and getattr(main, "__file__", None) == sys.argv[0])
-
-
-if _own_command_line():
-    pool_start.warm_up_for(sys.argv[1:])  # before importing Typer: the workers' imports start ~0.1 s sooner
-
-import typer  # noqa: E402 - registers no exit handler: quick_exit's is the first and so runs last
-from typer.core import TyperGroup  # noqa: E402
-
-from . import __version__  # noqa: E402
-from .errors import ConfigError, MotorbenchError, ParameterError  # noqa: E402
+from . import __version__, blas_threads, pool_start, quick_exit  # noqa: F401
+from .errors import ConfigError, MotorbenchError, ParameterError
 
 BAD_INPUT = 2
 FAILED = 1
@@ -67,7 +52,7 @@ class _OneLineUsageErrors(TyperGroup):
                                 windows_expand_args=windows_expand_args, **extra)
         if args is not None:
             self._main(args, prog_name, complete_var, windows_expand_args, **extra)
-        pool_start.warm_up_for(sys.argv[1:])  # this process's own command line (if not started at import)
+        pool_start.warm_up_for(sys.argv[1:])  # this process's own command line (already started by entry.main)
         try:
             self._main(args, prog_name, complete_var, windows_expand_args, **extra)
         except SystemExit as exc:

@@ -532,12 +532,14 @@ def test_the_forkserver_starts_before_parsing_only_for_commands_that_use_it(monk
 
 
 def test_console_script_runs_on_the_process_pool(tmp_path):
-    """The installed entry point's own script (``motorbench``, run as ``__main__``) starts the forkserver before
-    importing Typer; its workers import that script again as ``__mp_main__`` with the parent's ``sys.argv`` and
-    must not start a server of their own (they would die bootstrapping): every task runs, figures included."""
+    """The installed entry point's own script (``motorbench``, run as ``__main__``: ``entry.main``) starts the
+    forkserver before importing Typer; its workers import that script again as ``__mp_main__`` with the parent's
+    ``sys.argv`` and must not start a server of their own (they would die bootstrapping): every task runs, figures
+    included."""
     script = tmp_path / "bin" / "motorbench"
     script.parent.mkdir()
-    script.write_text("import sys\nfrom motorbench.cli import app\nif __name__ == '__main__':\n    sys.exit(app())\n")
+    script.write_text("import sys\nfrom motorbench.entry import main\n"
+                      "if __name__ == '__main__':\n    sys.exit(main())\n")
     config = write_config(tmp_path)
     env = {**os.environ, "PYTHONPATH": os.pathsep.join(
         filter(None, [str(Path(cli.__file__).parent.parent), os.environ.get("PYTHONPATH")]))}
