@@ -40,14 +40,14 @@ from .closed_loop import run_scenario_controller
 from .codebase import current_code_fingerprint
 from .errors import ConfigError, ResultsConflict
 from .fitted import FITTED, PREDICTED
-from .order_sweep import order_sweep_table
-from .paper import paper_tables
+from .order_sweep import SWEEP_COLUMNS, order_sweep_table
+from .paper import SWEEP_ORDERS, SWEEP_TABLE, paper_tables
 from .report import metrics_table
 from .results import now_iso, provenance
 from .scenario import Scenario, load_scenario
 
 __all__ = ["PREPARE", "SPLITS", "HeldoutJob", "HeldoutPlan", "HeldoutResult", "HeldoutRun", "JobResult", "Split",
-           "heldout_fit", "run_heldout", "run_heldout_job"]
+           "heldout_fit", "run_heldout", "run_heldout_job", "sweep_layout"]
 
 CASE_CONFIGS = {"Table 3": "case1.yaml", "Table 4": "case2.yaml", "Table 5": "case3.yaml"}
 SWEEP_CONFIG = "sweep-order.yaml"
@@ -229,7 +229,7 @@ class _Refit:
         ship_scale, ship_p0 = self._param("MPC_p", "qw_scale"), self._param("MPC_p", "p0_scale")
         p0 = P0_DECADES[0]
         r0, r1 = self.fit_cell("Table 1", "0", "rmse_tau"), self.fit_cell("Table 1", "1", "rmse_tau")
-        later = [self.fit_cell("Table 1", str(p), "rmse_tau") for p in range(2, 6)]
+        later = [self.fit_cell("Table 1", str(p), "rmse_tau") for p in SWEEP_ORDERS[2:]]
         if r0 is None:
             self.note("Kalman qw_scale", _fmt(ship_scale), "1 (the print)", [],
                       "not identifiable without Table 1 p = 0")
@@ -266,8 +266,9 @@ class _Refit:
             costs = {}
             targets = [float(t) for t in later if t is not None]
             for decade in STEP_DECADES:
-                rmse = self._rmse(range(2, 6), qw_scale=scale, p0_scale=p0, qw_steps=[step0, decade])
-                costs[decade] = sum(math.log(rmse[p] / t) ** 2 for p, t in zip(range(2, 6), targets, strict=True))
+                rmse = self._rmse(SWEEP_ORDERS[2:], qw_scale=scale, p0_scale=p0, qw_steps=[step0, decade])
+                costs[decade] = sum(math.log(rmse[p] / t) ** 2
+                                    for p, t in zip(SWEEP_ORDERS[2:], targets, strict=True))
             step1 = min(costs, key=lambda d: costs[d])
             self.note("Kalman qw_steps[1]", _fmt(shipped[1]), _fmt(step1), ["Table 1 p = 2..5 RMSE"], "refit")
         self.overrides.update(self._kalman(qw_scale=scale, p0_scale=p0, qw_steps=[step0, step1]))
@@ -293,6 +294,14 @@ class _Refit:
 
 FIT_STAGES = ("PID", "LQI", "kalman")
 PREPARE = "prepare"
+
+
+def sweep_layout(rows: pd.DataFrame) -> pd.DataFrame:
+    """Table 1 as the validation compares it (a sweep job's table): the rows of an order sweep (columns
+    ``order_sweep.SWEEP_COLUMNS``) sorted by order and indexed by it as text, the published rows' names."""
+    table = rows[list(SWEEP_COLUMNS)].sort_values("order").set_index("order")
+    table.index = table.index.astype(int).astype(str)
+    return table
 
 
 @dataclass
@@ -335,8 +344,7 @@ class HeldoutJob:
                                   scenario.labels)
         elif self.stage == "sweep":
             sweep = refit.applied(refit.sweep) if self.split is not None else refit.sweep
-            table = order_sweep_table(sweep, list(range(6))).set_index("order")
-            table.index = table.index.astype(str)
+            table = sweep_layout(order_sweep_table(sweep, list(SWEEP_ORDERS)))
         else:
             raise ValueError(f"unknown held-out job {self.stage!r}")
         added = {k: v for k, v in refit.overrides.items() if k not in self.overrides or self.overrides[k] != v}
@@ -383,7 +391,7 @@ class HeldoutPlan:
         self.shipped_seconds = 0.0
         shipped = _Refit(_SHIPPED, Path(configs), max_evaluations)
         #: the shipped configs whose tables (Tables 3-5 and 1) every split is compared with
-        self.shipped_scenarios: dict[str, Scenario] = {**shipped.cases, SWEEP_TABLE_NAME: shipped.sweep}
+        self.shipped_scenarios: dict[str, Scenario] = {**shipped.cases, SWEEP_TABLE: shipped.sweep}
         self.shipped_jobs = shipped_jobs
         if shipped_jobs:
             self.jobs += self._reruns(None, {})
@@ -403,8 +411,8 @@ class HeldoutPlan:
 
     def provide_shipped(self, table: str, metrics: pd.DataFrame) -> None:
         """The shipped config's table computed elsewhere (``shipped_jobs=False``: by the caller's runs of the same
-        configs with the same code): ``metrics_table`` layout for Tables 3-5, Table 1 indexed by the order as
-        text, as the shipped jobs return them."""
+        configs with the same code): ``metrics_table`` layout for Tables 3-5, :func:`sweep_layout` for Table 1, as
+        the shipped jobs return them."""
         self.shipped[table] = metrics
 
     def missing_shipped(self) -> list[HeldoutJob]:
@@ -423,7 +431,7 @@ class HeldoutPlan:
             return 0.0
         refit = self.state[job.split.name].refit
         if job.stage == "kalman":
-            rows = sum(job.split.in_fit("Table 1", str(p)) for p in range(6))
+            rows = sum(job.split.in_fit(SWEEP_TABLE, str(p)) for p in SWEEP_ORDERS)
             return 8.0 * rows * refit.sweep.n_steps
         steps = sum(s.n_steps for t, s in refit.cases.items() if job.split.in_fit(t, job.stage))
         return float(self.max_evaluations * steps)
@@ -434,7 +442,7 @@ class HeldoutPlan:
 
     def _reruns(self, split: Split | None, overrides: dict[str, Any]) -> list[HeldoutJob]:
         return [*(self._job("case", split, overrides, table) for table in CASE_CONFIGS),
-                self._job("sweep", split, overrides, SWEEP_TABLE_NAME)]
+                self._job("sweep", split, overrides, SWEEP_TABLE)]
 
     def finished(self, job: HeldoutJob, result: JobResult | None, error: str | None = None) -> list[HeldoutJob]:
         """Record a finished job (``result``, or ``error`` if it failed); the jobs it made ready."""
@@ -481,9 +489,8 @@ class HeldoutPlan:
             refit = state.refit
             refit.kept()
             rows = []
-            for table in [*CASE_CONFIGS, SWEEP_TABLE_NAME]:
-                rows += _cells(refit, "Table 1" if table == SWEEP_TABLE_NAME else table, self.shipped[table],
-                               state.held[table])
+            for table in [*CASE_CONFIGS, SWEEP_TABLE]:
+                rows += _cells(refit, table, self.shipped[table], state.held[table])
             cells = pd.DataFrame(rows, columns=["split", "table", "row", "metric", "role", "paper", "shipped",
                                                 "heldout"])
             out.append(HeldoutResult(refit.split, pd.DataFrame(refit.rows), cells, refit.evaluations,
@@ -491,12 +498,9 @@ class HeldoutPlan:
         return out
 
 
-SWEEP_TABLE_NAME = "Table 1"
-
-
 def _table_key(job: HeldoutJob) -> str:
     """The table a case or sweep job computes."""
-    return str(job.table) if job.stage == "case" else SWEEP_TABLE_NAME
+    return str(job.table) if job.stage == "case" else SWEEP_TABLE
 
 
 def heldout_fit(split: Split, *, configs: Path, max_evaluations: int = 100) -> HeldoutResult:

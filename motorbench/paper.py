@@ -19,6 +19,7 @@ __all__ = [
     "ALL_METRICS",
     "CASE_TABLES",
     "REFERENCE",
+    "SWEEP_ORDERS",
     "SWEEP_TABLE",
     "TABLE_METRICS",
     "paper_table",
@@ -31,6 +32,8 @@ REFERENCE = "MPC_p"
 CASE_TABLES = ("Table 3", "Table 4", "Table 5")
 #: The polynomial-order sweep (Sec. 4.6).
 SWEEP_TABLE = "Table 1"
+#: The polynomial orders p of its rows (printed as "0" ... "5").
+SWEEP_ORDERS: tuple[int, ...] = (0, 1, 2, 3, 4, 5)
 #: The columns of Tables 3-5, in the paper's order.
 TABLE_METRICS: tuple[str, ...] = ("nrmse", "iae", "u_l2", "du_l2", "itae")
 #: Every metric in display order: the paper's columns, further tracking metrics, then the estimation metrics.

@@ -30,8 +30,9 @@ import pandas as pd
 from rich.console import Console
 
 from .executors import Outcome, make_executor
-from .heldout import CASE_CONFIGS, SWEEP_TABLE_NAME, HeldoutJob, HeldoutRun, JobResult, run_heldout_job
-from .order_sweep import ESTIMATE, SWEEP_COLUMNS, plan_order_sweep
+from .heldout import CASE_CONFIGS, HeldoutJob, HeldoutRun, JobResult, run_heldout_job, sweep_layout
+from .order_sweep import ESTIMATE, plan_order_sweep
+from .paper import SWEEP_ORDERS, SWEEP_TABLE
 from .pipeline import FolderPlan, PipelineResult, check_workers, execute
 from .report import metrics_table, write_report
 from .runner import load_configs, plan_run
@@ -80,9 +81,9 @@ def reproduce(*, configs_dir: Path, out: Path, report: Path, workers: int | None
 def shipped_tables(plans: Sequence[FolderPlan], result: PipelineResult,
                    scenarios: Mapping[str, Scenario]) -> dict[str, pd.DataFrame]:
     """The tables of ``scenarios`` (held-out table name -> shipped scenario: Tables 3-5 and Table 1) that the
-    pipeline's folders hold, in the layout of the held-out jobs (``metrics_table``; Table 1 indexed by the order as
-    text): only from a folder of the same resolved scenario whose every record is ok and was computed by this
-    run's code, with every controller (Tables 3-5) or every order 0..5 (Table 1) at the scenario's seed."""
+    pipeline's folders hold, in the layout of the held-out jobs (``metrics_table``; Table 1: ``heldout.sweep_layout``):
+    only from a folder of the same resolved scenario whose every record is ok and was computed by this run's code,
+    with every controller (Tables 3-5) or every order of Table 1 (``paper.SWEEP_ORDERS``) at the scenario's seed."""
     folders = {f.name: f for f in result.folders}
     out: dict[str, pd.DataFrame] = {}
     for plan in plans:
@@ -100,11 +101,9 @@ def shipped_tables(plans: Sequence[FolderPlan], result: PipelineResult,
                 records = [r for r in folder.records if r.seed == seed]
                 if sorted(r.label for r in records) == sorted(scenario.labels):
                     out[table] = metrics_table(pd.DataFrame([r.record for r in records]), scenario.labels)
-            elif plan.kind == "order_sweep" and table == SWEEP_TABLE_NAME:
+            elif plan.kind == "order_sweep" and table == SWEEP_TABLE:
                 rows = [r.record for t, r in zip(plan.tasks, folder.records, strict=True)
                         if t.info.get("table") == ESTIMATE and r.seed == seed]
-                if sorted(int(row["order"]) for row in rows) == list(range(6)):
-                    sweep = pd.DataFrame(rows)[list(SWEEP_COLUMNS)].sort_values("order").set_index("order")
-                    sweep.index = sweep.index.astype(int).astype(str)
-                    out[table] = sweep
+                if sorted(int(row["order"]) for row in rows) == list(SWEEP_ORDERS):
+                    out[table] = sweep_layout(pd.DataFrame(rows))
     return out

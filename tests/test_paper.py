@@ -7,7 +7,16 @@ from pathlib import Path
 
 import pytest
 
-from motorbench.paper import ALL_METRICS, CASE_TABLES, REFERENCE, SWEEP_TABLE, TABLE_METRICS, paper_table, paper_tables
+from motorbench.paper import (
+    ALL_METRICS,
+    CASE_TABLES,
+    REFERENCE,
+    SWEEP_ORDERS,
+    SWEEP_TABLE,
+    TABLE_METRICS,
+    paper_table,
+    paper_tables,
+)
 
 # The paper's text is not part of the repository: developers of motorbench keep it beside the checkout, and this
 # one cross-check of data/paper_tables.csv against it is skipped wherever it is absent.
@@ -38,7 +47,7 @@ def test_paper_tables_hold_every_published_cell():
         assert set(cells["metric"]) == {"nrmse", "iae", "u_l2", "du_l2", "itae"}
         assert len(cells) == 20
     sweep = paper[paper["table"] == "Table 1"]
-    assert set(sweep["row"]) == {str(p) for p in range(6)}
+    assert list(dict.fromkeys(sweep["row"])) == [str(p) for p in SWEEP_ORDERS]  # the rows the code names
     assert set(sweep["metric"]) == {"rmse_tau", "mae_tau", "emax_tau", "std_tau"}
     assert all(r.source.startswith(r.table) and r.row in r.source for r in paper.itertuples())
     assert paper["value"].notna().all()

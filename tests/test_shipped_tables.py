@@ -11,6 +11,7 @@ import pandas as pd
 
 from motorbench.heldout import HeldoutJob, HeldoutPlan
 from motorbench.order_sweep import plan_order_sweep
+from motorbench.paper import SWEEP_ORDERS
 from motorbench.pipeline import execute
 from motorbench.reproduce import shipped_tables
 from motorbench.runner import plan_run
@@ -43,3 +44,9 @@ def test_tables_from_the_pipeline_equal_the_shipped_jobs_and_are_refused_when_no
     assert shipped_tables(plans, other, scenarios) == {}
     changed = {**scenarios, "Table 3": case1.with_overrides({"controllers.PID.params.kp": 0.01})}
     assert sorted(shipped_tables(plans, result, changed)) == ["Table 1"]
+    # a sweep without Table 1's last order (the same scenario otherwise) is not Table 1
+    assert plans[1].tasks[-1].info == {"table": "estimate", "order": SWEEP_ORDERS[-1]}
+    short = [plans[0], dataclasses.replace(plans[1], tasks=plans[1].tasks[:-1])]
+    cut = dataclasses.replace(result, folders=[result.folders[0], dataclasses.replace(
+        result.folders[1], records=result.folders[1].records[:-1])])
+    assert sorted(shipped_tables(short, cut, scenarios)) == ["Table 3"]
