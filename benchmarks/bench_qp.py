@@ -542,13 +542,20 @@ def run_contender(name: str, seq: dict[str, Any], idx: np.ndarray, repeats: int,
 def summarise(result: dict[str, Any], ref: np.ndarray, mask: np.ndarray) -> dict[str, float]:
     if not mask.any():
         return {"median": float("nan"), "p99": float("nan"), "max": float("nan"), "du0": float("nan"),
-                "dU": float("nan"), "n": 0, "failed": 0}
+                "dU": float("nan"), "n": 0, "failed": 0, "median_min": float("nan"), "p99_min": float("nan"),
+                "passes": len(result["times"])}
     plans = result["plans"][mask]
     r = ref[mask]
     bad = ~np.all(np.isfinite(plans), axis=1)
+    # each step's fastest pass: the sequence's cost without the machine's pre-emptions (every pass runs the
+    # whole sequence in order from a fresh solver, so a warm start sees the same history in each)
+    fastest = np.min(np.array(result["times"])[:, mask], axis=0)
     return {
         "median": med(np.median(t[mask]) for t in result["times"]),
         "p99": med(pct(t[mask], 99) for t in result["times"]),
+        "median_min": float(np.median(fastest)),
+        "p99_min": float(pct(fastest, 99)),
+        "passes": len(result["times"]),
         "max": med(float(np.max(t[mask])) for t in result["times"]),
         "du0": float(np.max(np.abs(plans[:, 0] - r[:, 0]))) if not bad.all() else float("nan"),
         "dU": float(np.max(np.abs(plans - r))) if not bad.all() else float("nan"),

@@ -339,6 +339,8 @@ def render_qp(d: dict[str, Any], w, targets: list[list[str]]) -> None:
             [[k, bench_qp.WARM[k]] for k in bench_qp.CONTENDERS]))
     w("")
     _render_sequences(d["qp"], w)
+    w(FASTEST_PASS)
+    w("")
     _qp_targets(d, w, targets)
     rows = d.get("qp_rows")
     if rows is not None:
@@ -399,6 +401,11 @@ def _qp_targets(d: dict[str, Any], w, targets: list[list[str]]) -> None:
         a, b = full["lean layer (active set)"]["all"]["median"], full["DAQP"]["all"]["median"]
         targets.append(["... the same on the whole calibrated sequence (lean layer vs DAQP)",
                         f"{us(a)} us vs {us(b)} us", verdict(a <= b)])
+    for t in d["qp"][1:]:  # issue 13's targets on the box-only sequences with constrained steps
+        a = (t["full"] or t["win"]).get("lean layer (active set)", {}).get("constrained")
+        b = (t["full"] or t["win"]).get("DAQP", {}).get("constrained")
+        if a and b and a["n"]:
+            active_set_targets(f"{t['title']} (box only)", "constrained", a, b, targets)
     for t in d["qp"][1:]:
         for subset in ("all", "constrained"):
             lc = t["win"].get("lean layer (active set)", {}).get(subset, {}).get("median")
@@ -409,6 +416,29 @@ def _qp_targets(d: dict[str, Any], w, targets: list[list[str]]) -> None:
                 targets.append([f"(information) {t['title']}: {subset} QPs of the window, lean layer vs fastest "
                                 "warm-started peer", f"{us(lc)} us vs {k} {us(v)} us",
                                 "faster" if lc <= v else f"slower by {lc / v:.1f}x"])
+
+
+FASTEST_PASS = (
+    "Issue 13's targets (summary table) are judged on the figure of record: every pass runs the whole sequence in "
+    "order from a fresh solver, each step timed on its own, and the median over the passes of each pass's median "
+    "and p99. On this shared 2-core machine a pass's p99 also holds the steps that other processes pre-empted, so "
+    "beside it stands the p99 (and median) over the steps of each step's fastest pass: the cost of the code on that "
+    "step without the pre-emptions, which every pass sees the same history for.")
+
+
+def active_set_targets(title: str, subset: str, a: dict[str, Any], b: dict[str, Any],
+                       targets: list[list[str]]) -> None:
+    """Issue 13's two targets for ``qp_solver: active_set`` against DAQP warm-started on one sequence. The verdict is
+    on the figure of record (the median over the passes of each pass's median / p99, steps timed in sequence); each
+    step's fastest pass (the code's cost without the machine's pre-emptions) is shown beside it."""
+    fastest = (f" (each step's fastest of {a['passes']} passes: {us(a['median_min'])} vs {us(b['median_min'])} us)"
+               if "median_min" in a and "median_min" in b else "")
+    targets.append([f"{title}: active set median <= DAQP warm-started median ({subset} QPs)",
+                    f"{us(a['median'])} us vs {us(b['median'])} us{fastest}", verdict(a["median"] <= b["median"])])
+    fastest = (f" (fastest passes: {us(a['p99_min'])} vs 1.5 x {us(b['p99_min'])} us)"
+               if "p99_min" in a and "p99_min" in b else "")
+    targets.append(["... p99 <= 1.5x DAQP's p99", f"{us(a['p99'])} us vs 1.5 x {us(b['p99'])} us{fastest}",
+                    verdict(a["p99"] <= 1.5 * b["p99"])])
 
 
 def render_qp_rows(rows: Any, w, targets: list[list[str]]) -> None:
@@ -427,6 +457,8 @@ def render_qp_rows(rows: Any, w, targets: list[list[str]]) -> None:
       "primal_tol 1e-10 (quadprog is off by up to ~1e-3 V on these QPs; DAQP and the layer agree to ~1e-12 V and "
       "the layer's KKT certificate holds).")
     w("")
+    w(FASTEST_PASS)
+    w("")
     w(table(["contender", "how it is called / warm start"],
             [[k, bench_qp.WARM.get(k, "")] for k in bench_qp.ROW_CONTENDERS]))
     w("")
@@ -437,10 +469,7 @@ def render_qp_rows(rows: Any, w, targets: list[list[str]]) -> None:
             a = full.get("QP layer (active set)", {}).get(subset)
             b = full.get("DAQP", {}).get(subset)
             if a and b:
-                targets.append([f"{s['title']}: active set median <= DAQP warm-started median ({subset} QPs)",
-                                f"{us(a['median'])} us vs {us(b['median'])} us", verdict(a["median"] <= b["median"])])
-                targets.append(["... p99 <= 1.5x DAQP's p99", f"{us(a['p99'])} us vs 1.5 x {us(b['p99'])} us",
-                                verdict(a["p99"] <= 1.5 * b["p99"])])
+                active_set_targets(s["title"], subset, a, b, targets)
             for name in ("QP layer (active set)", "QP layer (default)"):
                 v = full.get(name, {}).get("all")
                 if v:
