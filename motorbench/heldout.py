@@ -25,7 +25,7 @@ import hashlib
 import json
 import math
 import time
-from collections.abc import Sequence
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -393,6 +393,8 @@ class HeldoutPlan:
         #: the shipped configs whose tables (Tables 3-5 and 1) every split is compared with
         self.shipped_scenarios: dict[str, Scenario] = {**shipped.cases, SWEEP_TABLE: shipped.sweep}
         self.shipped_jobs = shipped_jobs
+        #: the shipped tables whose jobs were submitted
+        self.shipped_submitted: set[str] = set(self.shipped_scenarios) if shipped_jobs else set()
         if shipped_jobs:
             self.jobs += self._reruns(None, {})
         self.running = len(self.jobs)  # submitted and not yet finished
@@ -415,12 +417,16 @@ class HeldoutPlan:
         the shipped jobs return them."""
         self.shipped[table] = metrics
 
-    def missing_shipped(self) -> list[HeldoutJob]:
-        """The shipped jobs for the tables not provided (counted as submitted): the caller runs them and passes
-        each to :meth:`finished`. None after a failure (the validation has failed already)."""
+    def missing_shipped(self, tables: Iterable[str] | None = None) -> list[HeldoutJob]:
+        """The shipped jobs of ``tables`` (default: every table) that were neither provided nor submitted before,
+        counted as submitted: the caller runs them and passes each to :meth:`finished`. None after a failure (the
+        validation has failed already)."""
         if self.failures:
             return []
-        jobs = [job for job in self._reruns(None, {}) if _table_key(job) not in self.shipped]
+        wanted = set(self.shipped_scenarios if tables is None else tables)
+        jobs = [job for job in self._reruns(None, {}) if _table_key(job) in wanted
+                and _table_key(job) not in self.shipped and _table_key(job) not in self.shipped_submitted]
+        self.shipped_submitted.update(_table_key(job) for job in jobs)
         self.running += len(jobs)
         return jobs
 
@@ -608,9 +614,9 @@ class HeldoutRun:
             self.plan.provide_shipped(table, metrics)
             self._write_if_done()
 
-    def missing_shipped(self) -> list[HeldoutJob]:
+    def missing_shipped(self, tables: Iterable[str] | None = None) -> list[HeldoutJob]:
         """:meth:`HeldoutPlan.missing_shipped` (none when the result is kept)."""
-        return [] if self.plan is None else self.plan.missing_shipped()
+        return [] if self.plan is None else self.plan.missing_shipped(tables)
 
     def _write_if_done(self) -> None:
         if self.plan is not None and self.plan.done and not self.plan.failures and not self.written:

@@ -368,9 +368,13 @@ def execute(
     summary: bool = True,
     title: str = "motorbench",
     engine: Executor | None = None,
+    on_resumed: Callable[[Mapping[str, Sequence[TaskRecord]], str], None] | None = None,
 ) -> PipelineResult:
     """Run every planned task and write every folder (module docstring); ``engine`` (an executor already made)
-    replaces ``executor``/``workers``/``scheduler``; ``formats``: the figure formats (``--format``)."""
+    replaces ``executor``/``workers``/``scheduler``; ``formats``: the figure formats (``--format``).
+    ``on_resumed(resumed, code)`` is called once after the resume step, before any work is submitted to the
+    engine: each folder's resumed records (folder name -> records in plan order) and this run's code fingerprint
+    (``reproduce`` submits the held-out jobs a resumed folder cannot stand in for beside the tasks)."""
     t_start, date = time.perf_counter(), now_iso()
     check_workers(workers)
     figure_formats = check_formats(formats)
@@ -405,6 +409,9 @@ def execute(
     machine = provenance()  # once per run (git, package versions), not once per folder
     code = current_code_fingerprint()
     run_info["code"] = code
+    if on_resumed is not None:
+        on_resumed({f.plan.name: [f.records[t.file] for t in f.plan.tasks if t.file in f.records]
+                    for f in folders}, code)
     # tasks of a folder with the same file are the same work (e.g. a controller that a grid point does not
     # change): run once, one record for all of them
     todo = list({(id(f), t.file): (f, t) for f in folders for t in f.plan.tasks if t.file not in f.records}.values())

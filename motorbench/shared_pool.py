@@ -38,6 +38,13 @@ class SharedExecutor:
         self.local = getattr(engine, "local", True)
         self._side: list[Any] = list(side_jobs)
         self._side_fn, self._side_then = side_fn, side_then
+        self._started = False
+
+    def add_side_jobs(self, jobs: Iterable[Any]) -> None:
+        """More side jobs, started with the others (after them) by the first ``map_unordered`` call."""
+        if self._started:
+            raise RuntimeError("side jobs are added before the shared executor starts")
+        self._side += list(jobs)
 
     def map_unordered(self, fn: Callable[[Any], Any], items: Iterable[Any], *, describe: Callable[[Any], str] = str,
                       then: Callable[[Outcome[Any, Any]], Iterable[Any]] | None = None) -> Iterator[Outcome[Any, Any]]:
@@ -53,7 +60,7 @@ class SharedExecutor:
                 pairs.append((fns[client], item))
             return pairs
 
-        side, self._side = self._side, []  # started once, by the first call
+        side, self._side, self._started = self._side, [], True  # started once, by the first call
         queue = enqueue(SIDE, side) + enqueue(MAIN, items)
 
         def routed(outcome: Outcome[Any, Any]) -> tuple[int, Outcome[Any, Any]]:

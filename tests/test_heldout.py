@@ -217,9 +217,11 @@ def test_shipped_tables_given_by_the_caller_complete_the_plan(monkeypatch):
     assert not plan.done and sorted(plan.shipped_scenarios) == ["Table 1", "Table 3", "Table 4", "Table 5"]
     for table in ("Table 3", "Table 5"):
         plan.provide_shipped(table, pd.DataFrame({"x": [2.0]}))
-    missing = plan.missing_shipped()
-    assert sorted(str(j) for j in missing) == ["held-out shipped: case Table 4", "held-out shipped: sweep Table 1"]
+    first = plan.missing_shipped(["Table 4", "Table 5"])  # a table given already is not run again
+    assert [str(j) for j in first] == ["held-out shipped: case Table 4"]
+    missing = plan.missing_shipped()  # nor one submitted before
+    assert [str(j) for j in missing] == ["held-out shipped: sweep Table 1"]
     assert not plan.done
-    for job in missing:
+    for job in first + missing:
         plan.finished(job, job.run())
     assert plan.done and plan.missing_shipped() == []

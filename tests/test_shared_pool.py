@@ -45,3 +45,16 @@ def test_a_failing_side_job_reaches_only_the_side_client():
         outcomes = list(shared.map_unordered(abs, [-1]))
     assert [(o.item, o.result) for o in outcomes] == [(-1, 1)]
     assert len(side_seen) == 1 and not side_seen[0].ok and "TypeError" in str(side_seen[0].error.type_name)
+
+
+def test_side_jobs_added_before_the_start_run_after_the_given_ones_and_not_after_it():
+    side_seen: list[tuple[int, int]] = []
+    with make_executor("inline") as pool:
+        shared = SharedExecutor(pool, side_jobs=[1], side_fn=operator.neg,
+                                side_then=lambda o: side_seen.append((o.index, o.result)) or [])
+        shared.add_side_jobs([2, 3])
+        outcomes = shared.map_unordered(abs, [-4])
+        assert [(o.item, o.result) for o in outcomes] == [(-4, 4)]
+        with pytest.raises(RuntimeError, match="before the shared executor starts"):
+            shared.add_side_jobs([5])
+    assert side_seen == [(0, -1), (1, -2), (2, -3)]  # inline: in the order submitted, before the client's item
