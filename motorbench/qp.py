@@ -50,12 +50,14 @@ only with a KKT certificate: primal feasibility of the free entries (1e-9 V; the
 multiplier wrong-signed by more than 1e-10 lambda_min(H), stationarity ``H U + g + lambda = 0`` measured by one
 mat-vec to ``KKT_EXACT``'s 1e-9 relative (``TrackingQP._certified``), complementarity by construction (lambda is
 zero off the bounds, U is the bound on them); a certified set is *the* optimum (to rounding, not to an
-interior-point tolerance). PIQP's plans are certified by ``kkt.check_box_kkt``. The receding-horizon plans of the
-flat MPC saturate at their far end, so the first candidates are
-tails ``{m..N-1}`` at one bound, whose solves need no factorisation (leading blocks of the Cholesky factor of H,
-cached per m); a shifted previous set that is one run of bounds {a..b-1} is solved from cached inverse Cholesky
-factors of (H^-1)[a:, a:] (two mat-vecs, no factorisation: the iteration's step on that set); other shapes go
-through a primal-dual active-set iteration. Every solver option
+interior-point tolerance). PIQP's plans are certified by ``kkt.check_box_kkt``. The first candidate is the
+previous step's active set shifted by one sample (the receding horizon; correct on ~90 % of the steps of a
+transition); an active set that is one run of bounds {a..b-1} is solved from cached inverse Cholesky factors of
+(H^-1)[a:, a:] (three mat-vecs, no factorisation: the iteration's step on that set), and the iteration stays on
+such solves while its sets are one run; where that does not settle and the plan saturates at its far end, tails
+``{m..N-1}`` at one bound are tried by bisection (no factorisation either: leading blocks of the Cholesky factor
+of H, cached per m); other shapes go through the primal-dual active-set iteration with a gathered factorisation.
+Every solver option
 (``CONSTRAINED_SOLVERS``) runs it first except ``piqp_direct``: the default ``"piqp"`` with at most
 ``min(max(20, N // 5), DEFAULT_PATH_STEPS)`` active sets of that iteration, ``"active_set"`` with
 ``max(20, N // 5)`` (the same for N <= 150); PIQP solves the steps where it does not settle (status
@@ -138,7 +140,7 @@ _TAIL_CACHE_MAX_N = 200
 _potrf, _potrs = scipy.linalg.lapack.get_lapack_funcs(("potrf", "potrs"), (np.empty(1),))
 
 
-_max, _min = np.maximum.reduce, np.minimum.reduce
+_max = np.maximum.reduce
 
 #: Tail matrices and run factors (per m, per a) per Cholesky factor, shared by the TrackingQPs of a process with the
 #: same H (e.g. the seeds of a scenario run one after the other in a worker); the few most recent factors are kept.
@@ -359,6 +361,7 @@ class TrackingQP:
         self._buf_u = np.empty(N)
         self._buf_g = np.empty(N)
         self._buf_t = np.empty(N)
+        self._buf_r = np.empty(N)
 
         # --- exact active-set solver (solve_from_unconstrained) ---------------------------------------------
         Hc = np.ascontiguousarray(H)  # symmetric: row and column gathers of a C array are cheap
@@ -379,8 +382,9 @@ class TrackingQP:
         self._tail_ratio = 1.0
         self._as_up = np.zeros(N, dtype=bool)  # active set of the previous constrained solve (warm start)
         self._as_lo = np.zeros(N, dtype=bool)
-        self._as_warm = False  # True while the previous call ended on an active set
-        self._as_tail: tuple[int, bool] | None = None  # the tail set of the last bisection
+        # the previous call's active set (the warm start): (a, b, upper) if it was one run {a..b-1} at the upper
+        # (or lower) bound, "masks" if the masks hold it, None if the previous call did not end on an active set
+        self._as_prev: tuple[int, int, bool] | str | None = None
         self._as_max_iter = max(20, N // 5)  # the active set's budget (qp_solver: active_set; also polishing)
         # the default solver's: the same iteration, at most DEFAULT_PATH_STEPS active sets (as constrained_qp)
         self._as_steps = self._as_max_iter if constrained == "active_set" else min(self._as_max_iter,
@@ -512,7 +516,7 @@ class TrackingQP:
             sol = self._active_set(u_unc.copy())
             if sol is not None:
                 return sol
-        self._as_warm = False
+        self._as_prev = None
         return self._piqp(g, u_unc)
 
     def _piqp(self, g: np.ndarray, u_unc: np.ndarray) -> QPSolution:
@@ -548,7 +552,6 @@ class TrackingQP:
         pol = self._pdas(u_unc, iterations, "given", self._as_max_iter)
         if pol is not None:
             self.piqp_polished += 1
-            self._as_warm = True
             return QPSolution(u=pol.u, status="solved", fallback=False, iterations=pol.iterations)
         return QPSolution(u=u, status="solved", fallback=False, iterations=iterations)
 
@@ -576,7 +579,8 @@ class TrackingQP:
         set, and ``U`` the optimum, when no free entry leaves the box by more than 1e-9 V (it is then clipped)
         and no multiplier has the wrong sign by more than ``1e-10 lambda_min(H)`` (an error of at most
         ``1e-10 sqrt(N)`` V in the plan); the plan is then accepted only if its stationarity, measured
-        (:meth:`_certified`), holds to ``KKT_EXACT``. Else the violating free entries join ``A`` at the bound they
+        (:meth:`_certified`; for one run of bounds :meth:`_run_certified`, which also measures the multipliers'
+        signs), holds to ``KKT_EXACT``. Else the violating free entries join ``A`` at the bound they
         cross and the wrong-signed bounds leave it (the primal-dual active-set method of Hintermueller, Ito and
         Kunisch, 2003).
         """
@@ -585,62 +589,108 @@ class TrackingQP:
         if u_unc.shape != (N,):
             raise ParameterError(f"{_prefix(self.label)}u_unc must have shape ({N},), got {u_unc.shape}")
         lo, hi = self.u_min, self.u_max
-        umin, umax = _min(u_unc), _max(u_unc)  # NaN propagates (no warning), so NaN never takes the fast path
+        # the extremes by argmin/argmax (cheaper than reductions); both pick a NaN, so NaN never takes the fast path
+        umin, umax = u_unc[u_unc.argmin()], u_unc[u_unc.argmax()]
         if self.fast_path and umin >= lo and umax <= hi:
-            self._as_warm = False
+            self._as_prev = None
             return QPSolution(u=u_unc.copy(), status="fast_path", fallback=False, iterations=0)
         if not (math.isfinite(umin) and math.isfinite(umax)):
-            self._as_warm = False
+            self._as_prev = None
             return self._fallback(u_unc, "non_finite_data", 0)
         sol = self._active_set(u_unc) if self.fast_path and self.constrained != "piqp_direct" else None
         if sol is not None:
             return sol
-        self._as_warm = False
+        self._as_prev = None
         return self._piqp(-(self._Hc @ u_unc), u_unc)
 
     def _active_set(self, u_unc: np.ndarray) -> QPSolution | None:
-        """The exact active-set solve of :meth:`solve_from_unconstrained`; None if it did not settle."""
+        """The exact active-set solve of :meth:`solve_from_unconstrained`; None if it did not settle.
+
+        Start sets, in this order: the previous call's set shifted by one sample (the receding horizon); if that
+        does not settle and the plan's last entry leaves the box, the tail sets of :meth:`_tail`, then the tail
+        set the bisection found; else the bounds the unconstrained plan violates. From a set that is one run of
+        bounds {a..b-1} the iteration runs on cached factors (:meth:`_run_steps`) while its sets stay one run,
+        from any other set in :meth:`_pdas`. At most ``budget`` active sets of the iteration in all (the tail
+        bisection's candidates not counted)."""
+        N = self.horizon
         lo, hi = self.u_min, self.u_max
-        last = u_unc[-1]
+        prev, self._as_prev = self._as_prev, None
+        cached = N <= _TAIL_CACHE_MAX_N
+        run: tuple[int, int, bool] | None = None  # a start set that is one run {a..b-1} at one bound
+        masks = False  # the masks hold the start set
+        if isinstance(prev, str):  # "masks"
+            self._start_masks(u_unc, "shifted")
+            run = self._mask_run() if cached else None
+            masks = run is None
+        elif prev is not None:  # (a, b, upper)
+            a, b, upper = prev  # shifted by one sample: entry i now is entry i + 1 before; a tail stays a tail
+            a, b = (a - 1 if a else 0), (b if b == N else b - 1)
+            if b > a:
+                run = (a, b, upper)
+        budget = self._as_steps
         tries = 0
-        self._as_tail = None
+        if run is not None:
+            if not cached:
+                self._set_masks(*run)
+            else:
+                sol, tried = self._run_steps(u_unc, *run, tries, budget)
+                if sol is not None:
+                    return sol
+                tries += tried
+                budget -= tried
+            run, masks = None, True
+        last = u_unc[-1]
         if last > hi or last < lo:
-            sol, tries = self._tail(u_unc, hi if last > hi else lo)
+            upper = bool(last > hi)
+            sol, tried, m = self._tail(u_unc, hi if upper else lo)
             if sol is not None:
-                self._as_warm = False
                 return sol
-        start = "tail" if self._as_tail is not None else ("shifted" if self._as_warm else "unconstrained")
-        if start == "shifted" and self.horizon <= _TAIL_CACHE_MAX_N:
-            # the start set (shifted or violated bounds); one run at one bound is solved from cached factors
-            self._start_masks(u_unc, start)
-            start = "given"
-            sol, tried = self._single_run(u_unc, tries)
-            if sol is not None:
-                self._as_warm = True
-                return sol
-            tries += tried  # a run that failed counts as the iteration's first step (the masks are its update)
-        sol = self._pdas(u_unc, tries, start, self._as_steps)
-        self._as_warm = sol is not None
-        return sol
+            tries += tried
+            run, masks = (m, N, upper), False
+        if not masks and run is None:
+            self._start_masks(u_unc, "unconstrained")
+            run = self._mask_run() if cached else None
+        if run is not None:
+            if not cached:
+                self._set_masks(*run)
+            elif budget > 0:
+                sol, tried = self._run_steps(u_unc, *run, tries, budget)
+                if sol is not None:
+                    return sol
+                tries += tried
+                budget -= tried
+        return self._pdas(u_unc, tries, "given", budget) if budget > 0 else None
 
     def _start_masks(self, u_unc: np.ndarray, start: str) -> None:
         """Set the active-set masks for ``start``: "given" (as the caller set them, e.g. PIQP's active bounds),
-        "shifted" (receding horizon: entry i now is entry i + 1 of the previous plan), "tail" (the bisection's
-        tail set), else the bounds the unconstrained plan violates."""
+        "shifted" (receding horizon: entry i now is entry i + 1 of the previous plan), else the bounds the
+        unconstrained plan violates."""
         up, low = self._as_up, self._as_lo
         if start == "given":
             pass
         elif start == "shifted":
             up[:-1] = up[1:].copy()
             low[:-1] = low[1:].copy()
-        elif start == "tail" and self._as_tail is not None:
-            m, upper = self._as_tail
-            up[:] = False
-            low[:] = False
-            (up if upper else low)[m:] = True
         else:
             np.greater(u_unc, self.u_max, out=up)
             np.less(u_unc, self.u_min, out=low)
+
+    def _mask_run(self) -> tuple[int, int, bool] | None:
+        """The masks' set as (a, b, upper) if it is one run {a..b-1} at one bound, else None."""
+        up, low = self._as_up, self._as_lo
+        n_up, n_lo = int(np.count_nonzero(up)), int(np.count_nonzero(low))
+        if (n_up == 0) == (n_lo == 0):
+            return None
+        mask = up if n_up else low
+        a = int(mask.argmax())
+        b = a + (n_up or n_lo)
+        return (a, b, n_up > 0) if mask[a:b].all() else None
+
+    def _set_masks(self, a: int, b: int, upper: bool) -> None:
+        up, low = self._as_up, self._as_lo
+        up[:] = False
+        low[:] = False
+        (up if upper else low)[a:b] = True
 
     def _run_factor(self, a: int) -> np.ndarray:
         """``inv(chol((H^-1)[a:, a:]))`` (lower triangular, C order), cached per start a (about N^3 / 3 floats if
@@ -655,56 +705,91 @@ class TrackingQP:
             self._runs[a] = Ci
         return Ci
 
-    def _single_run(self, u_unc: np.ndarray, tries: int) -> tuple[QPSolution | None, int]:
-        """The masks' set if it is one run {a..b-1} at one bound: ``lambda_A = ((H^-1)_AA)^-1 delta_A`` from
-        :meth:`_run_factor`, ``U = u_unc - (H^-1)_{:,A} lambda_A``: the primal-dual iteration's step from this set
-        without its gathered factorisation. Accepted with the certificate of :meth:`_run_certified` (free entries within
-        1e-9 V of the box, the multipliers measured as ``H (u_unc - U)`` on the run with the right sign, stationarity
-        off the run). If a free entry leaves the box or a multiplier has the wrong sign, the masks get the
-        iteration's update (violating entries join, wrong-signed bounds leave), so :meth:`_pdas` continues from its
-        second step. Returns (solution or None, active sets tried: 0 if the set is not one run)."""
-        up, low = self._as_up, self._as_lo
-        n_up, n_lo = int(np.count_nonzero(up)), int(np.count_nonzero(low))
-        if (n_up == 0) == (n_lo == 0):
-            return None, 0
-        upper = n_up > 0
-        mask = up if upper else low
-        n = n_up or n_lo
-        a = int(np.argmax(mask))
-        b = a + n
-        if not mask[a:b].all():
-            return None, 0
+    def _run_steps(self, u_unc: np.ndarray, a: int, b: int, upper: bool, tries: int,
+                   budget: int) -> tuple[QPSolution | None, int]:
+        """The primal-dual iteration of :meth:`_pdas` while its active set is one run {a..b-1} at one bound (the
+        upper one if ``upper``), each step without a gathered factorisation: ``lambda_A = ((H^-1)_AA)^-1 delta_A``
+        from :meth:`_run_factor`, ``U = u_unc - (H^-1)_{:,A} lambda_A`` (every entry at the bound: ``U`` is the
+        bound and ``lambda = H (u_unc - U)``). A set whose free entries stay within 1e-9 V of the box and whose
+        multipliers have the bound's sign (within 1e-10 lambda_min(H)) is accepted with the certificate of
+        :meth:`_run_certified` (the multipliers measured as ``H (u_unc - U)``, their sign on the run, stationarity
+        off it); else the iteration's update (violating free entries join at the bound they cross, wrong-signed
+        bounds leave) gives the next set. When that set is not one run at one bound (or the certificate fails, or
+        ``budget`` sets were tried) the masks get it, so :meth:`_pdas` continues from there. Returns (solution or
+        None, active sets tried)."""
+        N = self.horizon
         lo, hi = self.u_min, self.u_max
-        bound = hi if upper else lo
+        Hinv, runs = self._Hinv, self._runs
+        tol_x = _TOL_X
         tol_l = _TOL_LAMBDA * self._lam_min
-        Ci = self._run_factor(a)[:n, :n]
-        lam = Ci.T @ (Ci @ (u_unc[a:b] - bound))
-        U = self._Hinv[:, a:b] @ lam
-        np.subtract(u_unc, U, out=U)
-        U[a:b] = bound
-        if _min(U) < lo - _TOL_X or _max(U) > hi + _TOL_X or (
-                (_min(lam) < -tol_l) if upper else (_max(lam) > tol_l)):
-            # the iteration's update from this iterate (the bound entries are exactly at the bound: not "free")
-            mask[a:b] = (lam >= -tol_l) if upper else (lam <= tol_l)
-            np.logical_or(up, U > hi + _TOL_X, out=up)
-            np.logical_or(low, U < lo - _TOL_X, out=low)
-            return None, 1
-        if not self._run_certified(U, u_unc, a, b, upper):
-            return None, 1
-        np.clip(U, lo, hi, out=U)
-        return QPSolution(u=U, status="active_set", fallback=False, iterations=tries + 1), 1
+        for k in range(1, budget + 1):
+            n = b - a
+            bound = hi if upper else lo
+            if n == N:  # no free entry: the multipliers are the certificate's measured ones
+                U = np.full(N, bound)
+                if self._run_certified(U, u_unc, 0, N, upper):
+                    self._as_prev = (0, N, upper)
+                    return QPSolution(u=U, status="active_set", fallback=False, iterations=tries + k), k
+                lam = self._buf_r
+                u_hi = u_lo = bound
+            else:
+                Ci = runs.get(a)
+                if Ci is None:
+                    Ci = self._run_factor(a)
+                Ci = Ci[:n, :n]
+                lam = Ci.T @ (Ci @ (u_unc[a:b] - bound))
+                U = Hinv[:, a:b] @ lam
+                np.subtract(u_unc, U, out=U)
+                U[a:b] = bound
+                u_hi, u_lo = U[U.argmax()], U[U.argmin()]
+                if u_hi <= hi + tol_x and u_lo >= lo - tol_x and (
+                        lam[lam.argmin()] >= -tol_l if upper else lam[lam.argmax()] <= tol_l):
+                    if not self._run_certified(U, u_unc, a, b, upper):
+                        self._set_masks(a, b, upper)
+                        return None, k
+                    if u_hi > hi:  # a free entry within tol_x above the box: clipped (as np.clip would)
+                        np.minimum(U, hi, out=U)
+                    if u_lo < lo:
+                        np.maximum(U, lo, out=U)
+                    self._as_prev = (a, b, upper)
+                    return QPSolution(u=U, status="active_set", fallback=False, iterations=tries + k), k
+            # the iteration's update from this iterate (the run's entries are exactly at the bound: not "free")
+            keep = (lam >= -tol_l) if upper else (lam <= tol_l)
+            if (u_lo < lo - tol_x) if upper else (u_hi > hi + tol_x):  # the other bound joins: not one run
+                up, low = self._as_up, self._as_lo
+                np.greater(U, hi + tol_x, out=up)
+                np.less(U, lo - tol_x, out=low)
+                (up if upper else low)[a:b] = keep
+                return None, k
+            same = (U > hi + tol_x) if upper else (U < lo - tol_x)
+            same[a:b] = keep
+            idx = np.flatnonzero(same)
+            if idx.size == 0 or idx[-1] - idx[0] + 1 != idx.size:
+                self._as_up[:] = same if upper else False
+                self._as_lo[:] = False if upper else same
+                return None, k
+            a, b = int(idx[0]), int(idx[-1]) + 1
+        self._set_masks(a, b, upper)
+        return None, budget
 
     def _run_certified(self, U: np.ndarray, u_unc: np.ndarray, a: int, b: int, upper: bool) -> bool:
         """The certificate of a plan whose active set is the one run ``a..b-1`` at the upper (or lower) bound: the
         multipliers measured, ``r = H (u_unc - U) = -(H U + g)``, have the bound's sign on the run (within
         1e-10 lambda_min(H)) and vanish off it (:meth:`_stationary`); the free entries' feasibility is the caller's."""
         r = np.subtract(u_unc, U, out=self._buf_t)
-        r = self._Hc @ r
+        r = np.dot(self._Hc, r, out=self._buf_r)
         lam = r[a:b]
         tol = _TOL_LAMBDA * self._lam_min
-        if (_min(lam) < -tol) if upper else (_max(lam) > tol):
+        if (lam[lam.argmin()] < -tol) if upper else (lam[lam.argmax()] > tol):
             return False
-        return self._stationary(r[:a] if b == r.size else np.r_[r[:a], r[b:]], lam, lam.size)
+        off2 = 0.0  # ||r||^2 off the run
+        if a:
+            h = r[:a]
+            off2 = float(h @ h)
+        if b < r.size:
+            t = r[b:]
+            off2 += float(t @ t)
+        return self._stationary(off2, lam, b - a)
 
     def _certified(self, U: np.ndarray, lam: np.ndarray, u_unc: np.ndarray) -> bool:
         """Stationarity of an active-set plan, measured: ``H U + g + lambda = 0`` with ``g = -H u_unc`` and the
@@ -720,16 +805,16 @@ class TrackingQP:
         r = np.subtract(u_unc, U, out=self._buf_t)
         r = self._Hc @ r
         r -= lam
-        return self._stationary(r, lam, int(np.count_nonzero(lam)))
+        return self._stationary(float(r @ r), lam, int(np.count_nonzero(lam)))
 
     @staticmethod
-    def _stationary(r: np.ndarray, lam: np.ndarray, n_lam: int) -> bool:
-        """``max|r| <= KKT_EXACT.stationarity * max(max|lam|, 1)``, tested in 2-norms (two dot products instead of
-        four reductions): ``||r||_2 >= max|r|`` and ``||lam||_2 / sqrt(n_lam) <= max|lam|`` (``n_lam``: the
-        nonzero multipliers), so the test is at least as strict (by up to sqrt(N n_lam); rounding leaves ~1e-13
-        relative, far inside)."""
+    def _stationary(r2: float, lam: np.ndarray, n_lam: int) -> bool:
+        """``max|r| <= KKT_EXACT.stationarity * max(max|lam|, 1)`` for the residual r with ``r2 = ||r||_2^2``,
+        tested in 2-norms (dot products instead of reductions): ``||r||_2 >= max|r|`` and
+        ``||lam||_2 / sqrt(n_lam) <= max|lam|`` (``n_lam``: the nonzero multipliers), so the test is at least as
+        strict (by up to sqrt(N n_lam); rounding leaves ~1e-13 relative, far inside)."""
         scale2 = max(float(lam @ lam) / n_lam if n_lam else 0.0, 1.0)
-        return float(r @ r) <= KKT_EXACT.stationarity ** 2 * scale2
+        return r2 <= KKT_EXACT.stationarity ** 2 * scale2
 
     def _tail_matrices(self, m: int) -> np.ndarray:
         """For the active tail ``A = {m..N-1}`` clamped at b and the free head ``F = {0..m-1}``:
@@ -751,11 +836,11 @@ class TrackingQP:
                 self._tails[m] = W
         return W
 
-    def _tail(self, u_unc: np.ndarray, b: float) -> tuple[QPSolution | None, int]:
+    def _tail(self, u_unc: np.ndarray, b: float) -> tuple[QPSolution | None, int, int]:
         """Try the active set ``{m..N-1}`` at the bound b (the far end of the plan saturated, the common case of
         the receding horizon): bisection for the largest m whose free head stays on the feasible side of b,
         then the certificate of that one run (:meth:`_run_certified`). Returns (solution or None, number of
-        candidate sets evaluated)."""
+        candidate sets evaluated, m)."""
         N = self.horizon
         lo, hi = self.u_min, self.u_max
         tol_x = _TOL_X
@@ -778,7 +863,7 @@ class TrackingQP:
             tries += 1
             W = tails.get(m)
             head = (get(m) if W is None else W) @ ub
-            if (_max(head) <= hi + tol_x) if upper else (_min(head) >= lo - tol_x):
+            if head[head.argmax()] <= hi + tol_x if upper else head[head.argmin()] >= lo - tol_x:
                 a, best = m, head
                 if direction >= 0:  # galloping up
                     direction = 1
@@ -797,20 +882,20 @@ class TrackingQP:
             direction = 2  # bracketed: bisect
             m = (a + z) // 2
         m = a
-        self._as_tail = (m, upper)
         if n_viol > 0 and m < N:
             self._tail_ratio = (N - m) / n_viol
-        if m > 0 and ((_min(best) < lo - tol_x) if upper else (_max(best) > hi + tol_x)):
-            return None, tries
+        if m > 0 and (best[best.argmin()] < lo - tol_x if upper else best[best.argmax()] > hi + tol_x):
+            return None, tries, m
         U = np.empty(N)
         U[m:] = b
         if m > 0:
             U[:m] = best
         if not self._run_certified(U, u_unc, m, N, upper):
-            return None, tries + 1
+            return None, tries + 1, m
         if m > 0:
             np.clip(U[:m], lo, hi, out=U[:m])
-        return QPSolution(u=U, status="active_set", fallback=False, iterations=tries + 1), tries + 1
+        self._as_prev = (m, N, upper)
+        return QPSolution(u=U, status="active_set", fallback=False, iterations=tries + 1), tries + 1, m
 
     def _pdas(self, u_unc: np.ndarray, tries: int, start: str, max_iter: int) -> QPSolution | None:
         """Primal-dual active-set iteration on a general active set (Hintermueller, Ito, Kunisch 2003), started
@@ -863,6 +948,7 @@ class TrackingQP:
                 if not self._certified(U, lam, u_unc):
                     return None
                 np.clip(U, lo, hi, out=U)
+                self._as_prev = "masks"
                 return QPSolution(u=U, status="active_set", fallback=False, iterations=tries + it)
             np.logical_or(keep_up, above, out=up)
             np.logical_or(keep_lo, below, out=low)

@@ -378,16 +378,17 @@ def test_active_set_stationarity_certificate_says_no_on_a_perturbed_plan(motor_q
     assert checked >= 10
 
 
-def test_single_run_solves_equal_quadprog_from_right_and_wrong_starts(motor):
+def test_run_steps_solve_equal_quadprog_from_right_and_wrong_starts(motor):
     """A start set that is one run of bounds {a..b-1} (head, middle, tail) is solved from the cached factors of
-    (H^-1)[a:, a:] (TrackingQP._single_run): from the optimum's own set it is accepted with one step; from a wrong
-    run the masks get the primal-dual update and the iteration finishes; every plan equals quadprog's to 1e-9 V."""
+    (H^-1)[a:, a:] (TrackingQP._run_steps): from the optimum's own set it is accepted with one step; from a wrong
+    run with a budget of one set the masks get the primal-dual update and _pdas finishes; with the full budget the
+    run steps (and _pdas where a set is not one run) finish; every plan equals quadprog's to 1e-9 V."""
     A, B, C = motor
     qp = TrackingQP(A, B, C, horizon=100, qy=1e5, qu=1.0, u_min=-U_MAX, u_max=U_MAX, constrained="active_set")
     H = qp.hessian
     t = np.arange(100)
     shapes = set()
-    for centre, width, height in ((0, 12, 90.0), (40, 8, 80.0), (60, 5, -95.0), (20, 15, 120.0)):
+    for centre, width, height in ((0, 12, 90.0), (40, 8, 80.0), (60, 5, -95.0), (20, 15, 120.0), (100, 9, 70.0)):
         u_unc = height * np.exp(-(((t - centre) / width) ** 2))  # a bump (head when centred at 0) beyond the box
         ref = quadprog_box(H, -(H @ u_unc), -U_MAX, U_MAX)
         at_hi, at_lo = ref >= U_MAX - 1e-9, ref <= -U_MAX + 1e-9
@@ -395,17 +396,73 @@ def test_single_run_solves_equal_quadprog_from_right_and_wrong_starts(motor):
         first, last = int(np.argmax(act)), 100 - int(np.argmax(act[::-1]))
         assert act[first:last].all() and (at_hi.any() != at_lo.any())  # one run at one bound
         shapes.add("head" if first == 0 else ("tail" if last == 100 else "middle"))
-        for start in (act, np.roll(act, 3)):  # the optimum's set, and a wrong run
-            qp._as_up[:], qp._as_lo[:] = start & at_hi.any(), start & at_lo.any()
-            sol, tried = qp._single_run(u_unc, 0)
-            assert tried == 1
-            if start is act:
-                assert sol is not None and np.max(np.abs(sol.u - ref)) <= 1e-9
+        upper = bool(at_hi.any())
+        sol, tried = qp._run_steps(u_unc, first, last, upper, 0, 20)
+        assert tried == 1 and sol is not None and sol.iterations == 1
+        assert np.max(np.abs(sol.u - ref)) <= 1e-9
+        for a, b in ((first + 3, last), (max(first - 2, 0), last - 3), (first + 1, first + 2)):  # wrong runs
+            sol, tried = qp._run_steps(u_unc, a, b, upper, 0, 1)
+            assert sol is None and tried == 1
+            res = qp._pdas(u_unc, 1, "given", 20)
+            assert res is not None and np.max(np.abs(res.u - ref)) <= 1e-9
+            sol, tried = qp._run_steps(u_unc, a, b, upper, 0, 20)
+            if sol is None:
+                sol = qp._pdas(u_unc, tried, "given", 20 - tried)
+            assert sol is not None and np.max(np.abs(sol.u - ref)) <= 1e-9
+    assert {"head", "middle", "tail"} <= shapes
+
+
+@pytest.mark.parametrize("N, seed", [(30, 0), (100, 1), (210, 2)])
+def test_random_box_qps_from_right_perturbed_and_wrong_warm_starts_equal_quadprog(N, seed):
+    """Property test: random box QPs (H of a random stable model and random weights; unconstrained plans that
+    cross one or both bounds in one or more runs; N = 210 beyond the factor caches) solved by
+    solve_from_unconstrained after every kind of warm start (the optimum's masks one sample late, as the receding
+    horizon leaves them; its outer run right, moved by one, widened, narrowed, at the opposite bound; every entry
+    at a bound; none) are all settled by the exact active set (status active_set, never PIQP) and equal quadprog's
+    plan to 1e-9 V and DAQP's to 1e-8 V."""
+    rng = np.random.default_rng(seed)
+    n = 3
+    A = rng.normal(size=(n, n))
+    A *= rng.uniform(0.8, 0.99) / max(abs(np.linalg.eigvals(A)))  # a random stable model
+    B, C = rng.normal(size=n), rng.normal(size=n)
+    qp = TrackingQP(A, B, C, horizon=N, qy=rng.uniform(1.0, 10.0), qu=rng.uniform(0.05, 0.5),
+                    qdu=rng.uniform(0.0, 1.0), u_min=-1.0, u_max=1.0, constrained="active_set")
+    H = qp.hessian
+    t = np.arange(N)
+    checked = 0
+    for trial in range(12):
+        u_unc = rng.normal(scale=0.3, size=N)
+        for _ in range(1 + trial % 3):  # bumps beyond the box, up or down, somewhere along the horizon
+            c, w = rng.uniform(-0.1, 1.1) * N, rng.uniform(0.03, 0.3) * N
+            u_unc += rng.choice([-1, 1]) * rng.uniform(1.5, 4.0) * np.exp(-(((t - c) / w) ** 2))
+        if u_unc.min() >= -1.0 and u_unc.max() <= 1.0:
+            continue
+        ref = quadprog_box(H, -(H @ u_unc), -1.0, 1.0)
+        ref_daqp = daqp_box(H, -(H @ u_unc), -1.0, 1.0)
+        up, low = ref >= 1.0 - 1e-9, ref <= -1.0 + 1e-9
+        ix = np.flatnonzero(up | low)
+        a, b = int(ix[0]), int(ix[-1]) + 1
+        side = bool(up[ix[0]])
+        starts = [None, "masks", (a, b, side), (a + 1, b + 1, side), (max(a - 2, 0), min(b + 3, N), side),
+                  (a + 3, max(b - 1, a + 4), side), (a, b, not side), (0, N, side)]
+        for start in starts:
+            if start == "masks":  # the optimum's set (maybe several runs, both bounds) one sample late
+                qp._as_up[1:], qp._as_lo[1:] = up[:-1], low[:-1]
+                qp._as_up[0] = qp._as_lo[0] = False
+                qp._as_prev = "masks"
+            elif start is None:
+                qp._as_prev = None
             else:
-                assert sol is None
-                res = qp._pdas(u_unc, 1, "given", 20)
-                assert res is not None and np.max(np.abs(res.u - ref)) <= 1e-9
-    assert {"head", "middle"} <= shapes
+                s_a, s_b, s_up = start
+                qp._as_prev = (min(s_a + 1, N - 1), s_b + 1 if s_b < N else N, s_up)  # shifted back by one
+            sol = qp.solve_from_unconstrained(u_unc)
+            assert sol.status == "active_set", (trial, start, sol.status)
+            assert np.max(np.abs(sol.u - ref)) <= 1e-9, (trial, start)
+            assert np.max(np.abs(sol.u - ref_daqp)) <= 1e-8
+            assert sol.u.min() >= -1.0 and sol.u.max() <= 1.0
+            checked += 1
+    assert checked >= 40
+    assert qp.piqp_certified + qp.piqp_uncertified == 0
 
 
 def test_box_kkt_certificate_equals_the_dense_one_and_says_no():
