@@ -9,8 +9,8 @@ One task (one controller of a scenario for one seed, in one process) holds at it
   (about 190 B per sample twice, beside the DataFrame's 80 B: within the same bound);
 * for a flat MPC of horizon N and order p (n = p + 3 states): the condensed QP's N x N matrices
   (``QP_MATRICES`` of them at the peak of the construction: prediction, Hessian and its Cholesky factor and
-  inverses, the plan gains, PIQP's copy and factorisation, the temporaries), the exact active set's tail matrices
-  and run factors (about N^3 / 2 + N^3 / 3 floats when N <= 200, cached) and the Kalman gain schedule,
+  inverses, the plan gains, PIQP's copy and factorisation, the temporaries), the exact active set's run factors
+  (about N^3 / 3 floats when N <= 200, cached) and the Kalman gain schedule,
   n (n + 2) + 2 n^2 floats per sample while it is built (an upper bound: a schedule stops where the gain freezes).
 
 The estimate is an upper bound of the peak RSS growth to within a factor of about two
@@ -35,7 +35,7 @@ FLOAT = 8
 SERIES_BYTES_PER_STEP = 600
 #: N x N float64 matrices alive at the peak of a flat MPC's construction (measured 27 at N = 400, rounded up).
 QP_MATRICES = 32
-#: The active-set tail matrices are cached only up to this horizon (``qp._TAIL_CACHE_MAX_N``).
+#: The active-set run factors are cached only up to this horizon (``qp._TAIL_CACHE_MAX_N``).
 TAIL_CACHE_MAX_N = 200
 #: Fixed overhead of a task besides the imports (work buffers, PIQP, small matrices).
 BASE_BYTES = 16 * 2**20
@@ -86,7 +86,7 @@ def estimate_task_memory(scenario: Scenario, label: str) -> MemoryEstimate:
         params = spec.params_dict()
         N = _int_param(params, "horizon", 100)
         nx = _int_param(params, "order", 4) + 3
-        matrices = QP_MATRICES * N * N * FLOAT + ((N**3 // 2 + N**3 // 3) * FLOAT if N <= TAIL_CACHE_MAX_N else 0)
+        matrices = QP_MATRICES * N * N * FLOAT + (N**3 // 3 * FLOAT if N <= TAIL_CACHE_MAX_N else 0)
         schedule = 0 if params.get("kalman") == "steady_state" else (nx * (nx + 2) + 2 * nx * nx) * FLOAT * n_steps
         controller = matrices + schedule
         if matrices >= series + schedule:

@@ -53,7 +53,8 @@ zero off the bounds, U is the bound on them); a certified set is *the* optimum (
 interior-point tolerance). PIQP's plans are certified by ``kkt.check_box_kkt``. The first candidate is the
 previous step's active set shifted by one sample (the receding horizon; correct on ~90 % of the steps of a
 transition); an active set that is one run of bounds {a..b-1} is solved from cached inverse Cholesky factors of
-(H^-1)[a:, a:] (three mat-vecs, no factorisation: the iteration's step on that set), and the iteration stays on
+(H^-1)[a:, a:] (a tail {a..N-1} from the trailing block of one reversed factor of H^-1; three mat-vecs, no
+factorisation: the iteration's step on that set), and the iteration stays on
 such solves while its sets are one run; where that does not settle and the plan saturates at its far end, tails
 ``{m..N-1}`` at one bound are tried by bisection (no factorisation either: leading blocks of the Cholesky factor
 of H, cached per m); other shapes go through the primal-dual active-set iteration with a gathered factorisation.
@@ -133,7 +134,7 @@ _RCOND_MIN = 1e-12
 #: multiplier may have the wrong sign by _TOL_LAMBDA * lambda_min(H) (moves the plan by <= _TOL_LAMBDA sqrt(N) V).
 _TOL_X = 1e-9
 _TOL_LAMBDA = 1e-10
-#: Cache the tail matrices T_m of the active-set solve (N^3/6 floats in all) only up to this horizon.
+#: Cache the run factors of the active-set solve (about N^3 / 3 floats if every start occurs) only up to this horizon.
 _TAIL_CACHE_MAX_N = 200
 
 
@@ -142,14 +143,14 @@ _potrf, _potrs = scipy.linalg.lapack.get_lapack_funcs(("potrf", "potrs"), (np.em
 
 _max = np.maximum.reduce
 
-#: Tail matrices and run factors (per m, per a) per Cholesky factor, shared by the TrackingQPs of a process with the
-#: same H (e.g. the seeds of a scenario run one after the other in a worker); the few most recent factors are kept.
-_TAIL_CACHES: Recent[tuple[dict[int, np.ndarray], dict[int, np.ndarray]]] = Recent(4)
+#: Run factors (per start a) per Cholesky factor of H, shared by the TrackingQPs of a process with the same H (e.g.
+#: the seeds of a scenario run one after the other in a worker); the few most recent factors are kept.
+_RUN_CACHES: Recent[dict[int, np.ndarray]] = Recent(4)
 
 
-def _tail_cache(L: np.ndarray) -> tuple[dict[int, np.ndarray], dict[int, np.ndarray]]:
+def _run_cache(L: np.ndarray) -> dict[int, np.ndarray]:
     key = hashlib.blake2b(L.tobytes(), digest_size=16).digest() + str(L.shape).encode()
-    return _TAIL_CACHES.get(key, lambda: ({}, {}))
+    return _RUN_CACHES.get(key, dict)
 
 
 def _posv(M: np.ndarray, b: np.ndarray) -> np.ndarray | None:
@@ -371,14 +372,14 @@ class TrackingQP:
         Hinv = np.ascontiguousarray(0.5 * (Hinv + Hinv.T))
         Hinv.setflags(write=False)
         self._Hinv = Hinv
-        L = np.ascontiguousarray(np.tril(self._chol[0]))
-        L.setflags(write=False)
-        self._L = L
-        Linv = np.ascontiguousarray(scipy.linalg.solve_triangular(L, np.eye(N), lower=True))
-        Linv.setflags(write=False)
-        self._Linv = Linv
-        self._tails, self._runs = _tail_cache(L)  # _tail_matrices' and _run_factor's caches
-        self._ub = np.empty(N + 1)
+        self._runs = _run_cache(np.tril(self._chol[0]))  # _run_factor's cache
+        # Every tail run {a..N-1} from one matrix: Hinv = R R' with R upper triangular (the Cholesky factor of the
+        # reversed Hinv, reversed), so (Hinv)[a:, a:] = R[a:, a:] R[a:, a:]' and, with V = R^-1 (upper),
+        # ((Hinv)[a:, a:])^-1 = V[a:, a:]' V[a:, a:] (trailing blocks of a triangular factor and of its inverse).
+        Lr = np.linalg.cholesky(Hinv[::-1, ::-1])
+        V = np.ascontiguousarray(scipy.linalg.solve_triangular(Lr, np.eye(N), lower=True)[::-1, ::-1])
+        V.setflags(write=False)
+        self._tail_factor = V
         self._tail_ratio = 1.0
         self._as_up = np.zeros(N, dtype=bool)  # active set of the previous constrained solve (warm start)
         self._as_lo = np.zeros(N, dtype=bool)
@@ -709,7 +710,8 @@ class TrackingQP:
                    budget: int) -> tuple[QPSolution | None, int]:
         """The primal-dual iteration of :meth:`_pdas` while its active set is one run {a..b-1} at one bound (the
         upper one if ``upper``), each step without a gathered factorisation: ``lambda_A = ((H^-1)_AA)^-1 delta_A``
-        from :meth:`_run_factor`, ``U = u_unc - (H^-1)_{:,A} lambda_A`` (every entry at the bound: ``U`` is the
+        from :meth:`_run_factor` (a tail b = N from the trailing block of the tail factor built in ``__init__``),
+        ``U = u_unc - (H^-1)_{:,A} lambda_A`` (every entry at the bound: ``U`` is the
         bound and ``lambda = H (u_unc - U)``). A set whose free entries stay within 1e-9 V of the box and whose
         multipliers have the bound's sign (within 1e-10 lambda_min(H)) is accepted with the certificate of
         :meth:`_run_certified` (the multipliers measured as ``H (u_unc - U)``, their sign on the run, stationarity
@@ -719,32 +721,38 @@ class TrackingQP:
         None, active sets tried)."""
         N = self.horizon
         lo, hi = self.u_min, self.u_max
-        Hinv, runs = self._Hinv, self._runs
+        Hinv, Hc, runs, V = self._Hinv, self._Hc, self._runs, self._tail_factor
+        buf_t, buf_r = self._buf_t, self._buf_r
         tol_x = _TOL_X
         tol_l = _TOL_LAMBDA * self._lam_min
+        stat2 = KKT_EXACT.stationarity ** 2
         for k in range(1, budget + 1):
             n = b - a
             bound = hi if upper else lo
-            if n == N:  # no free entry: the multipliers are the certificate's measured ones
+            if n == N:  # every entry at the bound: the multipliers are the measured ones (below, in buf_r)
                 U = np.full(N, bound)
-                if self._run_certified(U, u_unc, 0, N, upper):
-                    self._as_prev = (0, N, upper)
-                    return QPSolution(u=U, status="active_set", fallback=False, iterations=tries + k), k
-                lam = self._buf_r
+                lam = buf_r
                 u_hi = u_lo = bound
             else:
-                Ci = runs.get(a)
-                if Ci is None:
-                    Ci = self._run_factor(a)
-                Ci = Ci[:n, :n]
+                if b == N:  # a tail: the trailing block of the one tail factor
+                    Ci = V[a:, a:]
+                else:
+                    f = runs.get(a)
+                    Ci = (self._run_factor(a) if f is None else f)[:n, :n]
                 lam = Ci.T @ (Ci @ (u_unc[a:b] - bound))
                 U = Hinv[:, a:b] @ lam
                 np.subtract(u_unc, U, out=U)
                 U[a:b] = bound
                 u_hi, u_lo = U[U.argmax()], U[U.argmin()]
-                if u_hi <= hi + tol_x and u_lo >= lo - tol_x and (
-                        lam[lam.argmin()] >= -tol_l if upper else lam[lam.argmax()] <= tol_l):
-                    if not self._run_certified(U, u_unc, a, b, upper):
+            if u_hi <= hi + tol_x and u_lo >= lo - tol_x and (n == N or (
+                    lam[lam.argmin()] >= -tol_l if upper else lam[lam.argmax()] <= tol_l)):
+                # the certificate of _run_certified, inlined (a method call costs about as much as a numpy call)
+                r = np.dot(Hc, np.subtract(u_unc, U, out=buf_t), out=buf_r)  # measured multipliers on the run
+                lam_m = r[a:b]
+                if lam_m[lam_m.argmin()] >= -tol_l if upper else lam_m[lam_m.argmax()] <= tol_l:
+                    lam2 = float(lam_m @ lam_m)
+                    r[a:b] = 0.0  # r is now the residual off the run: _stationary's test
+                    if float(r @ r) > stat2 * max(lam2 / n, 1.0):
                         self._set_masks(a, b, upper)
                         return None, k
                     if u_hi > hi:  # a free entry within tol_x above the box: clipped (as np.clip would)
@@ -753,6 +761,9 @@ class TrackingQP:
                         np.maximum(U, lo, out=U)
                     self._as_prev = (a, b, upper)
                     return QPSolution(u=U, status="active_set", fallback=False, iterations=tries + k), k
+                if n < N:  # the measured signs disagree with the solve's: _pdas tries the set gathered
+                    self._set_masks(a, b, upper)
+                    return None, k
             # the iteration's update from this iterate (the run's entries are exactly at the bound: not "free")
             keep = (lam >= -tol_l) if upper else (lam <= tol_l)
             if (u_lo < lo - tol_x) if upper else (u_hi > hi + tol_x):  # the other bound joins: not one run
@@ -816,38 +827,17 @@ class TrackingQP:
         scale2 = max(float(lam @ lam) / n_lam if n_lam else 0.0, 1.0)
         return r2 <= KKT_EXACT.stationarity ** 2 * scale2
 
-    def _tail_matrices(self, m: int) -> np.ndarray:
-        """For the active tail ``A = {m..N-1}`` clamped at b and the free head ``F = {0..m-1}``:
-        ``W_m = [I_m, T_m, -T_m 1]`` (m, N + 1), so ``W_m [u; b] = u_F + T_m (u_A - b)`` is the free head of the
-        plan, ``T_m = H_FF^-1 H_FA``. With H = L L' (L lower): H_FF = L11 L11', H_FA = L11 L21', so
-        T_m = (L^-1)[:m, :m]' L21' (the leading block of L^-1 is L11^-1): no factorisation per m. Cached per m
-        (about N^3 / 2 floats if every m occurs) when N <= _TAIL_CACHE_MAX_N, shared by the instances with the same
-        H. (The bound multipliers are measured, ``H (u_unc - U)`` on the tail: :meth:`_tail`.)"""
-        W = self._tails.get(m)
-        if W is None:
-            N = self.horizon
-            W = np.zeros((m, N + 1))
-            W[:, :m] = np.eye(m)
-            T = self._Linv[:m, :m].T @ self._L[m:, :m].T
-            W[:, m:N] = T
-            W[:, N] = -T.sum(axis=1)
-            W.setflags(write=False)
-            if N <= _TAIL_CACHE_MAX_N:
-                self._tails[m] = W
-        return W
-
     def _tail(self, u_unc: np.ndarray, b: float) -> tuple[QPSolution | None, int, int]:
         """Try the active set ``{m..N-1}`` at the bound b (the far end of the plan saturated, the common case of
-        the receding horizon): bisection for the largest m whose free head stays on the feasible side of b,
+        the receding horizon): bisection for the largest m whose free head stays on the feasible side of b (each
+        candidate's plan from the trailing block of the tail factor, as in :meth:`_run_steps`: no factorisation),
         then the certificate of that one run (:meth:`_run_certified`). Returns (solution or None, number of
         candidate sets evaluated, m)."""
         N = self.horizon
         lo, hi = self.u_min, self.u_max
         tol_x = _TOL_X
         upper = b == hi
-        ub = self._ub
-        ub[:N] = u_unc
-        ub[N] = b
+        Hinv, V = self._Hinv, self._tail_factor
         # The head of length a (a = 0: everything clamped) is feasible, the unconstrained plan (m = N) is not.
         # First guess: the clamped tail is ~ratio times as long as the unconstrained plan's violation (ratio learnt
         # from the previous solves); gallop from there to a bracket a < m* < z, then bisect. The guess only
@@ -856,15 +846,17 @@ class TrackingQP:
         guess = min(N - 1, max(1, N - round(self._tail_ratio * n_viol)))
         a, z = 0, N
         tries = 0
-        best = np.empty(0)  # the head of length a = 0
-        tails, get = self._tails, self._tail_matrices
+        best = None  # the plan of the tail a = 0 (every entry at b), made when needed
         m, step, direction = guess, 1, 0
         while z - a > 1:
             tries += 1
-            W = tails.get(m)
-            head = (get(m) if W is None else W) @ ub
+            Ci = V[m:, m:]
+            U = Hinv[:, m:] @ (Ci.T @ (Ci @ (u_unc[m:] - b)))
+            np.subtract(u_unc, U, out=U)
+            U[m:] = b
+            head = U[:m]
             if head[head.argmax()] <= hi + tol_x if upper else head[head.argmin()] >= lo - tol_x:
-                a, best = m, head
+                a, best = m, U
                 if direction >= 0:  # galloping up
                     direction = 1
                     m = min(z - 1, m + step)
@@ -884,16 +876,14 @@ class TrackingQP:
         m = a
         if n_viol > 0 and m < N:
             self._tail_ratio = (N - m) / n_viol
-        if m > 0 and (best[best.argmin()] < lo - tol_x if upper else best[best.argmax()] > hi + tol_x):
+        U = np.full(N, b) if best is None else best
+        head = U[:m]
+        if m > 0 and (head[head.argmin()] < lo - tol_x if upper else head[head.argmax()] > hi + tol_x):
             return None, tries, m
-        U = np.empty(N)
-        U[m:] = b
-        if m > 0:
-            U[:m] = best
         if not self._run_certified(U, u_unc, m, N, upper):
             return None, tries + 1, m
         if m > 0:
-            np.clip(U[:m], lo, hi, out=U[:m])
+            np.clip(head, lo, hi, out=head)
         self._as_prev = (m, N, upper)
         return QPSolution(u=U, status="active_set", fallback=False, iterations=tries + 1), tries + 1, m
 

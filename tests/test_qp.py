@@ -412,6 +412,20 @@ def test_run_steps_solve_equal_quadprog_from_right_and_wrong_starts(motor):
     assert {"head", "middle", "tail"} <= shapes
 
 
+def test_tail_factor_trailing_blocks_invert_the_tail_blocks_of_h_inverse(motor):
+    """The one tail factor V (upper triangular) gives every tail run {a..N-1}: V[a:, a:]' V[a:, a:] is the inverse of
+    (H^-1)[a:, a:] for every a (checked against numpy's inverse), and each V[a:, a:] is upper triangular."""
+    A, B, C = motor
+    qp = TrackingQP(A, B, C, horizon=60, qy=1e5, qu=1.0, u_min=-U_MAX, u_max=U_MAX, constrained="active_set")
+    V = qp._tail_factor
+    Hinv = np.linalg.inv(qp.hessian)
+    for a in (0, 1, 17, 45, 59):
+        blk = V[a:, a:]
+        assert np.array_equal(blk, np.triu(blk))
+        ref = np.linalg.inv(Hinv[a:, a:])
+        assert np.max(np.abs(blk.T @ blk - ref)) <= 1e-9 * np.max(np.abs(ref))
+
+
 @pytest.mark.parametrize("N, seed", [(30, 0), (100, 1), (210, 2)])
 def test_random_box_qps_from_right_perturbed_and_wrong_warm_starts_equal_quadprog(N, seed):
     """Property test: random box QPs (H of a random stable model and random weights; unconstrained plans that
