@@ -25,7 +25,7 @@ import hashlib
 import json
 import math
 import time
-from collections.abc import Iterable, Sequence
+from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -47,7 +47,7 @@ from .results import now_iso, provenance
 from .scenario import Scenario, load_scenario
 
 __all__ = ["PREPARE", "SPLITS", "HeldoutJob", "HeldoutPlan", "HeldoutResult", "HeldoutRun", "JobResult", "Split",
-           "heldout_fit", "run_heldout", "run_heldout_job", "sweep_layout"]
+           "heldout_fit", "run_heldout", "run_heldout_job", "shipped_scenarios", "sweep_layout"]
 
 CASE_CONFIGS = {"Table 3": "case1.yaml", "Table 4": "case2.yaml", "Table 5": "case3.yaml"}
 SWEEP_CONFIG = "sweep-order.yaml"
@@ -102,14 +102,21 @@ def _fmt(x: float) -> str:
     return f"{x:.4g}"
 
 
+def shipped_scenarios(configs: Path) -> dict[str, Scenario]:
+    """The shipped configs every split is compared with and refits from: Tables 3-5 (``CASE_CONFIGS``), Table 1
+    (``SWEEP_CONFIG``)."""
+    cases = {t: load_scenario(configs / name) for t, name in CASE_CONFIGS.items()}
+    return {**cases, SWEEP_TABLE: load_scenario(configs / SWEEP_CONFIG)}
+
+
 class _Refit:
     """One split's refit, value by value (the order matters: T and the reference first, the baselines on them)."""
 
-    def __init__(self, split: Split, configs: Path, max_evaluations: int) -> None:
+    def __init__(self, split: Split, shipped: Mapping[str, Scenario], max_evaluations: int) -> None:
         self.split, self.max_evaluations = split, max_evaluations
         self.paper = paper_tables()
-        self.cases = {t: load_scenario(configs / name) for t, name in CASE_CONFIGS.items()}
-        self.sweep = load_scenario(configs / SWEEP_CONFIG)
+        self.cases = {t: shipped[t] for t in CASE_CONFIGS}  # (frozen: shared, never changed)
+        self.sweep = shipped[SWEEP_TABLE]
         self.overrides: dict[str, Any] = {}
         self.rows: list[dict[str, str]] = []
         self.evaluations = 0
@@ -326,7 +333,8 @@ class HeldoutJob:
 
     def run(self) -> JobResult:
         t0 = time.perf_counter()
-        refit = _Refit(self.split if self.split is not None else _SHIPPED, Path(self.configs), self.max_evaluations)
+        refit = _Refit(self.split if self.split is not None else _SHIPPED, shipped_scenarios(Path(self.configs)),
+                       self.max_evaluations)
         refit.overrides = dict(self.overrides)
         table: pd.DataFrame | None = None
         if self.stage == PREPARE:
@@ -382,16 +390,15 @@ class HeldoutPlan:
     def __init__(self, *, configs: Path, splits: Sequence[Split], max_evaluations: int,
                  shipped_jobs: bool = True) -> None:
         self.configs, self.max_evaluations = str(configs), max_evaluations
+        #: the shipped configs whose tables (Tables 3-5 and 1) every split is compared with (loaded once here)
+        self.shipped_scenarios = shipped_scenarios(Path(configs))
         self.state: dict[str, _SplitState] = {}
         self.jobs: list[HeldoutJob] = []
         for split in splits:  # each split's chain starts with T and the reference (PREPARE), then its fits
-            self.state[split.name] = _SplitState(_Refit(split, Path(configs), max_evaluations))
+            self.state[split.name] = _SplitState(_Refit(split, self.shipped_scenarios, max_evaluations))
             self.jobs.append(self._job(PREPARE, split, {}))
         self.shipped: dict[str, pd.DataFrame] = {}
         self.shipped_seconds = 0.0
-        shipped = _Refit(_SHIPPED, Path(configs), max_evaluations)
-        #: the shipped configs whose tables (Tables 3-5 and 1) every split is compared with
-        self.shipped_scenarios: dict[str, Scenario] = {**shipped.cases, SWEEP_TABLE: shipped.sweep}
         self.shipped_jobs = shipped_jobs
         #: the shipped tables whose jobs were submitted
         self.shipped_submitted: set[str] = set(self.shipped_scenarios) if shipped_jobs else set()

@@ -200,12 +200,12 @@ class OrderTask:
 
     def reuse(self, out: TaskOutput) -> TaskOutput:
         """A closed-loop row from the output of the same closed loop run by another task of the same run (the
-        pipeline checks they are the same: the same ``results.task_fingerprint``); its step times are that run's,
-        its wall time 0. Only for ``CLOSED_LOOP`` rows (an ``ESTIMATE`` row has no identity, so it never gets here)."""
+        pipeline checks they are the same: the same ``results.task_fingerprint``, which covers the sweep
+        controller's label and type, so the row keeps ``out``'s); its step times are that run's, its wall time 0.
+        Only for ``CLOSED_LOOP`` rows (an ``ESTIMATE`` row has no identity, so it never gets here)."""
         if self.kind != CLOSED_LOOP:
             raise ValueError(f"only a closed-loop row is taken from a closed loop's output, not {self.key}")
-        spec = parse_scenario(self.scenario, source=self.source).sweep_controller()
-        return TaskOutput(label=spec.label, type=spec.type, seed=self.seed,
+        return TaskOutput(label=out.label, type=out.type, seed=self.seed,
                           metrics=closed_loop_metrics(self.order, out), series=None, stats={"wall_time": 0.0})
 
 

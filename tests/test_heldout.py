@@ -23,6 +23,7 @@ from motorbench.heldout import (
     JobResult,
     Split,
     _Refit,
+    shipped_scenarios,
 )
 from motorbench.paper import paper_tables
 from motorbench.scenario import load_scenario
@@ -52,7 +53,7 @@ def test_splits_partition_the_published_cells():
 
 
 def test_duration_and_reference_refit_by_their_closed_forms():
-    refit = _Refit(SPLITS["A"], CONFIGS, max_evaluations=1)
+    refit = _Refit(SPLITS["A"], shipped_scenarios(CONFIGS), max_evaluations=1)
     refit.duration()
     mean_abs = 0.015 * math.sqrt(2 / math.pi)
     assert refit.overrides["duration"] == round(math.sqrt(2 * 15.663 / mean_abs)) == 51  # Table 4's MPC_p ITAE
@@ -69,7 +70,8 @@ def test_duration_and_reference_refit_by_their_closed_forms():
 
 
 def test_values_without_cells_in_the_fit_set_are_not_identifiable():
-    refit = _Refit(Split("none", "nothing", (("Table 3", ("LQI",)),)), CONFIGS, max_evaluations=1)
+    refit = _Refit(Split("none", "nothing", (("Table 3", ("LQI",)),)), shipped_scenarios(CONFIGS),
+                   max_evaluations=1)
     refit.duration()
     refit.reference()
     refit.baseline("PID", {"kp": (1e-3, 1.0)}, "PID gains")

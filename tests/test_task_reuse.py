@@ -58,6 +58,13 @@ def test_the_configured_order_is_taken_from_the_run_folder_and_equals_a_fresh_ro
     row = both[both.order == 4].iloc[0]
     assert row.step_time_median == run_record.stats["step_time_median"]
     assert row.nrmse == run_record.record["nrmse"]
+    # the whole record (label and type included: the reused row keeps its source's) equals the fresh row's
+    taken, fresh = (json.loads((folder / "sweep-order-order-sweep" / "tasks" / "closed_loop-p4@seed1.json")
+                               .read_text()) for folder in (tmp_path / "both", tmp_path / "alone"))
+    assert (taken["label"], taken["type"], taken["record"]["label"], taken["record"]["type"]) == ("MPC_p",
+                                                                                                 "flat_mpc") * 2
+    assert {k: v for k, v in taken["record"].items() if k not in STEP_TIMES} == \
+        {k: v for k, v in fresh["record"].items() if k not in STEP_TIMES}
 
 
 def test_a_scenario_that_differs_is_not_reused(tmp_path):
