@@ -6,6 +6,11 @@ The wheel (and so ``pip install .``) gets
 * ``motorbench/build_info.py`` with the git revision it was built from, so that manifests of an installed copy
   record it (``results.provenance``); an sdist carries the revision of the checkout it was made from.
 Editable installs keep the checkout's files: there the configs and git are read at run time.
+
+It also compiles ``motorbench.dual_kernel`` (motorbench/dual_kernel.c: the dual active-set solve in plain C, no
+numpy headers or BLAS). The extension is optional: without a C compiler the build goes on and
+motorbench.dual_active_set uses its Python path (the same algorithm). ``-ffp-contract=off``: no fused multiply-adds
+where the target has them, so the kernel rounds as on x86-64 everywhere; no ``-march``: wheels stay portable.
 """
 
 from __future__ import annotations
@@ -14,7 +19,7 @@ import shutil
 import subprocess
 from pathlib import Path
 
-from setuptools import setup
+from setuptools import Extension, setup
 from setuptools.command.build_py import build_py
 from setuptools.command.sdist import sdist
 
@@ -74,4 +79,7 @@ class SDist(sdist):
         write_build_info(Path(base_dir) / "motorbench")
 
 
-setup(cmdclass={"build_py": BuildPy, "sdist": SDist})
+DUAL_KERNEL = Extension("motorbench.dual_kernel", ["motorbench/dual_kernel.c"], optional=True,
+                        extra_compile_args=["-O3", "-ffp-contract=off"])
+
+setup(cmdclass={"build_py": BuildPy, "sdist": SDist}, ext_modules=[DUAL_KERNEL])

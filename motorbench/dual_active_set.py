@@ -28,16 +28,36 @@ is factored by one gather of M_WW, the blocked ``potrf`` and LAPACK's ``trttp`` 
 keeps the columns before it and refactors only the block behind it (or the whole factor when that is cheaper; a
 long block on the factor unpacked by ``tpttr`` and packed again, a short one by slices of the packed columns). The
 violation of every row is one mat-vec ``G (W_W lambda_W)``; ``M`` itself is only gathered on the working rows.
+
+Compiled kernel: when ``motorbench.dual_kernel`` (motorbench/dual_kernel.c, built by setup.py; optional) imports,
+:meth:`DualActiveSet.solve` runs the same algorithm there, with the same decisions and tolerances, on the same
+buffers; its results equal this module's to rounding (tests/test_dual_active_set.py runs both). The Python code
+below is the reference and the fallback (``DualActiveSet(..., kernel=False)``, or no kernel built).
 """
 
 from __future__ import annotations
 
+import importlib
 import math
+from types import ModuleType
 
 import numpy as np
 import scipy.linalg
 
-__all__ = ["DualActiveSet", "DualResult"]
+
+def _load_kernel() -> ModuleType | None:
+    try:
+        return importlib.import_module(".dual_kernel", __package__)
+    except ImportError:  # not built (no C compiler at install): the Python path
+        return None
+
+
+dual_kernel = _load_kernel()
+
+__all__ = ["KERNEL", "DualActiveSet", "DualResult"]
+
+#: Whether the compiled kernel is available (then :class:`DualActiveSet` uses it by default).
+KERNEL = dual_kernel is not None
 
 #: A row joins as independent of the working rows when its Cholesky pivot keeps this share of its diagonal
 #: (d^2 > PIVOT_MIN M_jj: the row's angle to the working rows' span, in the M metric, above ~1e-6 rad).
@@ -62,18 +82,27 @@ class DualResult:
 
 
 class DualActiveSet:
-    """The dual active-set solver for fixed ``M = G H^-1 G'`` (m, m), ``WT = (H^-1 G')'`` (m, nz) and ``G``."""
+    """The dual active-set solver for fixed ``M = G H^-1 G'`` (m, m), ``WT = (H^-1 G')'`` (m, nz) and ``G``.
+    ``kernel``: solve with the compiled kernel (None: when it is built; True: it must be)."""
 
-    def __init__(self, M: np.ndarray, WT: np.ndarray, G: np.ndarray) -> None:
-        self.M = np.ascontiguousarray(M)
-        self.WT = np.ascontiguousarray(WT)
-        self.G = np.ascontiguousarray(G)
+    def __init__(self, M: np.ndarray, WT: np.ndarray, G: np.ndarray, *, kernel: bool | None = None) -> None:
+        if kernel and not KERNEL:
+            raise RuntimeError("motorbench.dual_kernel is not built (setup.py build_ext)")
+        self.kernel = KERNEL if kernel is None else kernel  # which path solve() takes (may be switched later)
+        self.M = np.ascontiguousarray(M, dtype=float)
+        self.WT = np.ascontiguousarray(WT, dtype=float)
+        self.G = np.ascontiguousarray(G, dtype=float)
         self._diag = np.ascontiguousarray(np.diag(self.M))
         pos = self._diag > 0.0
         self._pivot_min = PIVOT_MIN * self._diag  # the smallest squared pivot a row joins with
         self._inv_diag = np.divide(1.0, self._diag, out=np.zeros_like(self._diag), where=pos)
         self._m = self.M.shape[0]
         self._flat = self.M.reshape(-1)
+        if dual_kernel is not None:  # the kernel's copy of the data; G by rows without its zeros (CSR: the box and
+            # rate rows have one or two entries, so the violations G dz cost a fifth of the dense product)
+            rows, cols = np.nonzero(self.G)
+            indptr = np.searchsorted(rows, np.arange(self._m + 1)).astype(np.intp)
+            self._problem = dual_kernel.Problem(self.M, self.WT, indptr, cols.astype(np.intp), self.G[rows, cols])
         # at most nz rows are independent; one more slot so a full set can still test a joining row (a start set
         # with more rows, which must depend on each other, grows the buffers)
         self._room(min(self._m, self.WT.shape[1]) + 1)
@@ -180,6 +209,25 @@ class DualActiveSet:
         ib[p:k - 1] = ib[p + 1:k]
         return self.drop(ib[:k - 1], p)
 
+    def _solve_kernel(self, b: np.ndarray, z_unc: np.ndarray, start: np.ndarray, row_scale: np.ndarray,
+                      max_steps: int, tol: float, start_lam: np.ndarray | None) -> DualResult | None:
+        """:meth:`solve` by the compiled kernel (the same algorithm; its buffers sized as the Python path's)."""
+        idx = np.ascontiguousarray(start, dtype=np.intp)
+        if idx.size >= self._kmax:
+            self._room(idx.size + 1)
+        kmax = self._kmax
+        m, nz = self.WT.shape
+        f64 = np.float64
+        out_idx, lam, z, dz, v = np.empty(kmax, dtype=np.intp), np.empty(kmax), np.empty(nz), np.empty(nz), np.empty(m)
+        got = self._problem.solve(np.ascontiguousarray(b, dtype=f64), np.ascontiguousarray(z_unc, dtype=f64), idx,
+                                  np.ascontiguousarray(row_scale, dtype=f64),
+                                  None if start_lam is None else np.ascontiguousarray(start_lam, dtype=f64),
+                                  max_steps, tol, PIVOT_MIN, kmax, out_idx, lam, z, dz, v)
+        if got is None:
+            return None
+        k, steps = got
+        return DualResult(out_idx[:k], lam[:k], z, dz, steps, v)
+
     # ------------------------------------------------------------------------------------------------------
     def solve(self, b: np.ndarray, z_unc: np.ndarray, start: np.ndarray, row_scale: np.ndarray, *,
               max_steps: int, tol: float = 1e-10, start_lam: np.ndarray | None = None) -> DualResult | None:
@@ -188,6 +236,8 @@ class DualActiveSet:
         plan is accepted). None if more than ``max_steps`` working-set changes would be needed, or the QP is
         infeasible (a pure dual step that no multiplier blocks). ``start_lam`` (one entry per row, negative ones
         read as 0): multipliers to leave phase 1 from, e.g. the previous step's shifted by one sample."""
+        if self.kernel:
+            return self._solve_kernel(b, z_unc, start, row_scale, max_steps, tol, start_lam)
         M, WT, G, diag = self.M, self.WT, self.G, self._diag
         idx = np.array(start, dtype=np.intp)
         steps = 0

@@ -1,14 +1,23 @@
 """Tests of motorbench.dual_active_set and the exact paths of constrained_qp that use it: random strictly convex QPs
-against quadprog and DAQP (seeded), warm starts and the one-row-per-sample (vertex) solve equal to a cold solve, a
+against quadprog and DAQP (seeded) on both paths (the compiled kernel and the Python reference), the kernel's
+results equal to the Python path's, warm starts and the one-row-per-sample (vertex) solve equal to a cold solve, a
 wrong working set rejected by the KKT certificate, path counts summing to the steps."""
 
 from __future__ import annotations
+
+import shutil
+import sysconfig
+from pathlib import Path
 
 import numpy as np
 import pytest
 
 from motorbench.constrained_qp import PATHS, ConstrainedTrackingQP, current_row
-from motorbench.dual_active_set import DualActiveSet
+from motorbench.controllers import build_controller
+from motorbench.dual_active_set import KERNEL, DualActiveSet
+from motorbench.factory import build_context, build_plant, build_signals, initial_state
+from motorbench.scenario import load_scenario
+from motorbench.simulate import simulate
 from motorbench.kkt import KKT_EXACT, check_kkt, check_kkt_rows
 from motorbench.plant import MotorParameters
 
@@ -17,6 +26,10 @@ from .test_qp import motor_model
 quadprog = pytest.importorskip("quadprog")
 daqp = pytest.importorskip("daqp")
 TOL = 1e-8
+NO_KERNEL = "motorbench.dual_kernel is not built (python setup.py build_ext --inplace, or pip install -e .)"
+needs_kernel = pytest.mark.skipif(not KERNEL, reason=NO_KERNEL)
+#: both solve paths: the compiled kernel (skipped when it is not built) and the Python reference
+PATH_PARAMS = [pytest.param(True, id="kernel", marks=needs_kernel), pytest.param(False, id="python")]
 
 
 def random_qp(rng, n, m, *, dependent=False):
@@ -31,20 +44,21 @@ def random_qp(rng, n, m, *, dependent=False):
     return H, q, G, h
 
 
-def dual_data(H, q, G):
+def dual_data(H, q, G, kernel=False):
     Hinv = np.linalg.inv(H)
     W = Hinv @ G.T
     M = G @ W
-    return DualActiveSet(0.5 * (M + M.T), W.T, G), -Hinv @ q
+    return DualActiveSet(0.5 * (M + M.T), W.T, G, kernel=kernel), -Hinv @ q
 
 
+@pytest.mark.parametrize("kernel", PATH_PARAMS)
 @pytest.mark.parametrize("dependent", [False, True])
-def test_random_qps_match_quadprog_and_daqp_from_any_start(dependent):
+def test_random_qps_match_quadprog_and_daqp_from_any_start(dependent, kernel):
     rng = np.random.default_rng(11)
     for trial in range(60):
         n, m = int(rng.integers(3, 12)), int(rng.integers(4, 30))
         H, q, G, h = random_qp(rng, n, m, dependent=dependent and m >= 4)
-        das, z_unc = dual_data(H, q, G)
+        das, z_unc = dual_data(H, q, G, kernel)
         ref = quadprog.solve_qp(H, -q, -G.T, -h, 0)[0]
         ref2 = daqp.solve(H, q, G, h, np.full(m, -1e30))[0]
         np.testing.assert_allclose(ref, ref2, atol=1e-8)
@@ -60,7 +74,8 @@ def test_random_qps_match_quadprog_and_daqp_from_any_start(dependent):
             np.testing.assert_allclose(res.violation, (G @ res.z - h) / (1.0 + np.abs(h)), rtol=0, atol=1e-12)
 
 
-def test_larger_random_qps_match_daqp_from_warm_and_wrong_starts():
+@pytest.mark.parametrize("kernel", PATH_PARAMS)
+def test_larger_random_qps_match_daqp_from_warm_and_wrong_starts(kernel):
     """Sizes like the MPC's (up to 40 variables, 120 rows): many joins and leaves, drops anywhere in the packed
     factor; from the right set, a perturbed one (rows swapped), a wrong one and none, with and without start
     multipliers for phase 1, the result equals DAQP's."""
@@ -69,7 +84,7 @@ def test_larger_random_qps_match_daqp_from_warm_and_wrong_starts():
         n, m = int(rng.integers(15, 41)), int(rng.integers(40, 121))
         H, q, G, h = random_qp(rng, n, m)
         q *= 4.0  # far from feasible: many active rows
-        das, z_unc = dual_data(H, q, G)
+        das, z_unc = dual_data(H, q, G, kernel)
         ref, _, flag, _ = daqp.solve(H, q, G, h, np.full(m, -1e30))
         assert flag >= 1
         b = G @ z_unc - h
@@ -86,15 +101,131 @@ def test_larger_random_qps_match_daqp_from_warm_and_wrong_starts():
             assert check_kkt(H, q, G, h, res.z, lam, KKT_EXACT).ok
 
 
-def test_infeasible_rows_are_reported_as_none():
+@pytest.mark.parametrize("kernel", PATH_PARAMS)
+def test_infeasible_rows_are_reported_as_none(kernel):
     H = np.eye(2)
     G = np.array([[1.0, 0.0], [-1.0, 0.0]])
     h = np.array([-1.0, -1.0])  # z0 <= -1 and z0 >= 1
-    das, z_unc = dual_data(H, np.zeros(2), G)
+    das, z_unc = dual_data(H, np.zeros(2), G, kernel)
     assert das.solve(G @ z_unc - h, z_unc, np.zeros(0, dtype=int), 1.0 + np.abs(h), max_steps=50) is None
+    # from a start holding both rows (they depend on each other: one is dropped, the other's pure dual step
+    # finds no multiplier to block it), and a zero row that is violated
+    assert das.solve(G @ z_unc - h, z_unc, np.array([0, 1]), 1.0 + np.abs(h), max_steps=50) is None
+    G0 = np.array([[1.0, 0.0], [0.0, 0.0]])
+    h0 = np.array([1.0, -1.0])  # 0 <= -1
+    das0, z0 = dual_data(H, np.ones(2), G0, kernel)
+    assert das0.solve(G0 @ z0 - h0, z0, np.zeros(0, dtype=int), 1.0 + np.abs(h0), max_steps=50) is None
+
+
+# ----------------------------------------------------------------------------------------------------------
+# the compiled kernel against the Python reference
+# ----------------------------------------------------------------------------------------------------------
+def assert_same(ref, got, scale):
+    """The two paths' results: the same working set (as a set; its order is the factor's), multipliers, plan,
+    dz and violations within ~1e-12 relative."""
+    assert (ref is None) == (got is None)
+    if ref is None:
+        return
+    np.testing.assert_array_equal(np.sort(got.idx), np.sort(ref.idx))
+    order = np.argsort(ref.idx)
+    back = np.argsort(got.idx)
+    lam_scale = max(1.0, float(np.max(np.abs(ref.lam), initial=0.0)))
+    np.testing.assert_allclose(got.lam[back], ref.lam[order], rtol=0, atol=1e-12 * lam_scale)
+    z_scale = max(1.0, float(np.max(np.abs(ref.z))))
+    np.testing.assert_allclose(got.z, ref.z, rtol=0, atol=1e-12 * z_scale)
+    np.testing.assert_allclose(got.dz, ref.dz, rtol=0, atol=1e-12 * z_scale)
+    np.testing.assert_allclose(got.violation, ref.violation, rtol=0, atol=1e-12 * scale)
+    assert got.steps == ref.steps
+
+
+@needs_kernel
+@pytest.mark.parametrize("dependent", [False, True])
+def test_the_kernel_equals_the_python_path_on_random_qps(dependent):
+    """From the right set, a perturbed one (rows swapped), a wrong one and none, with and without start multipliers
+    (phase 1 from them or dropping the most negative), with repeated and combined rows (the start factor and joining
+    rows meet dependent rows), and with max_steps too small (both give up, None): the same working set, multipliers
+    and plan to ~1e-12 relative, after the same number of working-set changes. Starts have at most as many rows as
+    variables: a start with more must drop rows whose pivots are rounding (~1e-13 M_jj against PIVOT_MIN), and there
+    the paths may drop different ones (both valid, the same plan)."""
+    rng = np.random.default_rng(31)
+    compared = gave_up = 0
+    for trial in range(60):
+        n, m = int(rng.integers(4, 41)), int(rng.integers(8, 121))
+        H, q, G, h = random_qp(rng, n, m, dependent=dependent)
+        q *= float(rng.choice([1.0, 4.0]))
+        py, z_unc = dual_data(H, q, G, kernel=False)
+        ker, _ = dual_data(H, q, G, kernel=True)
+        b = G @ z_unc - h
+        rs = 1.0 + np.abs(h)
+        ref = py.solve(b, z_unc, np.zeros(0, dtype=int), rs, max_steps=1000)
+        act = ref.idx
+        swapped = np.union1d(act[1:], rng.choice(m, size=2, replace=False))[:n]
+        wrong = rng.choice(m, size=min(m, n), replace=False)
+        starts = [act, swapped, wrong, np.zeros(0, dtype=int)]
+        if dependent:
+            starts.append(np.array([0, 1, 2, 3]))  # G[1] = G[0], G[2] = G[0] + G[3]: the factor drops two
+        for start in starts:
+            for start_lam in (None, rng.normal(size=m)):
+                for max_steps in (1000, 2):
+                    a = py.solve(b, z_unc, start, rs, max_steps=max_steps, start_lam=start_lam)
+                    c = ker.solve(b, z_unc, start, rs, max_steps=max_steps, start_lam=start_lam)
+                    assert_same(a, c, float(np.max(np.abs(b / rs))))
+                    compared += 1
+                    gave_up += a is None
+    assert compared == 60 * 16 + (60 * 4 if dependent else 0) and 50 < gave_up < compared // 2
+
+
+@needs_kernel
+@pytest.mark.parametrize("soft", [True, False])
+def test_the_kernel_and_the_python_path_plan_the_same_on_the_shipped_limits_scenario(soft):
+    """The constrained QPs of configs/limits-case3.yaml's transition (the first 1.3 s of MPC_p's loop, soft and hard
+    current rows), each solved by ConstrainedTrackingQP(solver="active_set") with the kernel and with the Python
+    path: the same path on every step and the same plans to 2e-11 V (on the worst step, with hard rows, each path's
+    plan is within ~7e-12 V of a long-double solve of the same working set: the conditioning of M_WW; their
+    difference reaches 1.2e-11 V)."""
+    sc = load_scenario(CONFIGS / "limits-case3.yaml").with_overrides({"duration": 1.3,
+                                                                       "constraints.current_soft": soft})
+    spec = next(c for c in sc.controllers if c.label == "MPC_p")
+    ctx = build_context(sc)
+
+    def make():
+        return build_controller(spec.type, ctx, label="MPC_p", params={**dict(spec.params),
+                                                                         "qp_solver": "active_set"})
+
+    ctrl = make()
+    calls = []
+    original = ctrl.cqp.solve_from_unconstrained
+
+    def hook(u_unc, x0, u_prev):
+        calls.append((np.array(u_unc), np.array(x0), float(u_prev)))
+        return original(u_unc, x0, u_prev)
+
+    ctrl.cqp.solve_from_unconstrained = hook
+    signals = build_signals(sc, sc.seed)
+    plant = build_plant(sc)
+    simulate(ctrl, plant, signals, initial_state=initial_state(sc, plant, signals))
+    plans = {}
+    for kernel in (True, False):
+        cqp = make().cqp
+        cqp._das.kernel = kernel
+        sols = [cqp.solve_from_unconstrained(*c) for c in calls]
+        plans[kernel] = (np.array([s.u for s in sols]), [s.status for s in sols], cqp.stats())
+    assert plans[True][2]["qp_active_set"] > 50 and plans[True][2]["qp_last_resort"] == 0
+    assert plans[True][1] == plans[False][1]
+    np.testing.assert_allclose(plans[True][0], plans[False][0], rtol=0, atol=2e-11)
+
+
+def test_the_kernel_is_built_where_a_c_compiler_is():
+    """CI must not lose the kernel silently: with a C compiler on the machine (Python's configured CC) the package
+    was built with motorbench.dual_kernel (setup.py builds it; pip install -e . and pip install . do)."""
+    cc = (sysconfig.get_config_var("CC") or "").split()
+    if not cc or shutil.which(cc[0]) is None:
+        pytest.skip("no C compiler: the pure-Python path is the one installed")
+    assert KERNEL, f"a C compiler ({cc[0]}) is available but {NO_KERNEL}"
 
 
 MODEL = motor_model(Ts=0.001, p=4)
+CONFIGS = Path(__file__).resolve().parents[1] / "configs"
 
 
 def closed_loop(qp: ConstrainedTrackingQP, steps=80, seed=5):

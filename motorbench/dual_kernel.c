@@ -1,0 +1,701 @@
+/* motorbench.dual_kernel: the compiled DualActiveSet.solve (motorbench/dual_active_set.py).
+ *
+ * The same algorithm, decisions and tolerances as the Python reference (its docstring and code are the
+ * specification): the start set is factored with dependent rows removed, phase 1 runs Lawson-Hanson from the start
+ * multipliers and then lets the most negative multiplier leave, phase 2 lets the violated row with the largest
+ * v_j / M_jj join (a dependent joining row takes pure dual steps first), blocked steps drop the row whose
+ * multiplier reaches zero first, and max_steps bounds the working-set changes. Only the arithmetic is done
+ * differently: at k <= ~100 working rows the Python path's time is the ~150 numpy/LAPACK calls of a slow step, so
+ * here the loops are plain C on the caller's float64 buffers (no numpy headers, no BLAS).
+ *
+ * The factor U of M_WW (U'U = M_WW, upper triangular) is kept in packed column storage: column c (rows 0..c) at
+ * offset c(c+1)/2, so a joining row appends its column (one forward substitution, O(k^2)). The start set is factored
+ * right-looking with four pivot rows per trailing update (a start row found dependent is removed and the set
+ * factored again, as the Python path does). A leaving row p keeps the columns before it and updates the trailing
+ * block by Givens rotations, T'T = U33'U33 + u u' with u = U[p, p+1:], O(t^2) for t rows behind p (the Python path
+ * refactors that block, or the whole set when p is in the front half; its whole-set refactor also rejects a pivot
+ * below PIVOT_MIN M_jj, which is checked on the updated pivots here). The violations G dz run over G's nonzeros
+ * (CSR). Dot products use four partial sums, so results differ from the Python path's (BLAS/LAPACK) by rounding.
+ *
+ * Problem(M, WT, Gp, Gi, Gx): the fixed data (M (m, m) and WT (m, nz) C-contiguous float64; G by rows as CSR indptr
+ * (m + 1,), column indices (intp) and values), checked once and held.
+ * Problem.solve(b, z_unc, start, row_scale, start_lam, max_steps, tol, pivot_min, kmax, idx, lam, z, dz, violation)
+ * -> (k, steps) or None. b, row_scale, violation (m,), z_unc, z, dz (nz,), start (intp), start_lam (m,) or None,
+ * idx (intp) and lam (kmax,): C-contiguous, the outputs written; the settled set is idx[:k], lam[:k]. None: more
+ * than max_steps working-set changes, an infeasible QP, or rounding the Python path also gives up on (a joining
+ * row's own multiplier negative, a factor that cannot lose a row, no room for a row).
+ */
+#define PY_SSIZE_T_CLEAN
+#include <Python.h>
+#include <math.h>
+#include <string.h>
+
+typedef Py_ssize_t idx_t;
+
+#define COL(c) ((c) * ((c) + 1) / 2)
+
+/* ---------------------------------------------------------------------------------------------------------- */
+/* small dense kernels                                                                                          */
+
+static double dot(const double *a, const double *b, idx_t n)
+{
+    double s0 = 0.0, s1 = 0.0, s2 = 0.0, s3 = 0.0;
+    idx_t i = 0;
+    for (; i + 4 <= n; i += 4) {
+        s0 += a[i] * b[i];
+        s1 += a[i + 1] * b[i + 1];
+        s2 += a[i + 2] * b[i + 2];
+        s3 += a[i + 3] * b[i + 3];
+    }
+    for (; i < n; i++)
+        s0 += a[i] * b[i];
+    return (s0 + s2) + (s1 + s3);
+}
+
+/* U' x = x in place (U: the first k columns of the packed factor) */
+static void solve_ut(const double *ap, double *x, idx_t k)
+{
+    for (idx_t i = 0; i < k; i++) {
+        const double *col = ap + COL(i);
+        x[i] = (x[i] - dot(col, x, i)) / col[i];
+    }
+}
+
+/* U x = x in place */
+static void solve_u(const double *ap, double *x, idx_t k)
+{
+    for (idx_t i = k - 1; i >= 0; i--) {
+        const double *col = ap + COL(i);
+        double xi = x[i] / col[i];
+        x[i] = xi;
+        for (idx_t l = 0; l < i; l++)
+            x[l] -= xi * col[l];
+    }
+}
+
+/* numpy's min/max propagate NaN; argmin/argmax return the first NaN if there is one, else the first extremum */
+static double vmin(const double *x, idx_t n)
+{
+    double v = x[0];
+    for (idx_t i = 0; i < n; i++) {
+        if (x[i] != x[i])
+            return x[i];
+        if (x[i] < v)
+            v = x[i];
+    }
+    return v;
+}
+
+static double vmax(const double *x, idx_t n)
+{
+    double v = x[0];
+    for (idx_t i = 0; i < n; i++) {
+        if (x[i] != x[i])
+            return x[i];
+        if (x[i] > v)
+            v = x[i];
+    }
+    return v;
+}
+
+static idx_t argmin(const double *x, idx_t n)
+{
+    idx_t best = 0;
+    for (idx_t i = 0; i < n; i++) {
+        if (x[i] != x[i])
+            return i;
+        if (x[i] < x[best])
+            best = i;
+    }
+    return best;
+}
+
+/* ---------------------------------------------------------------------------------------------------------- */
+/* the solver's state                                                                                           */
+
+typedef struct {
+    const double *M, *WT, *Gx, *b, *rs;
+    const idx_t *Gp, *Gi; /* G by rows (CSR) */
+    idx_t m, nz, kmax;
+    double pivot_min;
+    double *ap;   /* packed factor, kmax columns */
+    idx_t *ib;    /* working rows in the factor's order */
+    double *lb;   /* multipliers a Lawson-Hanson step starts from */
+    double *cs, *sn; /* Givens rotations of a drop */
+    char *inw;    /* membership of the working set */
+} Das;
+
+static inline double diag_of(const Das *s, idx_t j) { return s->M[j * s->m + j]; }
+
+/* the column for row j against the first k working rows: r = U'^-1 M[W, j] written to r; returns d2 = M_jj - r'r
+ * (the squared pivot it would join with) */
+static double border(const Das *s, idx_t j, idx_t k, double *r)
+{
+    const double *Mj = s->M + j * s->m;
+    for (idx_t i = 0; i < k; i++)
+        r[i] = Mj[s->ib[i]];
+    solve_ut(s->ap, r, k);
+    return Mj[j] - dot(r, r, k);
+}
+
+/* one pivot row q of the right-looking factor on the row-major upper work matrix A (k x k): A[q, q:] becomes U's
+ * row q and rows q+1..last of A (columns >= their own) lose its rank-one term. 0: the pivot is not positive */
+static int pivot_row(double *A, idx_t k, idx_t q, idx_t last)
+{
+    double *Rq = A + q * k;
+    double d2 = Rq[q];
+    if (!(d2 > 0.0))
+        return 0;
+    double u = sqrt(d2);
+    Rq[q] = u;
+    for (idx_t c = q + 1; c < k; c++)
+        Rq[c] /= u;
+    for (idx_t i = q + 1; i < last; i++) {
+        double f = Rq[i];
+        double *Ri = A + i * k;
+        for (idx_t c = i; c < k; c++)
+            Ri[c] -= f * Rq[c];
+    }
+    return 1;
+}
+
+/* factor M[ib[:k], ib[:k]] into the packed buffer (A: k*k work). -1, or the first row that depends on the rows before
+ * it as DualActiveSet.factor decides: the first column whose squared pivot is not positive (LAPACK potrf's
+ * failure), else the first whose pivot^2 <= pivot_min M_jj. Right-looking, four pivot rows per trailing update. */
+static idx_t factor(Das *s, idx_t k, double *A)
+{
+    const idx_t m = s->m;
+    for (idx_t r = 0; r < k; r++) {
+        const double *Mr = s->M + s->ib[r] * m;
+        double *Ar = A + r * k;
+        for (idx_t c = r; c < k; c++)
+            Ar[c] = Mr[s->ib[c]];
+    }
+    idx_t j = 0;
+    for (; j + 4 <= k; j += 4) {
+        for (idx_t q = j; q < j + 4; q++)
+            if (!pivot_row(A, k, q, j + 4))
+                return q;
+        const double *R0 = A + j * k, *R1 = R0 + k, *R2 = R1 + k, *R3 = R2 + k;
+        for (idx_t i = j + 4; i < k; i++) {
+            double f0 = R0[i], f1 = R1[i], f2 = R2[i], f3 = R3[i];
+            double *Ri = A + i * k;
+            for (idx_t c = i; c < k; c++)
+                Ri[c] -= (f0 * R0[c] + f1 * R1[c]) + (f2 * R2[c] + f3 * R3[c]);
+        }
+    }
+    for (; j < k; j++)
+        if (!pivot_row(A, k, j, k))
+            return j;
+    idx_t small = -1;
+    for (idx_t c = 0; c < k; c++) {
+        double *col = s->ap + COL(c);
+        for (idx_t r = 0; r <= c; r++)
+            col[r] = A[r * k + c];
+        double u = col[c];
+        if (small < 0 && u * u <= s->pivot_min * diag_of(s, s->ib[c]))
+            small = c;
+    }
+    return small;
+}
+
+/* remove working row p from the factor of k1 + 1 rows (ib already without it): columns before p stay, the later
+ * ones move one to the left keeping their rows above p, and the trailing block becomes T with
+ * T'T = U33'U33 + u u' (Givens rotations). `check`: also reject a new pivot^2 <= pivot_min M_jj (the Python
+ * path's full refactor does). 0 if the factor cannot lose the row. */
+static int drop(Das *s, idx_t k1, idx_t p, int check)
+{
+    idx_t t = k1 - p;
+    double *ap = s->ap, *cs = s->cs, *sn = s->sn;
+    for (idx_t c = 0; c < t; c++) {
+        idx_t dst = COL(p + c), src = COL(p + 1 + c);
+        double x = ap[src + p]; /* u[c] */
+        memmove(ap + dst, ap + src, (size_t)p * sizeof(double));
+        const double *old = ap + src + p + 1; /* U33[0..c, c], not yet overwritten */
+        double *nw = ap + dst + p;
+        for (idx_t i = 0; i < c; i++) {
+            double a = old[i];
+            nw[i] = cs[i] * a + sn[i] * x;
+            x = cs[i] * x - sn[i] * a;
+        }
+        double a = old[c];
+        double r = hypot(a, x);
+        if (!(r > 0.0))
+            return 0;
+        cs[c] = a / r;
+        sn[c] = x / r;
+        nw[c] = r;
+    }
+    if (check) {
+        for (idx_t c = p; c < k1; c++) {
+            double u = ap[COL(c) + c];
+            if (u * u <= s->pivot_min * diag_of(s, s->ib[c]))
+                return 0;
+        }
+    }
+    return 1;
+}
+
+/* the Python path refactors M[idx, idx] (with its pivot test) when the leaving row is in the front half */
+static int drop_row(Das *s, idx_t k1, idx_t p)
+{
+    idx_t t = k1 - p;
+    return drop(s, k1, p, 2 * t > k1 + 1);
+}
+
+/* M_WW x = b_W for the k working rows */
+static void solve_w(Das *s, idx_t k, double *x)
+{
+    for (idx_t i = 0; i < k; i++)
+        x[i] = s->b[s->ib[i]];
+    solve_ut(s->ap, x, k);
+    solve_u(s->ap, x, k);
+}
+
+/* Lawson-Hanson's blocked step from lb[:k] towards trial (some entry negative): the first multiplier to reach zero
+ * leaves. 0 if the factor cannot lose the row (or no entry is negative: NaN). */
+static int blocked_step(Das *s, idx_t k, const double *trial)
+{
+    double *lb = s->lb;
+    idx_t p = -1;
+    double t = 0.0;
+    for (idx_t i = 0; i < k; i++) { /* numpy's argmin over the negative entries' ratios: the first NaN or minimum */
+        if (!(trial[i] < 0.0))
+            continue;
+        double ratio = lb[i] / (lb[i] - trial[i]);
+        if (p < 0 || ratio < t || ratio != ratio) {
+            p = i;
+            t = ratio;
+            if (ratio != ratio)
+                break;
+        }
+    }
+    if (p < 0)
+        return 0;
+    for (idx_t i = 0; i < k; i++)
+        lb[i] += t * (trial[i] - lb[i]);
+    memmove(lb + p, lb + p + 1, (size_t)(k - 1 - p) * sizeof(double));
+    s->inw[s->ib[p]] = 0;
+    memmove(s->ib + p, s->ib + p + 1, (size_t)(k - 1 - p) * sizeof(idx_t));
+    return drop_row(s, k - 1, p);
+}
+
+enum { SETTLED = 0, GAVE_UP = 1 };
+
+/* the solve (lam, trial: workspace); SETTLED with idx_out[:k], lam_out[:k], dz, z, v written, k and steps out */
+static int das_solve(Das *s, const idx_t *start, idx_t n0, const double *start_lam, long max_steps, double tol,
+                     const double *z_unc, double *lam, double *trial, double *lam_out, idx_t *idx_out, double *r,
+                     double *d, double *dz, double *v, double *z, double *work, idx_t *k_out, long *steps_out)
+{
+    const idx_t m = s->m, nz = s->nz;
+    idx_t *ib = s->ib;
+    double *lb = s->lb;
+    char *inw = s->inw;
+    long steps = 0;
+    idx_t k = n0;
+    memcpy(ib, start, (size_t)n0 * sizeof(idx_t));
+    /* factor the start set, dropping rows that depend on earlier ones */
+    for (;;) {
+        idx_t bad = k ? factor(s, k, work) : -1;
+        if (bad < 0)
+            break;
+        if (++steps > max_steps)
+            return GAVE_UP;
+        memmove(ib + bad, ib + bad + 1, (size_t)(k - 1 - bad) * sizeof(idx_t));
+        k--;
+    }
+    memset(inw, 0, (size_t)m);
+    for (idx_t i = 0; i < k; i++)
+        inw[ib[i]] = 1;
+    solve_w(s, k, lam);
+    /* phase 1: non-negative multipliers; Lawson-Hanson from the caller's multipliers */
+    if (start_lam != NULL && k) {
+        for (idx_t i = 0; i < k; i++) {
+            double x = start_lam[ib[i]];
+            lb[i] = (x >= 0.0 || x != x) ? x : 0.0; /* np.maximum(x, 0) */
+        }
+        while (k && vmin(lam, k) < 0.0) {
+            if (++steps > max_steps)
+                return GAVE_UP;
+            if (!blocked_step(s, k, lam))
+                return GAVE_UP;
+            k--;
+            solve_w(s, k, lam);
+        }
+    }
+    /* then the most negative leaves, one at a time */
+    while (k && vmin(lam, k) < 0.0) {
+        if (++steps > max_steps)
+            return GAVE_UP;
+        idx_t p = argmin(lam, k);
+        inw[ib[p]] = 0;
+        memmove(ib + p, ib + p + 1, (size_t)(k - 1 - p) * sizeof(idx_t));
+        k--;
+        if (!drop_row(s, k, p))
+            return GAVE_UP;
+        solve_w(s, k, lam);
+    }
+    /* phase 2: the row whose violation alone would take the largest multiplier (v_j / M_jj) joins */
+    for (;;) {
+        memset(dz, 0, (size_t)nz * sizeof(double));
+        for (idx_t i = 0; i < k; i++) {
+            const double *w = s->WT + ib[i] * nz;
+            double li = lam[i];
+            for (idx_t c = 0; c < nz; c++)
+                dz[c] += li * w[c];
+        }
+        for (idx_t i = 0; i < m; i++) { /* (G z - h) / row_scale = (b - G dz) / row_scale */
+            double g0 = 0.0, g1 = 0.0, g2 = 0.0, g3 = 0.0; /* four partial sums: no chain of dependent adds */
+            idx_t l = s->Gp[i], end = s->Gp[i + 1];
+            for (; l + 4 <= end; l += 4) {
+                g0 += s->Gx[l] * dz[s->Gi[l]];
+                g1 += s->Gx[l + 1] * dz[s->Gi[l + 1]];
+                g2 += s->Gx[l + 2] * dz[s->Gi[l + 2]];
+                g3 += s->Gx[l + 3] * dz[s->Gi[l + 3]];
+            }
+            for (; l < end; l++)
+                g0 += s->Gx[l] * dz[s->Gi[l]];
+            v[i] = (s->b[i] - ((g0 + g2) + (g1 + g3))) / s->rs[i];
+        }
+        if (!(vmax(v, m) > tol)) {
+            for (idx_t c = 0; c < nz; c++)
+                z[c] = z_unc[c] - dz[c];
+            memcpy(lam_out, lam, (size_t)k * sizeof(double));
+            memcpy(idx_out, ib, (size_t)k * sizeof(idx_t));
+            *k_out = k;
+            *steps_out = steps;
+            return SETTLED;
+        }
+        idx_t j = 0;
+        double best = 0.0;
+        for (idx_t i = 0; i < m; i++) { /* argmax of v_i row_scale_i / M_ii (0 where M_ii <= 0) */
+            double dg = diag_of(s, i);
+            double sel = s->rs[i] * (dg > 0.0 ? 1.0 / dg : 0.0);
+            double w = v[i] * sel;
+            if (w != w) {
+                j = i;
+                break;
+            }
+            if (i == 0 || w > best) {
+                j = i;
+                best = w;
+            }
+        }
+        if (inw[j] || !(v[j] > tol)) { /* a working row's own residual, or a row within tol, scored highest */
+            j = -1;
+            for (idx_t i = 0; i < m; i++) {
+                if (inw[i])
+                    continue;
+                if (v[i] != v[i]) {
+                    j = i;
+                    break;
+                }
+                if (j < 0 || v[i] > v[j])
+                    j = i;
+            }
+            if (j < 0)
+                j = 0; /* every row working: numpy's argmax of all -inf */
+        }
+        double lam_j = 0.0, d2;
+        for (;;) { /* join j (after pure dual steps if it depends on the working rows) */
+            if (++steps > max_steps)
+                return GAVE_UP;
+            double dj = diag_of(s, j);
+            d2 = k ? border(s, j, k, r) : dj;
+            if (d2 > s->pivot_min * dj)
+                break;
+            if (k == 0)
+                return GAVE_UP; /* a zero row violated: infeasible */
+            /* dependent: lambda_W(t) = lambda_W - t d, lambda_j = lam_j + t, until a working multiplier is zero */
+            memcpy(d, r, (size_t)k * sizeof(double));
+            solve_u(s->ap, d, k);
+            idx_t p = -1;
+            double t = 0.0;
+            for (idx_t i = 0; i < k; i++) {
+                if (!(d[i] > 0.0))
+                    continue;
+                double ratio = lam[i] / d[i];
+                if (p < 0 || ratio < t || ratio != ratio) {
+                    p = i;
+                    t = ratio;
+                    if (ratio != ratio)
+                        break;
+                }
+            }
+            if (p < 0)
+                return GAVE_UP; /* the dual is unbounded: infeasible QP */
+            for (idx_t i = 0; i < k; i++)
+                lam[i] -= t * d[i];
+            lam_j += t;
+            memmove(lam + p, lam + p + 1, (size_t)(k - 1 - p) * sizeof(double));
+            inw[ib[p]] = 0;
+            memmove(ib + p, ib + p + 1, (size_t)(k - 1 - p) * sizeof(idx_t));
+            k--;
+            if (!drop_row(s, k, p))
+                return GAVE_UP;
+        }
+        if (k >= s->kmax)
+            return GAVE_UP;
+        double *col = s->ap + COL(k);
+        memcpy(col, r, (size_t)k * sizeof(double));
+        col[k] = sqrt(d2);
+        ib[k] = j;
+        inw[j] = 1;
+        k++;
+        memcpy(lb, lam, (size_t)(k - 1) * sizeof(double));
+        lb[k - 1] = lam_j;
+        solve_w(s, k, trial);
+        for (;;) { /* Lawson-Hanson: step towards the trial until a multiplier reaches zero */
+            if (!k || vmin(trial, k) >= 0.0) {
+                double *tmp = lam;
+                lam = trial;
+                trial = tmp;
+                break;
+            }
+            if (ib[k - 1] == j && trial[k - 1] < 0.0 && lb[k - 1] <= 0.0)
+                return GAVE_UP; /* the joining row's own multiplier negative: rounding */
+            if (++steps > max_steps)
+                return GAVE_UP;
+            if (!blocked_step(s, k, trial))
+                return GAVE_UP;
+            k--;
+            solve_w(s, k, trial);
+        }
+    }
+}
+
+/* ---------------------------------------------------------------------------------------------------------- */
+/* the Python entry point                                                                                       */
+
+typedef struct {
+    Py_buffer view;
+    int held;
+} Buf;
+
+static int get(PyObject *obj, Buf *buf, const char *name, int writable, int integer, idx_t n)
+{
+    int flags = PyBUF_C_CONTIGUOUS | PyBUF_FORMAT | (writable ? PyBUF_WRITABLE : 0);
+    if (PyObject_GetBuffer(obj, &buf->view, flags) < 0)
+        return -1;
+    buf->held = 1;
+    const char *f = buf->view.format ? buf->view.format : "B";
+    if (*f == '@' || *f == '=')
+        f++;
+    int ok;
+    if (integer)
+        ok = buf->view.itemsize == (Py_ssize_t)sizeof(idx_t) && f[1] == '\0' &&
+             (f[0] == 'l' || f[0] == 'q' || f[0] == 'n');
+    else
+        ok = buf->view.itemsize == (Py_ssize_t)sizeof(double) && f[0] == 'd' && f[1] == '\0';
+    if (!ok) {
+        PyErr_Format(PyExc_TypeError, "dual_kernel: %s must hold %s", name, integer ? "intp" : "float64");
+        return -1;
+    }
+    if (n >= 0 && buf->view.len / buf->view.itemsize != n) {
+        PyErr_Format(PyExc_ValueError, "dual_kernel: %s has %zd entries, needs %zd", name,
+                     buf->view.len / buf->view.itemsize, n);
+        return -1;
+    }
+    return 0;
+}
+
+static void release(Buf *b, int n)
+{
+    for (int i = 0; i < n; i++)
+        if (b[i].held) {
+            PyBuffer_Release(&b[i].view);
+            b[i].held = 0;
+        }
+}
+
+/* Problem(M, WT, Gp, Gi, Gx): the fixed data of one DualActiveSet (G by rows: indptr, column indices, values),
+ * checked once and held (the buffers stay alive with the object) */
+typedef struct {
+    PyObject_HEAD
+    Buf data[5];
+    idx_t m, nz;
+} Problem;
+
+static void Problem_dealloc(Problem *self)
+{
+    release(self->data, 5);
+    Py_TYPE(self)->tp_free((PyObject *)self);
+}
+
+static int Problem_init(Problem *self, PyObject *args, PyObject *kwds)
+{
+    PyObject *M, *WT, *Gp, *Gi, *Gx;
+    static char *names[] = {"M", "WT", "Gp", "Gi", "Gx", NULL};
+    if (!PyArg_ParseTupleAndKeywords(args, kwds, "OOOOO", names, &M, &WT, &Gp, &Gi, &Gx))
+        return -1;
+    release(self->data, 5);
+    Buf *B = self->data;
+    if (get(M, &B[0], "M", 0, 0, -1) < 0 || get(WT, &B[1], "WT", 0, 0, -1) < 0)
+        return -1;
+    if (B[0].view.ndim != 2 || B[0].view.shape[0] != B[0].view.shape[1] || B[1].view.ndim != 2 ||
+        B[1].view.shape[0] != B[0].view.shape[0]) {
+        PyErr_SetString(PyExc_ValueError, "dual_kernel.Problem: M must be (m, m) and WT (m, nz)");
+        return -1;
+    }
+    idx_t m = B[0].view.shape[0], nz = B[1].view.shape[1];
+    if (get(Gp, &B[2], "Gp", 0, 1, m + 1) < 0 || get(Gi, &B[3], "Gi", 0, 1, -1) < 0)
+        return -1;
+    idx_t nnz = B[3].view.len / B[3].view.itemsize;
+    if (get(Gx, &B[4], "Gx", 0, 0, nnz) < 0)
+        return -1;
+    const idx_t *p = (const idx_t *)B[2].view.buf, *ci = (const idx_t *)B[3].view.buf;
+    int ok = p[0] == 0 && p[m] == nnz;
+    for (idx_t i = 0; ok && i < m; i++)
+        ok = p[i] <= p[i + 1];
+    for (idx_t l = 0; ok && l < nnz; l++)
+        ok = ci[l] >= 0 && ci[l] < nz;
+    if (!ok) {
+        PyErr_SetString(PyExc_ValueError, "dual_kernel.Problem: (Gp, Gi) is not a CSR structure of m rows, nz columns");
+        return -1;
+    }
+    self->m = m;
+    self->nz = nz;
+    return 0;
+}
+
+static PyObject *Problem_solve(Problem *self, PyObject *const *args, Py_ssize_t nargs)
+{
+    enum { NARGS = 14 };
+    if (nargs != NARGS) {
+        PyErr_Format(PyExc_TypeError, "Problem.solve takes %d arguments (%zd given)", NARGS, nargs);
+        return NULL;
+    }
+    if (!self->data[0].held) {
+        PyErr_SetString(PyExc_ValueError, "dual_kernel.Problem is not initialised");
+        return NULL;
+    }
+    const idx_t m = self->m, nz = self->nz;
+    long max_steps = PyLong_AsLong(args[5]);
+    double tol = PyFloat_AsDouble(args[6]);
+    double pivot_min = PyFloat_AsDouble(args[7]);
+    Py_ssize_t kmax = PyLong_AsSsize_t(args[8]);
+    if (PyErr_Occurred())
+        return NULL;
+    Buf B[10];
+    memset(B, 0, sizeof(B));
+    PyObject *result = NULL;
+    void *mem = NULL;
+    /* b, z_unc, start, row_scale, start_lam | idx, lam, z, dz, violation */
+    if (get(args[0], &B[0], "b", 0, 0, m) < 0 || get(args[1], &B[1], "z_unc", 0, 0, nz) < 0 ||
+        get(args[2], &B[2], "start", 0, 1, -1) < 0 || get(args[3], &B[3], "row_scale", 0, 0, m) < 0 ||
+        (args[4] != Py_None && get(args[4], &B[4], "start_lam", 0, 0, m) < 0))
+        goto done;
+    idx_t n0 = B[2].view.len / B[2].view.itemsize;
+    if (kmax < n0 + 1) {
+        PyErr_SetString(PyExc_ValueError, "dual_kernel: kmax must exceed the start set's size");
+        goto done;
+    }
+    if (get(args[9], &B[5], "idx", 1, 1, kmax) < 0 || get(args[10], &B[6], "lam", 1, 0, kmax) < 0 ||
+        get(args[11], &B[7], "z", 1, 0, nz) < 0 || get(args[12], &B[8], "dz", 1, 0, nz) < 0 ||
+        get(args[13], &B[9], "violation", 1, 0, m) < 0)
+        goto done;
+    const idx_t *start = (const idx_t *)B[2].view.buf;
+    for (idx_t i = 0; i < n0; i++) {
+        if (start[i] < 0 || start[i] >= m) {
+            PyErr_Format(PyExc_IndexError, "dual_kernel: start row %zd out of range for %zd rows", start[i], m);
+            goto done;
+        }
+    }
+    /* workspace: the packed factor, the start factor's k x k matrix, lb, lam, trial, r, d, the rotations; ib, inw */
+    size_t nd = (size_t)COL(kmax) + (size_t)kmax * (size_t)kmax + 7 * (size_t)kmax;
+    mem = PyMem_Malloc(nd * sizeof(double) + (size_t)kmax * sizeof(idx_t) + (size_t)m);
+    if (mem == NULL) {
+        PyErr_NoMemory();
+        goto done;
+    }
+    double *w = (double *)mem;
+    Das s;
+    s.M = (const double *)self->data[0].view.buf;
+    s.WT = (const double *)self->data[1].view.buf;
+    s.Gp = (const idx_t *)self->data[2].view.buf;
+    s.Gi = (const idx_t *)self->data[3].view.buf;
+    s.Gx = (const double *)self->data[4].view.buf;
+    s.b = (const double *)B[0].view.buf;
+    s.rs = (const double *)B[3].view.buf;
+    s.m = m;
+    s.nz = nz;
+    s.kmax = kmax;
+    s.pivot_min = pivot_min;
+    s.ap = w;
+    w += COL(kmax);
+    double *work = w;
+    w += kmax * kmax;
+    s.lb = w;
+    w += kmax;
+    double *lam = w;
+    w += kmax;
+    double *trial = w;
+    w += kmax;
+    double *r = w;
+    w += kmax;
+    double *d = w;
+    w += kmax;
+    s.cs = w;
+    w += kmax;
+    s.sn = w;
+    w += kmax;
+    s.ib = (idx_t *)w;
+    s.inw = (char *)(s.ib + kmax);
+    idx_t k = 0;
+    long steps = 0;
+    int got;
+    const double *start_lam = args[4] != Py_None ? (const double *)B[4].view.buf : NULL;
+    Py_BEGIN_ALLOW_THREADS
+    got = das_solve(&s, start, n0, start_lam, max_steps, tol, (const double *)B[1].view.buf, lam, trial,
+                    (double *)B[6].view.buf, (idx_t *)B[5].view.buf, r, d, (double *)B[8].view.buf,
+                    (double *)B[9].view.buf, (double *)B[7].view.buf, work, &k, &steps);
+    Py_END_ALLOW_THREADS
+    if (got == SETTLED)
+        result = Py_BuildValue("(nl)", k, steps);
+    else
+        result = Py_NewRef(Py_None);
+done:
+    release(B, 10);
+    PyMem_Free(mem);
+    return result;
+}
+
+static PyMethodDef Problem_methods[] = {
+    {"solve", (PyCFunction)(void (*)(void))Problem_solve, METH_FASTCALL,
+     "solve(b, z_unc, start, row_scale, start_lam, max_steps, tol, pivot_min, kmax, idx, lam, z, dz, violation) "
+     "-> (k, steps) or None: DualActiveSet.solve's algorithm (motorbench/dual_active_set.py); the settled set is "
+     "idx[:k] with multipliers lam[:k]"},
+    {NULL, NULL, 0, NULL},
+};
+
+static PyTypeObject ProblemType = {
+    PyVarObject_HEAD_INIT(NULL, 0)
+    .tp_name = "motorbench.dual_kernel.Problem",
+    .tp_doc = "Problem(M, WT, Gp, Gi, Gx): a DualActiveSet's fixed data (G by rows: CSR indptr, indices, values)",
+    .tp_basicsize = sizeof(Problem),
+    .tp_flags = Py_TPFLAGS_DEFAULT,
+    .tp_new = PyType_GenericNew,
+    .tp_init = (initproc)Problem_init,
+    .tp_dealloc = (destructor)Problem_dealloc,
+    .tp_methods = Problem_methods,
+};
+
+static struct PyModuleDef module = {
+    PyModuleDef_HEAD_INIT, "motorbench.dual_kernel",
+    "The compiled dual active-set solve (DualActiveSet.solve's algorithm; motorbench/dual_active_set.py).", -1,
+    NULL, NULL, NULL, NULL, NULL,
+};
+
+PyMODINIT_FUNC PyInit_dual_kernel(void)
+{
+    if (PyType_Ready(&ProblemType) < 0)
+        return NULL;
+    PyObject *mod = PyModule_Create(&module);
+    if (mod == NULL)
+        return NULL;
+    if (PyModule_AddObjectRef(mod, "Problem", (PyObject *)&ProblemType) < 0) {
+        Py_DECREF(mod);
+        return NULL;
+    }
+    return mod;
+}
