@@ -16,16 +16,17 @@ from motorbench.constrained_qp import PATHS, ConstrainedTrackingQP, current_row
 from motorbench.controllers import build_controller
 from motorbench.dual_active_set import KERNEL, DualActiveSet
 from motorbench.factory import build_context, build_plant, build_signals, initial_state
-from motorbench.scenario import load_scenario
-from motorbench.simulate import simulate
 from motorbench.kkt import KKT_EXACT, check_kkt, check_kkt_rows
 from motorbench.plant import MotorParameters
+from motorbench.scenario import load_scenario
+from motorbench.simulate import simulate
 
 from .test_qp import motor_model
 
 quadprog = pytest.importorskip("quadprog")
 daqp = pytest.importorskip("daqp")
 TOL = 1e-8
+CONFIGS = Path(__file__).resolve().parents[1] / "configs"
 NO_KERNEL = "motorbench.dual_kernel is not built (python setup.py build_ext --inplace, or pip install -e .)"
 needs_kernel = pytest.mark.skipif(not KERNEL, reason=NO_KERNEL)
 #: both solve paths: the compiled kernel (skipped when it is not built) and the Python reference
@@ -149,7 +150,7 @@ def test_the_kernel_equals_the_python_path_on_random_qps(dependent):
     the paths may drop different ones (both valid, the same plan)."""
     rng = np.random.default_rng(31)
     compared = gave_up = 0
-    for trial in range(60):
+    for _ in range(60):
         n, m = int(rng.integers(4, 41)), int(rng.integers(8, 121))
         H, q, G, h = random_qp(rng, n, m, dependent=dependent)
         q *= float(rng.choice([1.0, 4.0]))
@@ -215,17 +216,44 @@ def test_the_kernel_and_the_python_path_plan_the_same_on_the_shipped_limits_scen
     np.testing.assert_allclose(plans[True][0], plans[False][0], rtol=0, atol=2e-11)
 
 
+def installed_by_pip() -> bool:
+    """Whether the motorbench imported here is the one pip installed, whose build ran setup.py: a regular install
+    (its files in site-packages) or an editable one of this checkout (``pip install -e .``, what ``nox -s tests``
+    does). False for a checkout that is only on sys.path (PYTHONPATH), which nothing has built."""
+    import json
+    from importlib.metadata import PackageNotFoundError, distribution
+
+    import motorbench
+
+    try:
+        dist = distribution("motorbench")
+    except PackageNotFoundError:
+        return False
+    here = Path(motorbench.__file__).resolve().parent
+    if Path(str(dist.locate_file("motorbench"))).resolve() == here:
+        return True
+    text = dist.read_text("direct_url.json")
+    if not text:
+        return False
+    info = json.loads(text)
+    url = str(info.get("url", ""))
+    return bool(info.get("dir_info", {}).get("editable")) and url.startswith("file://") and \
+        Path(url[len("file://"):]).resolve() == here.parent
+
+
 def test_the_kernel_is_built_where_a_c_compiler_is():
-    """CI must not lose the kernel silently: with a C compiler on the machine (Python's configured CC) the package
-    was built with motorbench.dual_kernel (setup.py builds it; pip install -e . and pip install . do)."""
+    """CI must not lose the kernel silently: where a C compiler is (Python's configured CC) and pip installed the
+    package imported here (``pip install .`` or ``pip install -e .``), setup.py built motorbench.dual_kernel. A bare
+    checkout on PYTHONPATH is skipped with the command that builds it."""
     cc = (sysconfig.get_config_var("CC") or "").split()
     if not cc or shutil.which(cc[0]) is None:
         pytest.skip("no C compiler: the pure-Python path is the one installed")
+    if not KERNEL and not installed_by_pip():
+        pytest.skip(f"a checkout on sys.path that pip did not install: {NO_KERNEL}")
     assert KERNEL, f"a C compiler ({cc[0]}) is available but {NO_KERNEL}"
 
 
 MODEL = motor_model(Ts=0.001, p=4)
-CONFIGS = Path(__file__).resolve().parents[1] / "configs"
 
 
 def closed_loop(qp: ConstrainedTrackingQP, steps=80, seed=5):
