@@ -53,11 +53,11 @@ zero off the bounds, U is the bound on them); a certified set is *the* optimum (
 interior-point tolerance). PIQP's plans are certified by ``kkt.check_box_kkt``. The first candidate is the
 previous step's active set shifted by one sample (the receding horizon; correct on ~90 % of the steps of a
 transition); an active set that is one run of bounds {a..b-1} is solved from cached inverse Cholesky factors of
-(H^-1)[a:, a:] (a tail {a..N-1} from the trailing block of one reversed factor of H^-1; three mat-vecs, no
-factorisation: the iteration's step on that set), and the iteration stays on
+(H^-1)[a:, a:] (three mat-vecs, no factorisation: the iteration's step on that set; a tail {a..N-1} or a head
+{0..b-1} from blocks of triangular factors of H^-1 built once, two mat-vecs), and the iteration stays on
 such solves while its sets are one run; where that does not settle and the plan saturates at its far end, tails
-``{m..N-1}`` at one bound are tried by bisection (no factorisation either: leading blocks of the Cholesky factor
-of H, cached per m); other shapes go through the primal-dual active-set iteration with a gathered factorisation.
+``{m..N-1}`` at one bound are tried by bisection (each candidate from the same tail factors: no factorisation
+either); other shapes go through the primal-dual active-set iteration with a gathered factorisation.
 Every solver option
 (``CONSTRAINED_SOLVERS``) runs it first except ``piqp_direct``: the default ``"piqp"`` with at most
 ``min(max(20, N // 5), DEFAULT_PATH_STEPS)`` active sets of that iteration, ``"active_set"`` with
@@ -151,6 +151,15 @@ _RUN_CACHES: Recent[dict[int, np.ndarray]] = Recent(4)
 def _run_cache(L: np.ndarray) -> dict[int, np.ndarray]:
     key = hashlib.blake2b(L.tobytes(), digest_size=16).digest() + str(L.shape).encode()
     return _RUN_CACHES.get(key, dict)
+
+
+def _frozen(M: np.ndarray) -> np.ndarray:
+    """A read-only C-ordered copy of M."""
+    M = np.ascontiguousarray(M)
+    if not M.flags.owndata:
+        M = M.copy()
+    M.setflags(write=False)
+    return M
 
 
 def _posv(M: np.ndarray, b: np.ndarray) -> np.ndarray | None:
@@ -373,13 +382,20 @@ class TrackingQP:
         Hinv.setflags(write=False)
         self._Hinv = Hinv
         self._runs = _run_cache(np.tril(self._chol[0]))  # _run_factor's cache
-        # Every tail run {a..N-1} from one matrix: Hinv = R R' with R upper triangular (the Cholesky factor of the
+        # Every tail run {a..N-1} from two matrices: Hinv = R R' with R upper triangular (the Cholesky factor of the
         # reversed Hinv, reversed), so (Hinv)[a:, a:] = R[a:, a:] R[a:, a:]' and, with V = R^-1 (upper),
-        # ((Hinv)[a:, a:])^-1 = V[a:, a:]' V[a:, a:] (trailing blocks of a triangular factor and of its inverse).
+        # ((Hinv)[a:, a:])^-1 = V[a:, a:]' V[a:, a:] (trailing blocks of a triangular factor and of its inverse);
+        # the plan's step (Hinv)[:, a:] lambda_A is R[:, a:] (V[a:, a:] delta_A) (Hinv V' = R). Every head run
+        # {0..b-1} likewise from the lower factor Hinv = C C' and C^-1 (leading blocks).
         Lr = np.linalg.cholesky(Hinv[::-1, ::-1])
-        V = np.ascontiguousarray(scipy.linalg.solve_triangular(Lr, np.eye(N), lower=True)[::-1, ::-1])
-        V.setflags(write=False)
-        self._tail_factor = V
+        self._tail_plan = _frozen(Lr[::-1, ::-1])  # R
+        self._tail_factor = _frozen(scipy.linalg.solve_triangular(Lr, np.eye(N), lower=True)[::-1, ::-1])  # V
+        self._head_plan: np.ndarray | None = None
+        self._head_factor: np.ndarray | None = None
+        if N <= _TAIL_CACHE_MAX_N:
+            C0 = np.linalg.cholesky(Hinv)
+            self._head_plan = _frozen(C0)
+            self._head_factor = _frozen(scipy.linalg.solve_triangular(C0, np.eye(N), lower=True))
         self._tail_ratio = 1.0
         self._as_up = np.zeros(N, dtype=bool)  # active set of the previous constrained solve (warm start)
         self._as_lo = np.zeros(N, dtype=bool)
@@ -710,9 +726,10 @@ class TrackingQP:
                    budget: int) -> tuple[QPSolution | None, int]:
         """The primal-dual iteration of :meth:`_pdas` while its active set is one run {a..b-1} at one bound (the
         upper one if ``upper``), each step without a gathered factorisation: ``lambda_A = ((H^-1)_AA)^-1 delta_A``
-        from :meth:`_run_factor` (a tail b = N from the trailing block of the tail factor built in ``__init__``),
-        ``U = u_unc - (H^-1)_{:,A} lambda_A`` (every entry at the bound: ``U`` is the
-        bound and ``lambda = H (u_unc - U)``). A set whose free entries stay within 1e-9 V of the box and whose
+        from :meth:`_run_factor`, ``U = u_unc - (H^-1)_{:,A} lambda_A``; a tail (b = N) or a head (a = 0) as
+        ``U = u_unc - R[:, a:] (V[a:, a:] delta_A)`` or ``u_unc - C[:, :b] (C^-1[:b, :b] delta_A)`` from the
+        factors built in ``__init__`` (two mat-vecs; the multipliers are then only the measured ones); every entry
+        at the bound: ``U`` is the bound. A set whose free entries stay within 1e-9 V of the box and whose
         multipliers have the bound's sign (within 1e-10 lambda_min(H)) is accepted with the certificate of
         :meth:`_run_certified` (the multipliers measured as ``H (u_unc - U)``, their sign on the run, stationarity
         off it); else the iteration's update (violating free entries join at the bound they cross, wrong-signed
@@ -721,7 +738,8 @@ class TrackingQP:
         None, active sets tried)."""
         N = self.horizon
         lo, hi = self.u_min, self.u_max
-        Hinv, Hc, runs, V = self._Hinv, self._Hc, self._runs, self._tail_factor
+        Hinv, Hc, runs = self._Hinv, self._Hc, self._runs
+        R, V, C0, Ci0 = self._tail_plan, self._tail_factor, self._head_plan, self._head_factor
         buf_t, buf_r = self._buf_t, self._buf_r
         tol_x = _TOL_X
         tol_l = _TOL_LAMBDA * self._lam_min
@@ -729,25 +747,33 @@ class TrackingQP:
         for k in range(1, budget + 1):
             n = b - a
             bound = hi if upper else lo
-            if n == N:  # every entry at the bound: the multipliers are the measured ones (below, in buf_r)
+            measured = True  # lam: the measured multipliers (tails, heads, every entry bound), else the solve's
+            if n == N:  # every entry at the bound
                 U = np.full(N, bound)
-                lam = buf_r
                 u_hi = u_lo = bound
             else:
-                if b == N:  # a tail: the trailing block of the one tail factor
-                    Ci = V[a:, a:]
+                d = u_unc[a:b] - bound
+                if b == N:  # a tail: U = u_unc - R[:, a:] (V[a:, a:] delta_A), the multipliers measured below
+                    U = R[:, a:] @ (V[a:, a:] @ d)
+                elif a == 0 and C0 is not None and Ci0 is not None:  # a head: the same from C and C^-1
+                    U = C0[:, :n] @ (Ci0[:n, :n] @ d)
                 else:
                     f = runs.get(a)
                     Ci = (self._run_factor(a) if f is None else f)[:n, :n]
-                lam = Ci.T @ (Ci @ (u_unc[a:b] - bound))
-                U = Hinv[:, a:b] @ lam
+                    lam = Ci.T @ (Ci @ d)
+                    U = Hinv[:, a:b] @ lam
+                    measured = False
                 np.subtract(u_unc, U, out=U)
                 U[a:b] = bound
                 u_hi, u_lo = U[U.argmax()], U[U.argmin()]
-            if u_hi <= hi + tol_x and u_lo >= lo - tol_x and (n == N or (
-                    lam[lam.argmin()] >= -tol_l if upper else lam[lam.argmax()] <= tol_l)):
+            feasible = u_hi <= hi + tol_x and u_lo >= lo - tol_x
+            if measured:
+                r = np.dot(Hc, np.subtract(u_unc, U, out=buf_t), out=buf_r)  # H (u_unc - U)
+                lam = r[a:b]
+            if feasible and (measured or (lam[lam.argmin()] >= -tol_l if upper else lam[lam.argmax()] <= tol_l)):
                 # the certificate of _run_certified, inlined (a method call costs about as much as a numpy call)
-                r = np.dot(Hc, np.subtract(u_unc, U, out=buf_t), out=buf_r)  # measured multipliers on the run
+                if not measured:
+                    r = np.dot(Hc, np.subtract(u_unc, U, out=buf_t), out=buf_r)  # measured multipliers on the run
                 lam_m = r[a:b]
                 if lam_m[lam_m.argmin()] >= -tol_l if upper else lam_m[lam_m.argmax()] <= tol_l:
                     lam2 = float(lam_m @ lam_m)
@@ -761,7 +787,7 @@ class TrackingQP:
                         np.maximum(U, lo, out=U)
                     self._as_prev = (a, b, upper)
                     return QPSolution(u=U, status="active_set", fallback=False, iterations=tries + k), k
-                if n < N:  # the measured signs disagree with the solve's: _pdas tries the set gathered
+                if not measured:  # the measured signs disagree with the solve's: _pdas tries the set gathered
                     self._set_masks(a, b, upper)
                     return None, k
             # the iteration's update from this iterate (the run's entries are exactly at the bound: not "free")
@@ -774,7 +800,7 @@ class TrackingQP:
                 return None, k
             same = (U > hi + tol_x) if upper else (U < lo - tol_x)
             same[a:b] = keep
-            idx = np.flatnonzero(same)
+            idx = same.nonzero()[0]
             if idx.size == 0 or idx[-1] - idx[0] + 1 != idx.size:
                 self._as_up[:] = same if upper else False
                 self._as_lo[:] = False if upper else same
@@ -837,7 +863,7 @@ class TrackingQP:
         lo, hi = self.u_min, self.u_max
         tol_x = _TOL_X
         upper = b == hi
-        Hinv, V = self._Hinv, self._tail_factor
+        R, V = self._tail_plan, self._tail_factor
         # The head of length a (a = 0: everything clamped) is feasible, the unconstrained plan (m = N) is not.
         # First guess: the clamped tail is ~ratio times as long as the unconstrained plan's violation (ratio learnt
         # from the previous solves); gallop from there to a bracket a < m* < z, then bisect. The guess only
@@ -850,8 +876,7 @@ class TrackingQP:
         m, step, direction = guess, 1, 0
         while z - a > 1:
             tries += 1
-            Ci = V[m:, m:]
-            U = Hinv[:, m:] @ (Ci.T @ (Ci @ (u_unc[m:] - b)))
+            U = R[:, m:] @ (V[m:, m:] @ (u_unc[m:] - b))  # (H^-1)[:, m:] lambda_A, as in _run_steps
             np.subtract(u_unc, U, out=U)
             U[m:] = b
             head = U[:m]

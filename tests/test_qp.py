@@ -412,18 +412,29 @@ def test_run_steps_solve_equal_quadprog_from_right_and_wrong_starts(motor):
     assert {"head", "middle", "tail"} <= shapes
 
 
-def test_tail_factor_trailing_blocks_invert_the_tail_blocks_of_h_inverse(motor):
-    """The one tail factor V (upper triangular) gives every tail run {a..N-1}: V[a:, a:]' V[a:, a:] is the inverse of
-    (H^-1)[a:, a:] for every a (checked against numpy's inverse), and each V[a:, a:] is upper triangular."""
+def test_head_and_tail_factors_solve_every_head_and_tail_run(motor):
+    """The factors built once for head runs {0..b-1} (C, C^-1 with H^-1 = C C', C lower) and tail runs {a..N-1}
+    (R, V = R^-1 with H^-1 = R R', R upper): for every cut, V[a:, a:]' V[a:, a:] inverts (H^-1)[a:, a:] and
+    R[:, a:] V[a:, a:] gives (H^-1)[:, a:] ((H^-1)[a:, a:])^-1 (the plan's step per unit of delta_A), and the same
+    for the leading blocks of C^-1 and C (checked against numpy's inverse); the blocks are triangular."""
     A, B, C = motor
     qp = TrackingQP(A, B, C, horizon=60, qy=1e5, qu=1.0, u_min=-U_MAX, u_max=U_MAX, constrained="active_set")
-    V = qp._tail_factor
+    R, V, C0, Ci0 = qp._tail_plan, qp._tail_factor, qp._head_plan, qp._head_factor
     Hinv = np.linalg.inv(qp.hessian)
     for a in (0, 1, 17, 45, 59):
         blk = V[a:, a:]
         assert np.array_equal(blk, np.triu(blk))
-        ref = np.linalg.inv(Hinv[a:, a:])
-        assert np.max(np.abs(blk.T @ blk - ref)) <= 1e-9 * np.max(np.abs(ref))
+        inv = np.linalg.inv(Hinv[a:, a:])
+        assert np.max(np.abs(blk.T @ blk - inv)) <= 1e-9 * np.max(np.abs(inv))
+        step = Hinv[:, a:] @ inv
+        assert np.max(np.abs(R[:, a:] @ blk - step)) <= 1e-9 * np.max(np.abs(step))
+    for b in (1, 2, 30, 59, 60):
+        blk = Ci0[:b, :b]
+        assert np.array_equal(blk, np.tril(blk))
+        inv = np.linalg.inv(Hinv[:b, :b])
+        assert np.max(np.abs(blk.T @ blk - inv)) <= 1e-9 * np.max(np.abs(inv))
+        step = Hinv[:, :b] @ inv
+        assert np.max(np.abs(C0[:, :b] @ blk - step)) <= 1e-9 * np.max(np.abs(step))
 
 
 @pytest.mark.parametrize("N, seed", [(30, 0), (100, 1), (210, 2)])
