@@ -406,6 +406,10 @@ class TrackingQP:
         # the default solver's: the same iteration, at most DEFAULT_PATH_STEPS active sets (as constrained_qp)
         self._as_steps = self._as_max_iter if constrained == "active_set" else min(self._as_max_iter,
                                                                                    DEFAULT_PATH_STEPS)
+        # what _run_steps reads on every step, in one attribute (each attribute load costs on the hot path)
+        self._run_env = (N, u_min, u_max, Hinv, Hc, self._runs, self._tail_plan, self._tail_factor, self._head_plan,
+                         self._head_factor, self._buf_t, self._buf_r, _TOL_X, _TOL_LAMBDA * self._lam_min,
+                         KKT_EXACT.stationarity ** 2)
 
         # --- KKT certificate of PIQP's plans (kkt.check_box_kkt: rows [I; -I] U <= [u_max; -u_min]) --------
         self.piqp_certified = 0  # PIQP plans whose KKT conditions passed kkt.KKT_PIQP
@@ -630,32 +634,31 @@ class TrackingQP:
         from any other set in :meth:`_pdas`. At most ``budget`` active sets of the iteration in all (the tail
         bisection's candidates not counted)."""
         N = self.horizon
-        lo, hi = self.u_min, self.u_max
         prev, self._as_prev = self._as_prev, None
         cached = N <= _TAIL_CACHE_MAX_N
+        budget = self._as_steps
+        tries = 0
         run: tuple[int, int, bool] | None = None  # a start set that is one run {a..b-1} at one bound
         masks = False  # the masks hold the start set
-        if isinstance(prev, str):  # "masks"
-            self._start_masks(u_unc, "shifted")
-            run = self._mask_run() if cached else None
-            masks = run is None
-        elif prev is not None:  # (a, b, upper)
+        if isinstance(prev, tuple):  # (a, b, upper), the common case
             a, b, upper = prev  # shifted by one sample: entry i now is entry i + 1 before; a tail stays a tail
             a, b = (a - 1 if a else 0), (b if b == N else b - 1)
             if b > a:
                 run = (a, b, upper)
-        budget = self._as_steps
-        tries = 0
+        elif prev is not None:  # "masks"
+            self._start_masks(u_unc, "shifted")
+            run = self._mask_run() if cached else None
+            masks = run is None
         if run is not None:
             if not cached:
                 self._set_masks(*run)
             else:
-                sol, tried = self._run_steps(u_unc, *run, tries, budget)
+                sol, tries = self._run_steps(u_unc, *run, 0, budget)
                 if sol is not None:
                     return sol
-                tries += tried
-                budget -= tried
+                budget -= tries
             run, masks = None, True
+        lo, hi = self.u_min, self.u_max
         last = u_unc[-1]
         if last > hi or last < lo:
             upper = bool(last > hi)
@@ -736,14 +739,7 @@ class TrackingQP:
         bounds leave) gives the next set. When that set is not one run at one bound (or the certificate fails, or
         ``budget`` sets were tried) the masks get it, so :meth:`_pdas` continues from there. Returns (solution or
         None, active sets tried)."""
-        N = self.horizon
-        lo, hi = self.u_min, self.u_max
-        Hinv, Hc, runs = self._Hinv, self._Hc, self._runs
-        R, V, C0, Ci0 = self._tail_plan, self._tail_factor, self._head_plan, self._head_factor
-        buf_t, buf_r = self._buf_t, self._buf_r
-        tol_x = _TOL_X
-        tol_l = _TOL_LAMBDA * self._lam_min
-        stat2 = KKT_EXACT.stationarity ** 2
+        N, lo, hi, Hinv, Hc, runs, R, V, C0, Ci0, buf_t, buf_r, tol_x, tol_l, stat2 = self._run_env
         for k in range(1, budget + 1):
             n = b - a
             bound = hi if upper else lo
@@ -786,7 +782,7 @@ class TrackingQP:
                     if u_lo < lo:
                         np.maximum(U, lo, out=U)
                     self._as_prev = (a, b, upper)
-                    return QPSolution(u=U, status="active_set", fallback=False, iterations=tries + k), k
+                    return QPSolution(U, "active_set", False, tries + k), k
                 if not measured:  # the measured signs disagree with the solve's: _pdas tries the set gathered
                     self._set_masks(a, b, upper)
                     return None, k
