@@ -65,7 +65,15 @@ def machine() -> dict[str, object]:
         "versions": versions,
         "git": git_revision(),
         "load_start": load(),
+        "dual_kernel": dual_kernel(),
     }
+
+
+def dual_kernel() -> str:
+    """Whether the constrained QP's dual active set ran in the compiled kernel (motorbench/dual_kernel.c)."""
+    from motorbench import dual_active_set
+
+    return "compiled (motorbench/dual_kernel.c)" if dual_active_set.KERNEL else "not built: the Python path"
 
 
 def shipped_configs() -> list[Path]:

@@ -508,7 +508,8 @@ ROW_CONTENDERS: dict[str, Callable] = {
     "quadprog": r_quadprog,
 }
 WARM.update({"QP layer (active set)": "working set and multipliers of the previous step, shifted by one sample "
-                                      "(vertex: two triangular solves; else dual active set, factor grown per row); "
+                                      "(vertex: two triangular solves; else the dual active set, in the "
+                                      "compiled kernel where it is built: factor grown per row); "
                                       "up to 60 changes",
              "QP layer (default)": "the same exact active set first, bounded to 30 changes; else PIQP (interior point, "
                                 "no warm start) polished to its exact active set"})

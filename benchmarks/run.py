@@ -129,6 +129,7 @@ def render(d: dict[str, Any]) -> str:
     w(table(["item", "value"], [
         ["date", m["date"]], ["CPU", f"{m['cpu']} ({m['cores']} logical cores)"], ["platform", m["platform"]],
         ["Python", m["python"]], ["motorbench git", m["git"]],
+        ["dual active set (rows beyond the box)", m.get("dual_kernel", "not recorded")],
         ["versions", ", ".join(f"{k} {v}" for k, v in m["versions"].items())],
         ["load average (1/5/15 min) at start", loads], ["load average at end", loade],
         ["repeats per measurement", d["repeats"]], ["benchmark wall time", f"{d['wall']:.0f} s"],
@@ -183,10 +184,13 @@ loop (`FlatMPC(lean=True)`, the default; `lean=False` keeps the straightforward 
   mat-vec gives `x(k|k)` and `U - w(k)`.
 * **Exact QP when a bound is violated.** `TrackingQP.solve_from_unconstrained(U)`: the box QP depends on the data
   only through U; the fast path returns U if it is in the box (then it is the optimum, exactly); otherwise an
-  active-set solve that is exact to rounding: first the tail sets `{m..N-1}` at one bound (the receding-horizon
-  plans saturate at their far end), solved from leading blocks of H's Cholesky factor without any factorisation
-  (matrices cached per m, shared per process), found by a guessed-then-galloping/bisection search; other shapes
-  by a primal-dual active-set iteration; PIQP only if that does not settle. Every accepted active set passes the
+  active-set solve that is exact to rounding: the previous step's set shifted by one sample first; a set that is
+  one run of bounds is solved without any factorisation (tails {a..N-1} and heads {0..b-1} by two mat-vecs on
+  blocks of triangular factors of H^-1 built once, middle runs from a cached inverse Cholesky factor of
+  (H^-1)[a:, a:]), staying on such solves while the sets are one run; then the tail bisection on the same factors;
+  other shapes by the primal-dual active-set iteration with a gathered factorisation; PIQP only if that does not
+  settle. With rows beyond the box (`ConstrainedTrackingQP`) the dual active set runs in the compiled kernel
+  (`motorbench/dual_kernel.c`) where the install built it. Every accepted active set passes the
   KKT check (primal feasibility 1e-9 V, multiplier signs to 1e-10 lambda_min(H)).
 
 Equivalence (tests/test_performance_equivalence.py, no timing asserted): lean vs straightforward inputs within
