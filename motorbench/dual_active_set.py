@@ -82,8 +82,8 @@ class DualResult:
 
 
 class DualActiveSet:
-    """The dual active-set solver for fixed ``M = G H^-1 G'`` (m, m), ``WT = (H^-1 G')'`` (m, nz) and ``G``.
-    ``kernel``: solve with the compiled kernel (None: when it is built; True: it must be)."""
+    """The dual active-set solver for fixed ``M = G H^-1 G'`` (m, m), ``WT = (H^-1 G')'`` (m, nz) and ``G``, with
+    m >= 1 rows. ``kernel``: solve with the compiled kernel (None: when it is built; True: it must be)."""
 
     def __init__(self, M: np.ndarray, WT: np.ndarray, G: np.ndarray, *, kernel: bool | None = None) -> None:
         if kernel and not KERNEL:
@@ -92,6 +92,8 @@ class DualActiveSet:
         self.M = np.ascontiguousarray(M, dtype=float)
         self.WT = np.ascontiguousarray(WT, dtype=float)
         self.G = np.ascontiguousarray(G, dtype=float)
+        if self.M.shape[0] < 1:
+            raise ValueError("DualActiveSet needs at least one row")
         self._diag = np.ascontiguousarray(np.diag(self.M))
         pos = self._diag > 0.0
         self._pivot_min = PIVOT_MIN * self._diag  # the smallest squared pivot a row joins with
@@ -99,7 +101,8 @@ class DualActiveSet:
         self._m = self.M.shape[0]
         self._flat = self.M.reshape(-1)
         if dual_kernel is not None:  # the kernel's copy of the data; G by rows without its zeros (CSR: the box and
-            # rate rows have one or two entries, so the violations G dz cost a fifth of the dense product)
+            # rate rows have one or two entries, so the violations G dz cost a fifth of the dense product); the
+            # kernel holds M and WT and copies the CSR arrays
             rows, cols = np.nonzero(self.G)
             indptr = np.searchsorted(rows, np.arange(self._m + 1)).astype(np.intp)
             self._problem = dual_kernel.Problem(self.M, self.WT, indptr, cols.astype(np.intp), self.G[rows, cols])
@@ -215,8 +218,10 @@ class DualActiveSet:
         idx = np.ascontiguousarray(start, dtype=np.intp)
         if idx.size >= self._kmax:
             self._room(idx.size + 1)
-        kmax = self._kmax
         m, nz = self.WT.shape
+        # the kernel takes room for at most every row once (or the start set) and one more; after an earlier larger
+        # start the Python path's buffers are larger, which matters only to a set holding a row twice
+        kmax = min(self._kmax, max(idx.size, m) + 1)
         f64 = np.float64
         out_idx, lam, z, dz, v = np.empty(kmax, dtype=np.intp), np.empty(kmax), np.empty(nz), np.empty(nz), np.empty(m)
         got = self._problem.solve(np.ascontiguousarray(b, dtype=f64), np.ascontiguousarray(z_unc, dtype=f64), idx,

@@ -17,13 +17,14 @@
  * below PIVOT_MIN M_jj, which is checked on the updated pivots here). The violations G dz run over G's nonzeros
  * (CSR). Dot products use four partial sums, so results differ from the Python path's (BLAS/LAPACK) by rounding.
  *
- * Problem(M, WT, Gp, Gi, Gx): the fixed data (M (m, m) and WT (m, nz) C-contiguous float64; G by rows as CSR indptr
- * (m + 1,), column indices (intp) and values), checked once and held.
+ * Problem(M, WT, Gp, Gi, Gx): the fixed data (M (m, m), m >= 1, and WT (m, nz) C-contiguous float64, held; G by rows
+ * as CSR indptr (m + 1,), column indices (intp) and values, copied), checked once; initialised once.
  * Problem.solve(b, z_unc, start, row_scale, start_lam, max_steps, tol, pivot_min, kmax, idx, lam, z, dz, violation)
- * -> (k, steps) or None. b, row_scale, violation (m,), z_unc, z, dz (nz,), start (intp), start_lam (m,) or None,
- * idx (intp) and lam (kmax,): C-contiguous, the outputs written; the settled set is idx[:k], lam[:k]. None: more
- * than max_steps working-set changes, an infeasible QP, or rounding the Python path also gives up on (a joining
- * row's own multiplier negative, a factor that cannot lose a row, no room for a row).
+ * -> (k, steps) or None. b, row_scale, violation (m,), z_unc, z, dz (nz,), start (intp, rows in 0..m-1), start_lam
+ * (m,) or None, idx (intp) and lam (kmax,), len(start) < kmax <= max(len(start), m) + 1: C-contiguous, the outputs
+ * written; the settled set is idx[:k], lam[:k]. None: more than max_steps working-set changes, an infeasible QP, or
+ * rounding the Python path also gives up on (a joining row's own multiplier negative, a factor that cannot lose a
+ * row, no room for a row).
  */
 #define PY_SSIZE_T_CLEAN
 #include <Python.h>
@@ -76,7 +77,7 @@ static void solve_u(const double *ap, double *x, idx_t k)
 /* numpy's min/max propagate NaN; argmin/argmax return the first NaN if there is one, else the first extremum */
 static double vmin(const double *x, idx_t n)
 {
-    double v = x[0];
+    double v = INFINITY;
     for (idx_t i = 0; i < n; i++) {
         if (x[i] != x[i])
             return x[i];
@@ -88,7 +89,7 @@ static double vmin(const double *x, idx_t n)
 
 static double vmax(const double *x, idx_t n)
 {
-    double v = x[0];
+    double v = -INFINITY;
     for (idx_t i = 0; i < n; i++) {
         if (x[i] != x[i])
             return x[i];
@@ -201,8 +202,11 @@ static idx_t factor(Das *s, idx_t k, double *A)
 
 /* remove working row p from the factor of k1 + 1 rows (ib already without it): columns before p stay, the later
  * ones move one to the left keeping their rows above p, and the trailing block becomes T with
- * T'T = U33'U33 + u u' (Givens rotations). `check`: also reject a new pivot^2 <= pivot_min M_jj (the Python
- * path's full refactor does). 0 if the factor cannot lose the row. */
+ * T'T = U33'U33 + u u' (Givens rotations). `check`: also reject a new pivot^2 <= pivot_min M_jj, as the Python
+ * path's full refactor does. In exact arithmetic that cannot happen (removing a row only raises the later rows'
+ * pivots, and every working row passed the test when it joined or was factored), so it rejects only a pivot that
+ * sat at the threshold and rounding lowered; kept so that both paths give up on the same factors. 0 if the factor
+ * cannot lose the row. */
 static int drop(Das *s, idx_t k1, idx_t p, int check)
 {
     idx_t t = k1 - p;
@@ -483,8 +487,8 @@ static int get(PyObject *obj, Buf *buf, const char *name, int writable, int inte
         f++;
     int ok;
     if (integer)
-        ok = buf->view.itemsize == (Py_ssize_t)sizeof(idx_t) && f[1] == '\0' &&
-             (f[0] == 'l' || f[0] == 'q' || f[0] == 'n');
+        ok = buf->view.itemsize == (Py_ssize_t)sizeof(idx_t) && (f[0] == 'l' || f[0] == 'q' || f[0] == 'n') &&
+             f[1] == '\0';
     else
         ok = buf->view.itemsize == (Py_ssize_t)sizeof(double) && f[0] == 'd' && f[1] == '\0';
     if (!ok) {
@@ -509,16 +513,24 @@ static void release(Buf *b, int n)
 }
 
 /* Problem(M, WT, Gp, Gi, Gx): the fixed data of one DualActiveSet (G by rows: indptr, column indices, values),
- * checked once and held (the buffers stay alive with the object) */
+ * checked once. M and WT stay the caller's buffers, held (their memory lives, and cannot be resized, as long as the
+ * Problem does; only their values are read, at rows and columns checked here and in solve). G's CSR arrays are
+ * copied into memory the Problem owns: their indices are used as addresses, so no later change by the caller may
+ * reach them. An object is initialised once: a second __init__ is refused (a solve may be running on the first
+ * one's data without the GIL), and a failed one leaves it uninitialised. */
 typedef struct {
     PyObject_HEAD
-    Buf data[5];
+    Buf data[2]; /* M, WT */
+    double *Gx;  /* the copies, one block owned by the Problem: Gx, then Gp and Gi */
+    idx_t *Gp, *Gi;
     idx_t m, nz;
+    int ready;
 } Problem;
 
 static void Problem_dealloc(Problem *self)
 {
-    release(self->data, 5);
+    release(self->data, 2);
+    PyMem_Free(self->Gx);
     Py_TYPE(self)->tp_free((PyObject *)self);
 }
 
@@ -526,24 +538,42 @@ static int Problem_init(Problem *self, PyObject *args, PyObject *kwds)
 {
     PyObject *M, *WT, *Gp, *Gi, *Gx;
     static char *names[] = {"M", "WT", "Gp", "Gi", "Gx", NULL};
+    static const char *again = "dual_kernel.Problem is already initialised (make a new one)";
+    if (self->ready) {
+        PyErr_SetString(PyExc_TypeError, again);
+        return -1;
+    }
     if (!PyArg_ParseTupleAndKeywords(args, kwds, "OOOOO", names, &M, &WT, &Gp, &Gi, &Gx))
         return -1;
-    release(self->data, 5);
-    Buf *B = self->data;
+    Buf B[5];
+    memset(B, 0, sizeof(B));
+    char *mem = NULL;
+    int rc = -1;
     if (get(M, &B[0], "M", 0, 0, -1) < 0 || get(WT, &B[1], "WT", 0, 0, -1) < 0)
-        return -1;
-    if (B[0].view.ndim != 2 || B[0].view.shape[0] != B[0].view.shape[1] || B[1].view.ndim != 2 ||
-        B[1].view.shape[0] != B[0].view.shape[0]) {
-        PyErr_SetString(PyExc_ValueError, "dual_kernel.Problem: M must be (m, m) and WT (m, nz)");
-        return -1;
+        goto done;
+    if (B[0].view.ndim != 2 || B[0].view.shape[0] != B[0].view.shape[1] || B[0].view.shape[0] < 1 ||
+        B[1].view.ndim != 2 || B[1].view.shape[0] != B[0].view.shape[0]) {
+        PyErr_SetString(PyExc_ValueError, "dual_kernel.Problem: M must be (m, m) with m >= 1 and WT (m, nz)");
+        goto done;
     }
     idx_t m = B[0].view.shape[0], nz = B[1].view.shape[1];
     if (get(Gp, &B[2], "Gp", 0, 1, m + 1) < 0 || get(Gi, &B[3], "Gi", 0, 1, -1) < 0)
-        return -1;
+        goto done;
     idx_t nnz = B[3].view.len / B[3].view.itemsize;
     if (get(Gx, &B[4], "Gx", 0, 0, nnz) < 0)
-        return -1;
-    const idx_t *p = (const idx_t *)B[2].view.buf, *ci = (const idx_t *)B[3].view.buf;
+        goto done;
+    /* the copies (doubles first: aligned for both types), checked after copying */
+    size_t nx = (size_t)nnz * sizeof(double), np_ = (size_t)(m + 1) * sizeof(idx_t);
+    mem = PyMem_Malloc(nx + np_ + (size_t)nnz * sizeof(idx_t));
+    if (mem == NULL) {
+        PyErr_NoMemory();
+        goto done;
+    }
+    double *x = (double *)mem;
+    idx_t *p = (idx_t *)(mem + nx), *ci = (idx_t *)(mem + nx + np_);
+    memcpy(x, B[4].view.buf, nx);
+    memcpy(p, B[2].view.buf, np_);
+    memcpy(ci, B[3].view.buf, (size_t)nnz * sizeof(idx_t));
     int ok = p[0] == 0 && p[m] == nnz;
     for (idx_t i = 0; ok && i < m; i++)
         ok = p[i] <= p[i + 1];
@@ -551,11 +581,27 @@ static int Problem_init(Problem *self, PyObject *args, PyObject *kwds)
         ok = ci[l] >= 0 && ci[l] < nz;
     if (!ok) {
         PyErr_SetString(PyExc_ValueError, "dual_kernel.Problem: (Gp, Gi) is not a CSR structure of m rows, nz columns");
-        return -1;
+        goto done;
     }
+    if (self->ready) { /* another thread's __init__ of this object finished while a buffer was taken */
+        PyErr_SetString(PyExc_TypeError, again);
+        goto done;
+    }
+    self->data[0] = B[0];
+    self->data[1] = B[1];
+    B[0].held = B[1].held = 0;
+    self->Gx = x;
+    self->Gp = p;
+    self->Gi = ci;
+    mem = NULL;
     self->m = m;
     self->nz = nz;
-    return 0;
+    self->ready = 1;
+    rc = 0;
+done:
+    release(B, 5);
+    PyMem_Free(mem);
+    return rc;
 }
 
 static PyObject *Problem_solve(Problem *self, PyObject *const *args, Py_ssize_t nargs)
@@ -565,16 +611,22 @@ static PyObject *Problem_solve(Problem *self, PyObject *const *args, Py_ssize_t 
         PyErr_Format(PyExc_TypeError, "Problem.solve takes %d arguments (%zd given)", NARGS, nargs);
         return NULL;
     }
-    if (!self->data[0].held) {
+    if (!self->ready) {
         PyErr_SetString(PyExc_ValueError, "dual_kernel.Problem is not initialised");
         return NULL;
     }
     const idx_t m = self->m, nz = self->nz;
     long max_steps = PyLong_AsLong(args[5]);
+    if (max_steps == -1 && PyErr_Occurred())
+        return NULL;
     double tol = PyFloat_AsDouble(args[6]);
+    if (tol == -1.0 && PyErr_Occurred())
+        return NULL;
     double pivot_min = PyFloat_AsDouble(args[7]);
+    if (pivot_min == -1.0 && PyErr_Occurred())
+        return NULL;
     Py_ssize_t kmax = PyLong_AsSsize_t(args[8]);
-    if (PyErr_Occurred())
+    if (kmax == -1 && PyErr_Occurred())
         return NULL;
     Buf B[10];
     memset(B, 0, sizeof(B));
@@ -586,8 +638,11 @@ static PyObject *Problem_solve(Problem *self, PyObject *const *args, Py_ssize_t 
         (args[4] != Py_None && get(args[4], &B[4], "start_lam", 0, 0, m) < 0))
         goto done;
     idx_t n0 = B[2].view.len / B[2].view.itemsize;
-    if (kmax < n0 + 1) {
-        PyErr_SetString(PyExc_ValueError, "dual_kernel: kmax must exceed the start set's size");
+    /* room for the start set and one more row; at most for every row once (or the start set) and one more */
+    idx_t kcap = (n0 > m ? n0 : m) + 1;
+    if (kmax < n0 + 1 || kmax > kcap) {
+        PyErr_Format(PyExc_ValueError, "dual_kernel: kmax %zd must exceed the start set's size %zd and be at most "
+                     "max(that size, m) + 1 = %zd", kmax, n0, kcap);
         goto done;
     }
     if (get(args[9], &B[5], "idx", 1, 1, kmax) < 0 || get(args[10], &B[6], "lam", 1, 0, kmax) < 0 ||
@@ -601,8 +656,15 @@ static PyObject *Problem_solve(Problem *self, PyObject *const *args, Py_ssize_t 
             goto done;
         }
     }
-    /* workspace: the packed factor, the start factor's k x k matrix, lb, lam, trial, r, d, the rotations; ib, inw */
-    size_t nd = (size_t)COL(kmax) + (size_t)kmax * (size_t)kmax + 7 * (size_t)kmax;
+    /* workspace: the packed factor, the start factor's n0 x n0 matrix (only the start set is factored whole), lb,
+     * lam, trial, r, d, the rotations; ib, inw. Sizes checked in floating point first: no overflow */
+    double need = (0.5 * (double)kmax * ((double)kmax + 1.0) + (double)n0 * (double)n0 + 7.0 * (double)kmax) *
+                  (double)sizeof(double) + (double)kmax * (double)sizeof(idx_t) + (double)m;
+    if (need > (double)PY_SSIZE_T_MAX) {
+        PyErr_NoMemory();
+        goto done;
+    }
+    size_t nd = (size_t)COL(kmax) + (size_t)n0 * (size_t)n0 + 7 * (size_t)kmax;
     mem = PyMem_Malloc(nd * sizeof(double) + (size_t)kmax * sizeof(idx_t) + (size_t)m);
     if (mem == NULL) {
         PyErr_NoMemory();
@@ -612,9 +674,9 @@ static PyObject *Problem_solve(Problem *self, PyObject *const *args, Py_ssize_t 
     Das s;
     s.M = (const double *)self->data[0].view.buf;
     s.WT = (const double *)self->data[1].view.buf;
-    s.Gp = (const idx_t *)self->data[2].view.buf;
-    s.Gi = (const idx_t *)self->data[3].view.buf;
-    s.Gx = (const double *)self->data[4].view.buf;
+    s.Gp = self->Gp;
+    s.Gi = self->Gi;
+    s.Gx = self->Gx;
     s.b = (const double *)B[0].view.buf;
     s.rs = (const double *)B[3].view.buf;
     s.m = m;
@@ -624,7 +686,7 @@ static PyObject *Problem_solve(Problem *self, PyObject *const *args, Py_ssize_t 
     s.ap = w;
     w += COL(kmax);
     double *work = w;
-    w += kmax * kmax;
+    w += n0 * n0;
     s.lb = w;
     w += kmax;
     double *lam = w;

@@ -12,9 +12,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from motorbench import dual_active_set as das_module
 from motorbench.constrained_qp import PATHS, ConstrainedTrackingQP, current_row
 from motorbench.controllers import build_controller
-from motorbench.dual_active_set import KERNEL, DualActiveSet
+from motorbench.dual_active_set import KERNEL, PIVOT_MIN, DualActiveSet
 from motorbench.factory import build_context, build_plant, build_signals, initial_state
 from motorbench.kkt import KKT_EXACT, check_kkt, check_kkt_rows
 from motorbench.plant import MotorParameters
@@ -251,6 +252,121 @@ def test_the_kernel_is_built_where_a_c_compiler_is():
     if not KERNEL and not installed_by_pip():
         pytest.skip(f"a checkout on sys.path that pip did not install: {NO_KERNEL}")
     assert KERNEL, f"a C compiler ({cc[0]}) is available but {NO_KERNEL}"
+
+
+def small_qp():
+    """Two rows of z <= 1 active at the optimum of 1/2 |z - (2, 2, 0)|^2 (and one inactive)."""
+    H, q = np.eye(3), -np.array([2.0, 2.0, 0.0])
+    G = np.array([[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]])
+    h = np.ones(3)
+    return H, q, G, h
+
+
+# ----------------------------------------------------------------------------------------------------------
+# the compiled kernel's entry point, called directly
+# ----------------------------------------------------------------------------------------------------------
+def csr(G):
+    rows, cols = np.nonzero(G)
+    return np.searchsorted(rows, np.arange(G.shape[0] + 1)).astype(np.intp), cols.astype(np.intp), G[rows, cols]
+
+
+def kernel_problem(G, H=None):
+    """A dual_kernel.Problem of the rows G (H = I by default), with its M, WT and unconstrained data."""
+    H = np.eye(G.shape[1]) if H is None else H
+    WT = np.ascontiguousarray(np.linalg.solve(H, G.T).T)
+    M = np.ascontiguousarray(G @ WT.T)
+    return das_module.dual_kernel.Problem(M, WT, *csr(G)), M, WT
+
+
+def kernel_solve(problem, b, z_unc, start, rs, *, kmax, max_steps=50, start_lam=None, tol=1e-10):
+    m, nz = b.size, z_unc.size
+    out = (np.empty(kmax, dtype=np.intp), np.empty(kmax), np.empty(nz), np.empty(nz), np.empty(m))
+    got = problem.solve(b, z_unc, np.asarray(start, dtype=np.intp), rs, start_lam, max_steps, tol, PIVOT_MIN, kmax,
+                        *out)
+    return got, out
+
+
+@needs_kernel
+def test_a_kernel_problem_is_initialised_once():
+    """A second __init__ is refused (valid or not: the first one's data stays, the solve is unchanged; a half-made
+    object used to crash the solve), an object whose only __init__ failed is not initialised and can still be
+    initialised, and one never initialised refuses to solve."""
+    H, q, G, h = small_qp()
+    problem, M, WT = kernel_problem(G)
+    z_unc = -q
+    b, rs = G @ z_unc - h, 1.0 + np.abs(h)
+    first, out = kernel_solve(problem, b, z_unc, [], rs, kmax=4)
+    assert first == (2, 2)
+    with pytest.raises(TypeError, match="already initialised"):
+        problem.__init__(M, WT, *csr(G))
+    with pytest.raises(TypeError, match="already initialised"):
+        problem.__init__(np.eye(1), np.zeros((1, 3)), None, None, None)
+    again, out2 = kernel_solve(problem, b, z_unc, [], rs, kmax=4)
+    assert again == first
+    np.testing.assert_array_equal(out2[2], out[2])
+    fresh = das_module.dual_kernel.Problem.__new__(das_module.dual_kernel.Problem)
+    with pytest.raises(ValueError, match="not initialised"):
+        kernel_solve(fresh, b, z_unc, [], rs, kmax=4)
+    with pytest.raises(TypeError):
+        fresh.__init__(M, WT, csr(G)[0], None, None)  # M and WT taken, then Gi refused
+    with pytest.raises(ValueError, match="not initialised"):
+        kernel_solve(fresh, b, z_unc, [], rs, kmax=4)
+    fresh.__init__(M, WT, *csr(G))
+    assert kernel_solve(fresh, b, z_unc, [], rs, kmax=4)[0] == first
+
+
+@needs_kernel
+def test_a_kernel_problem_keeps_its_own_copy_of_the_rows():
+    """G's CSR arrays are copied: changing the caller's arrays afterwards (here to other valid columns and values)
+    changes nothing; M and WT, held, are only read at checked rows. No rows (m = 0) are refused."""
+    H, q, G, h = small_qp()
+    z_unc = -q
+    b, rs = G @ z_unc - h, 1.0 + np.abs(h)
+    Gp, Gi, Gx = csr(G)
+    WT = np.ascontiguousarray(G)
+    M = G @ G.T
+    problem = das_module.dual_kernel.Problem(M, WT, Gp, Gi, Gx)
+    before, out = kernel_solve(problem, b, z_unc, [], rs, kmax=4)
+    violation = out[4].copy()
+    Gi[:] = Gi[::-1]
+    Gx *= 3.0
+    Gp[1:] = Gp[-1]
+    after, out2 = kernel_solve(problem, b, z_unc, [], rs, kmax=4)
+    assert after == before == (2, 2)
+    np.testing.assert_array_equal(out2[4], violation)
+    with pytest.raises(ValueError, match="m >= 1"):
+        das_module.dual_kernel.Problem(np.zeros((0, 0)), np.zeros((0, 3)), np.zeros(1, dtype=np.intp),
+                                       np.zeros(0, dtype=np.intp), np.zeros(0))
+
+
+@needs_kernel
+def test_the_kernel_room_and_its_arguments_are_checked():
+    """kmax: more than the start set's size and at most max(that size, m) + 1 (the workspace grows with its square);
+    with no room for a second row (kmax = 1, an empty start, no start multipliers) the solve gives up (None) where
+    kmax = 2 settles both rows. Each scalar argument is checked as it is converted (the first bad one is reported),
+    and start rows must be in range."""
+    H, q, G, h = small_qp()
+    problem, M, WT = kernel_problem(G)
+    z_unc = -q
+    b, rs = G @ z_unc - h, 1.0 + np.abs(h)
+    assert kernel_solve(problem, b, z_unc, [], rs, kmax=1)[0] is None
+    got, out = kernel_solve(problem, b, z_unc, [], rs, kmax=2)
+    assert got == (2, 2) and sorted(out[0][:2].tolist()) == [0, 1]
+    assert kernel_solve(problem, b, z_unc, [0, 0, 1, 1, 1], rs, kmax=6)[0] == (2, 3)  # max(5, m) + 1
+    for start, kmax in (([], 5), ([0, 1], 2), ([0, 0, 1, 1, 1], 7), ([], 2**40)):
+        with pytest.raises(ValueError, match="kmax"):
+            problem.solve(b, z_unc, np.asarray(start, dtype=np.intp), rs, None, 50, 1e-10, PIVOT_MIN, kmax,
+                          *[None] * 5)
+    out = (np.empty(4, dtype=np.intp), np.empty(4), np.empty(3), np.empty(3), np.empty(3))
+    start = np.zeros(0, dtype=np.intp)
+    with pytest.raises(TypeError, match="integer"):
+        problem.solve(b, z_unc, start, rs, None, "50", "tol", PIVOT_MIN, 4, *out)
+    with pytest.raises(TypeError, match="real number"):
+        problem.solve(b, z_unc, start, rs, None, 50, "tol", "pivot", 4, *out)
+    with pytest.raises(TypeError, match="integer"):
+        problem.solve(b, z_unc, start, rs, None, 50, 1e-10, PIVOT_MIN, 4.0, *out)
+    with pytest.raises(IndexError, match="out of range"):
+        problem.solve(b, z_unc, np.array([-1]), rs, None, 50, 1e-10, PIVOT_MIN, 4, *out)
 
 
 MODEL = motor_model(Ts=0.001, p=4)
