@@ -8,18 +8,23 @@ The wheel (and so ``pip install .``) gets
 Editable installs keep the checkout's files: there the configs and git are read at run time.
 
 It also compiles ``motorbench.dual_kernel`` (motorbench/dual_kernel.c: the dual active-set solve in plain C, no
-numpy headers or BLAS). The extension is optional: without a C compiler the build goes on and
-motorbench.dual_active_set uses its Python path (the same algorithm). ``-ffp-contract=off``: no fused multiply-adds
-where the target has them, so the kernel rounds as on x86-64 everywhere; no ``-march``: wheels stay portable.
+numpy headers or BLAS), with the SHA-256 of its source compiled in (``dual_kernel.SOURCE_SHA256``: the tests compare
+it with the checkout's file, so a module left from an older source is found). The extension is optional: without a
+C compiler the build goes on and motorbench.dual_active_set uses its Python path (the same algorithm). GCC and Clang
+get ``-ffp-contract=off`` (the compiler fuses no multiply-adds, which would round differently from the written
+order where the target has them) and MSVC ``/fp:precise``; results may still differ across platforms by rounding
+(``hypot`` is the C library's, and an x87 build keeps extended precision). No ``-march``: wheels stay portable.
 """
 
 from __future__ import annotations
 
+import hashlib
 import shutil
 import subprocess
 from pathlib import Path
 
 from setuptools import Extension, setup
+from setuptools.command.build_ext import build_ext
 from setuptools.command.build_py import build_py
 from setuptools.command.sdist import sdist
 
@@ -79,7 +84,20 @@ class SDist(sdist):
         write_build_info(Path(base_dir) / "motorbench")
 
 
-DUAL_KERNEL = Extension("motorbench.dual_kernel", ["motorbench/dual_kernel.c"], optional=True,
-                        extra_compile_args=["-O3", "-ffp-contract=off"])
+class BuildExt(build_ext):
+    """Compiler flags by compiler type (MSVC does not know GCC's)."""
 
-setup(cmdclass={"build_py": BuildPy, "sdist": SDist}, ext_modules=[DUAL_KERNEL])
+    def build_extensions(self) -> None:
+        flags = ["/O2", "/fp:precise"] if self.compiler.compiler_type == "msvc" else ["-O3", "-ffp-contract=off"]
+        for ext in self.extensions:
+            ext.extra_compile_args = flags
+        super().build_extensions()
+
+
+KERNEL_SOURCE = "motorbench/dual_kernel.c"
+KERNEL_SHA256 = hashlib.sha256((ROOT / KERNEL_SOURCE).read_bytes()).hexdigest()
+# a bare token (stringified in the source: no quotes to survive each compiler's command line)
+DUAL_KERNEL = Extension("motorbench.dual_kernel", [KERNEL_SOURCE], optional=True,
+                        define_macros=[("DUAL_KERNEL_SOURCE_SHA256", KERNEL_SHA256)])
+
+setup(cmdclass={"build_py": BuildPy, "build_ext": BuildExt, "sdist": SDist}, ext_modules=[DUAL_KERNEL])

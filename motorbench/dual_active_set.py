@@ -32,29 +32,43 @@ violation of every row is one mat-vec ``G (W_W lambda_W)``; ``M`` itself is only
 Compiled kernel: when ``motorbench.dual_kernel`` (motorbench/dual_kernel.c, built by setup.py; optional) imports,
 :meth:`DualActiveSet.solve` runs the same algorithm there, with the same decisions and tolerances, on the same
 buffers; its results equal this module's to rounding (tests/test_dual_active_set.py runs both). The Python code
-below is the reference and the fallback (``DualActiveSet(..., kernel=False)``, or no kernel built).
+below is the reference and the fallback (``DualActiveSet(..., kernel=False)``, or no kernel built). A module built
+for another interface version than :data:`KERNEL_ABI` (left from an older source) is ignored with a warning.
 """
 
 from __future__ import annotations
 
 import importlib
 import math
+import warnings
 from types import ModuleType
+from typing import Any
 
 import numpy as np
 import scipy.linalg
 
+#: The interface version of motorbench/dual_kernel.c this module calls (DUAL_KERNEL_ABI there).
+KERNEL_ABI = 1
+
+_REBUILD = "python setup.py build_ext --inplace, or pip install -e ."
+
 
 def _load_kernel() -> ModuleType | None:
     try:
-        return importlib.import_module(".dual_kernel", __package__)
+        module = importlib.import_module(".dual_kernel", __package__)
     except ImportError:  # not built (no C compiler at install): the Python path
         return None
+    abi = getattr(module, "ABI", None)
+    if abi != KERNEL_ABI:
+        warnings.warn(f"{module.__file__} was built for kernel interface {abi}, this code calls {KERNEL_ABI}: it is "
+                      f"ignored and the Python path used (rebuild it: {_REBUILD})", stacklevel=2)
+        return None
+    return module
 
 
 dual_kernel = _load_kernel()
 
-__all__ = ["KERNEL", "DualActiveSet", "DualResult"]
+__all__ = ["KERNEL", "KERNEL_ABI", "DualActiveSet", "DualResult"]
 
 #: Whether the compiled kernel is available (then :class:`DualActiveSet` uses it by default).
 KERNEL = dual_kernel is not None
@@ -83,12 +97,12 @@ class DualResult:
 
 class DualActiveSet:
     """The dual active-set solver for fixed ``M = G H^-1 G'`` (m, m), ``WT = (H^-1 G')'`` (m, nz) and ``G``, with
-    m >= 1 rows. ``kernel``: solve with the compiled kernel (None: when it is built; True: it must be)."""
+    m >= 1 rows. ``kernel``: solve with the compiled kernel (None: when it is built and takes the data, else the
+    Python path with a warning; True: it must)."""
 
     def __init__(self, M: np.ndarray, WT: np.ndarray, G: np.ndarray, *, kernel: bool | None = None) -> None:
-        if kernel and not KERNEL:
-            raise RuntimeError("motorbench.dual_kernel is not built (setup.py build_ext)")
-        self.kernel = KERNEL if kernel is None else kernel  # which path solve() takes (may be switched later)
+        if kernel and dual_kernel is None:
+            raise RuntimeError(f"motorbench.dual_kernel is not built ({_REBUILD})")
         self.M = np.ascontiguousarray(M, dtype=float)
         self.WT = np.ascontiguousarray(WT, dtype=float)
         self.G = np.ascontiguousarray(G, dtype=float)
@@ -100,15 +114,36 @@ class DualActiveSet:
         self._inv_diag = np.divide(1.0, self._diag, out=np.zeros_like(self._diag), where=pos)
         self._m = self.M.shape[0]
         self._flat = self.M.reshape(-1)
-        if dual_kernel is not None:  # the kernel's copy of the data; G by rows without its zeros (CSR: the box and
-            # rate rows have one or two entries, so the violations G dz cost a fifth of the dense product); the
-            # kernel holds M and WT and copies the CSR arrays
-            rows, cols = np.nonzero(self.G)
-            indptr = np.searchsorted(rows, np.arange(self._m + 1)).astype(np.intp)
-            self._problem = dual_kernel.Problem(self.M, self.WT, indptr, cols.astype(np.intp), self.G[rows, cols])
         # at most nz rows are independent; one more slot so a full set can still test a joining row (a start set
         # with more rows, which must depend on each other, grows the buffers)
         self._room(min(self._m, self.WT.shape[1]) + 1)
+        self._problem: Any = None  # the kernel's dual_kernel.Problem, made when the kernel is first switched on
+        self._kernel = False
+        if kernel is None and dual_kernel is not None:
+            try:
+                self.kernel = True
+            except (TypeError, ValueError) as e:  # a module that does not take this data: the Python path
+                warnings.warn(f"motorbench.dual_kernel refused the data ({e}); the Python path is used",
+                              stacklevel=2)
+        elif kernel:
+            self.kernel = True
+
+    @property
+    def kernel(self) -> bool:
+        """Which path :meth:`solve` takes: the compiled kernel (True) or the Python code; may be switched."""
+        return self._kernel
+
+    @kernel.setter
+    def kernel(self, on: bool) -> None:
+        if on and self._problem is None:
+            if dual_kernel is None:
+                raise RuntimeError(f"motorbench.dual_kernel is not built ({_REBUILD})")
+            # G by rows without its zeros (CSR: the box and rate rows have one or two entries, so the violations
+            # G dz cost a fifth of the dense product); the kernel holds M and WT and copies the CSR arrays
+            rows, cols = np.nonzero(self.G)
+            indptr = np.searchsorted(rows, np.arange(self._m + 1)).astype(np.intp)
+            self._problem = dual_kernel.Problem(self.M, self.WT, indptr, cols.astype(np.intp), self.G[rows, cols])
+        self._kernel = bool(on)
 
     def _room(self, kmax: int) -> None:
         self._kmax = kmax
@@ -240,11 +275,15 @@ class DualActiveSet:
         ``(G z - h)_i <= tol row_scale_i`` and every multiplier >= 0 (the caller's KKT check decides whether the
         plan is accepted). None if more than ``max_steps`` working-set changes would be needed, or the QP is
         infeasible (a pure dual step that no multiplier blocks). ``start_lam`` (one entry per row, negative ones
-        read as 0): multipliers to leave phase 1 from, e.g. the previous step's shifted by one sample."""
-        if self.kernel:
+        read as 0): multipliers to leave phase 1 from, e.g. the previous step's shifted by one sample. Start rows
+        must be in 0..m-1 (IndexError otherwise: no negative indices counted from the end)."""
+        if self._kernel:
             return self._solve_kernel(b, z_unc, start, row_scale, max_steps, tol, start_lam)
         M, WT, G, diag = self.M, self.WT, self.G, self._diag
         idx = np.array(start, dtype=np.intp)
+        if idx.size and not 0 <= int(idx.min()) <= int(idx.max()) < self._m:
+            bad = int(idx.min()) if idx.min() < 0 else int(idx.max())
+            raise IndexError(f"DualActiveSet.solve: start row {bad} out of range for {self._m} rows")
         steps = 0
         while True:  # factor the start set, dropping rows that depend on earlier ones
             bad = self.factor(idx)

@@ -35,6 +35,16 @@ typedef Py_ssize_t idx_t;
 
 #define COL(c) ((c) * ((c) + 1) / 2)
 
+/* The interface version motorbench.dual_active_set checks (its KERNEL_ABI): raise both with any change of Problem's
+ * or solve's arguments, results or meaning, so that a module built from an older source is not used. */
+#define DUAL_KERNEL_ABI 1
+/* the SHA-256 of this file, passed by setup.py (tests/test_dual_active_set.py compares it with the checkout's) */
+#ifndef DUAL_KERNEL_SOURCE_SHA256
+#define DUAL_KERNEL_SOURCE_SHA256 unknown
+#endif
+#define STR_(x) #x
+#define STR(x) STR_(x)
+
 /* ---------------------------------------------------------------------------------------------------------- */
 /* small dense kernels                                                                                          */
 
@@ -755,7 +765,9 @@ PyMODINIT_FUNC PyInit_dual_kernel(void)
     PyObject *mod = PyModule_Create(&module);
     if (mod == NULL)
         return NULL;
-    if (PyModule_AddObjectRef(mod, "Problem", (PyObject *)&ProblemType) < 0) {
+    if (PyModule_AddObjectRef(mod, "Problem", (PyObject *)&ProblemType) < 0 ||
+        PyModule_AddIntConstant(mod, "ABI", DUAL_KERNEL_ABI) < 0 ||
+        PyModule_AddStringConstant(mod, "SOURCE_SHA256", STR(DUAL_KERNEL_SOURCE_SHA256)) < 0) {
         Py_DECREF(mod);
         return NULL;
     }

@@ -5,9 +5,11 @@ wrong working set rejected by the KKT certificate, path counts summing to the st
 
 from __future__ import annotations
 
-import shutil
-import sysconfig
+import hashlib
+import importlib
+import os
 from pathlib import Path
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -15,7 +17,7 @@ import pytest
 from motorbench import dual_active_set as das_module
 from motorbench.constrained_qp import PATHS, ConstrainedTrackingQP, current_row
 from motorbench.controllers import build_controller
-from motorbench.dual_active_set import KERNEL, PIVOT_MIN, DualActiveSet
+from motorbench.dual_active_set import KERNEL, KERNEL_ABI, PIVOT_MIN, DualActiveSet
 from motorbench.factory import build_context, build_plant, build_signals, initial_state
 from motorbench.kkt import KKT_EXACT, check_kkt, check_kkt_rows
 from motorbench.plant import MotorParameters
@@ -28,7 +30,8 @@ quadprog = pytest.importorskip("quadprog")
 daqp = pytest.importorskip("daqp")
 TOL = 1e-8
 CONFIGS = Path(__file__).resolve().parents[1] / "configs"
-NO_KERNEL = "motorbench.dual_kernel is not built (python setup.py build_ext --inplace, or pip install -e .)"
+BUILD = "python setup.py build_ext --inplace, or pip install -e ."
+NO_KERNEL = f"motorbench.dual_kernel is not built ({BUILD})"
 needs_kernel = pytest.mark.skipif(not KERNEL, reason=NO_KERNEL)
 #: both solve paths: the compiled kernel (skipped when it is not built) and the Python reference
 PATH_PARAMS = [pytest.param(True, id="kernel", marks=needs_kernel), pytest.param(False, id="python")]
@@ -217,41 +220,60 @@ def test_the_kernel_and_the_python_path_plan_the_same_on_the_shipped_limits_scen
     np.testing.assert_allclose(plans[True][0], plans[False][0], rtol=0, atol=2e-11)
 
 
-def installed_by_pip() -> bool:
-    """Whether the motorbench imported here is the one pip installed, whose build ran setup.py: a regular install
-    (its files in site-packages) or an editable one of this checkout (``pip install -e .``, what ``nox -s tests``
-    does). False for a checkout that is only on sys.path (PYTHONPATH), which nothing has built."""
-    import json
-    from importlib.metadata import PackageNotFoundError, distribution
+def kernel_source_matches(module, source: Path) -> bool:
+    """Whether the compiled module was built from this file (setup.py compiles the source's SHA-256 into it)."""
+    return module.SOURCE_SHA256 == hashlib.sha256(source.read_bytes()).hexdigest()
 
-    import motorbench
 
+def test_the_kernel_is_built_where_required():
+    """CI must not lose the kernel silently: with MOTORBENCH_REQUIRE_KERNEL=1 (``nox -s tests``, the CI command,
+    sets it after ``pip install -e .``) motorbench.dual_kernel must have been built and be the one used. Elsewhere
+    (a bare checkout on PYTHONPATH that nothing has built) the test is skipped with the command that builds it."""
+    if os.environ.get("MOTORBENCH_REQUIRE_KERNEL") != "1":
+        if not KERNEL:
+            pytest.skip(NO_KERNEL)
+        return
+    assert KERNEL, f"MOTORBENCH_REQUIRE_KERNEL=1 but {NO_KERNEL}"
+
+
+def test_a_built_kernel_is_built_from_this_checkouts_source(tmp_path):
+    """A compiled module next to motorbench/dual_kernel.c must come from that file (a failed rebuild, e.g. a compile
+    error under the optional extension's warning, leaves the old module in place) and have the interface version
+    dual_active_set calls; a module of another version is not used. The check says no to another source."""
     try:
-        dist = distribution("motorbench")
-    except PackageNotFoundError:
-        return False
-    here = Path(motorbench.__file__).resolve().parent
-    if Path(str(dist.locate_file("motorbench"))).resolve() == here:
-        return True
-    text = dist.read_text("direct_url.json")
-    if not text:
-        return False
-    info = json.loads(text)
-    url = str(info.get("url", ""))
-    return bool(info.get("dir_info", {}).get("editable")) and url.startswith("file://") and \
-        Path(url[len("file://"):]).resolve() == here.parent
+        module = importlib.import_module("motorbench.dual_kernel")
+    except ImportError:
+        pytest.skip(NO_KERNEL)
+    abi = getattr(module, "ABI", None)
+    assert abi == KERNEL_ABI and KERNEL, f"{module.__file__} is a stale build (interface {abi}): rebuild it: {BUILD}"
+    source = Path(das_module.__file__).with_name("dual_kernel.c")
+    if not source.exists():  # an installed wheel carries no source
+        pytest.skip("no motorbench/dual_kernel.c beside the module")
+    assert kernel_source_matches(module, source), \
+        f"{module.__file__} was built from another dual_kernel.c than {source}: rebuild it: {BUILD}"
+    edited = tmp_path / "dual_kernel.c"
+    edited.write_bytes(source.read_bytes() + b"\n")
+    assert not kernel_source_matches(module, edited)
 
 
-def test_the_kernel_is_built_where_a_c_compiler_is():
-    """CI must not lose the kernel silently: where a C compiler is (Python's configured CC) and pip installed the
-    package imported here (``pip install .`` or ``pip install -e .``), setup.py built motorbench.dual_kernel. A bare
-    checkout on PYTHONPATH is skipped with the command that builds it."""
-    cc = (sysconfig.get_config_var("CC") or "").split()
-    if not cc or shutil.which(cc[0]) is None:
-        pytest.skip("no C compiler: the pure-Python path is the one installed")
-    if not KERNEL and not installed_by_pip():
-        pytest.skip(f"a checkout on sys.path that pip did not install: {NO_KERNEL}")
-    assert KERNEL, f"a C compiler ({cc[0]}) is available but {NO_KERNEL}"
+def test_a_kernel_built_for_another_interface_is_ignored_with_a_warning(monkeypatch):
+    versions = {"ABI": KERNEL_ABI}
+
+    def fake_import(name, package=None):
+        if versions is None:
+            raise ImportError(name)
+        return SimpleNamespace(__file__="dual_kernel.so", **versions)
+
+    monkeypatch.setattr(das_module.importlib, "import_module", fake_import)
+    assert das_module._load_kernel() is not None
+    versions = {"ABI": KERNEL_ABI + 1}
+    with pytest.warns(UserWarning, match="built for kernel interface"):
+        assert das_module._load_kernel() is None
+    versions = {}  # a module from before the version was exported
+    with pytest.warns(UserWarning, match="interface None"):
+        assert das_module._load_kernel() is None
+    versions = None
+    assert das_module._load_kernel() is None
 
 
 def small_qp():
@@ -260,6 +282,62 @@ def small_qp():
     G = np.array([[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]])
     h = np.ones(3)
     return H, q, G, h
+
+
+def test_the_kernel_is_chosen_when_first_needed_and_a_refusal_falls_back(monkeypatch):
+    """kernel=False builds nothing for the kernel; switching it on later builds it (the kernel's solve then equals
+    the Python path's), and without a kernel that switch is a clear error. A kernel module that refuses the data
+    (e.g. one left from an older source) makes the default choice the Python path, with a warning; kernel=True
+    passes the refusal on."""
+    H, q, G, h = small_qp()
+    das, z_unc = dual_data(H, q, G, kernel=False)
+    b, rs = G @ z_unc - h, 1.0 + np.abs(h)
+    ref = das.solve(b, z_unc, np.zeros(0, dtype=int), rs, max_steps=10)
+    assert sorted(ref.idx.tolist()) == [0, 1]
+    if KERNEL:
+        das.kernel = True
+        assert das.kernel
+        assert_same(ref, das.solve(b, z_unc, np.zeros(0, dtype=int), rs, max_steps=10), 1.0)
+    built = []
+
+    class Refuses:
+        def __init__(self, *args):
+            built.append(args)
+            raise TypeError("an older interface")
+
+    monkeypatch.setattr(das_module, "dual_kernel", SimpleNamespace(Problem=Refuses))
+    off, _ = dual_data(H, q, G, kernel=False)
+    assert not built and not off.kernel
+    with pytest.warns(UserWarning, match="refused the data"):
+        auto, _ = dual_data(H, q, G, kernel=None)
+    assert len(built) == 1 and not auto.kernel
+    assert_same(ref, auto.solve(b, z_unc, np.zeros(0, dtype=int), rs, max_steps=10), 1.0)
+    with pytest.raises(TypeError, match="older interface"):
+        dual_data(H, q, G, kernel=True)
+    with pytest.raises(TypeError, match="older interface"):
+        off.kernel = True
+    assert not off.kernel
+    monkeypatch.setattr(das_module, "dual_kernel", None)
+    with pytest.raises(RuntimeError, match="not built"):
+        off.kernel = True
+    with pytest.raises(RuntimeError, match="not built"):
+        dual_data(H, q, G, kernel=True)
+    assert not dual_data(H, q, G, kernel=None)[0].kernel
+
+
+@pytest.mark.parametrize("kernel", PATH_PARAMS)
+def test_start_rows_out_of_range_are_refused_on_both_paths(kernel):
+    """A negative start row is not counted from the end (numpy's take would wrap it): both paths refuse it, and a
+    row past the last; no rows at all is refused when the solver is made."""
+    H, q, G, h = small_qp()
+    das, z_unc = dual_data(H, q, G, kernel)
+    b, rs = G @ z_unc - h, 1.0 + np.abs(h)
+    for bad in ([-1], [0, -3], [3], [1, 7]):
+        with pytest.raises(IndexError, match="out of range for 3 rows"):
+            das.solve(b, z_unc, np.array(bad), rs, max_steps=10)
+    assert das.solve(b, z_unc, np.array([2, 0]), rs, max_steps=10) is not None
+    with pytest.raises(ValueError, match="at least one row"):
+        DualActiveSet(np.zeros((0, 0)), np.zeros((0, 3)), np.zeros((0, 3)), kernel=kernel)
 
 
 # ----------------------------------------------------------------------------------------------------------
