@@ -125,9 +125,9 @@ def test_infeasible_rows_are_reported_as_none(kernel):
 # ----------------------------------------------------------------------------------------------------------
 # the compiled kernel against the Python reference
 # ----------------------------------------------------------------------------------------------------------
-def assert_same(ref, got, scale):
-    """The two paths' results: the same working set (as a set; its order is the factor's), multipliers, plan,
-    dz and violations within ~1e-12 relative."""
+def assert_same(ref, got, scale, rel=1e-12, vrel=1e-12):
+    """The two paths' results: the same working set (as a set; its order is the factor's) after the same number of
+    working-set changes, multipliers, plan and dz within ``rel`` relative and violations within ``vrel`` scale."""
     assert (ref is None) == (got is None)
     if ref is None:
         return
@@ -135,11 +135,11 @@ def assert_same(ref, got, scale):
     order = np.argsort(ref.idx)
     back = np.argsort(got.idx)
     lam_scale = max(1.0, float(np.max(np.abs(ref.lam), initial=0.0)))
-    np.testing.assert_allclose(got.lam[back], ref.lam[order], rtol=0, atol=1e-12 * lam_scale)
+    np.testing.assert_allclose(got.lam[back], ref.lam[order], rtol=0, atol=rel * lam_scale)
     z_scale = max(1.0, float(np.max(np.abs(ref.z))))
-    np.testing.assert_allclose(got.z, ref.z, rtol=0, atol=1e-12 * z_scale)
-    np.testing.assert_allclose(got.dz, ref.dz, rtol=0, atol=1e-12 * z_scale)
-    np.testing.assert_allclose(got.violation, ref.violation, rtol=0, atol=1e-12 * scale)
+    np.testing.assert_allclose(got.z, ref.z, rtol=0, atol=rel * z_scale)
+    np.testing.assert_allclose(got.dz, ref.dz, rtol=0, atol=rel * z_scale)
+    np.testing.assert_allclose(got.violation, ref.violation, rtol=0, atol=vrel * scale)
     assert got.steps == ref.steps
 
 
@@ -178,6 +178,39 @@ def test_the_kernel_equals_the_python_path_on_random_qps(dependent):
                     compared += 1
                     gave_up += a is None
     assert compared == 60 * 16 + (60 * 4 if dependent else 0) and 50 < gave_up < compared // 2
+
+
+def tiny_rows_qp(rng):
+    """A QP whose first third of rows is scaled by 1e-6 and sits 0.5 tol inside its bound at z_unc: their huge
+    row_scale / M_jj can make a row within tol (or a working row's own residual) score highest, so the join falls
+    back to the most violated row outside the working set."""
+    n, m = int(rng.integers(3, 8)), int(rng.integers(4, 15))
+    G = rng.normal(size=(m, n))
+    G[:m // 3] *= 1e-6
+    H = np.eye(n) + 0.1 * np.diag(rng.random(n))
+    q = rng.normal(size=n) * 3
+    h = rng.normal(size=m)
+    z_unc = -np.linalg.solve(H, q)
+    h[:m // 3] = G[:m // 3] @ z_unc - 0.5e-10 * (1.0 + np.abs(h[:m // 3]))
+    return H, q, G, h
+
+
+@needs_kernel
+def test_the_kernel_equals_the_python_path_where_the_join_falls_back():
+    """On the tiny-rows QPs, solved from no working rows, both paths take the same decisions: the same working sets
+    after the same number of changes, or both give up (the join's fallback is taken 215 times in 212 of these 300
+    solves, counted on the Python path). These QPs are ill-conditioned on purpose (multipliers up to 2e8), so the
+    values agree to 4.2e-12 relative (plans, multipliers) and the violations to 2.6e-10 of max |b / row_scale|."""
+    rng = np.random.default_rng(3)
+    for _ in range(300):
+        H, q, G, h = tiny_rows_qp(rng)
+        py, z_unc = dual_data(H, q, G, kernel=False)
+        ker, _ = dual_data(H, q, G, kernel=True)
+        rs = 1.0 + np.abs(h)
+        b = G @ z_unc - h
+        a = py.solve(b, z_unc, np.zeros(0, dtype=int), rs, max_steps=200)
+        c = ker.solve(b, z_unc, np.zeros(0, dtype=int), rs, max_steps=200)
+        assert_same(a, c, float(np.max(np.abs(b / rs))), rel=1e-11, vrel=1e-9)
 
 
 @needs_kernel
