@@ -70,10 +70,13 @@ def machine() -> dict[str, object]:
 
 
 def dual_kernel() -> str:
-    """Whether the constrained QP's dual active set ran in the compiled kernel (motorbench/dual_kernel.c)."""
+    """Whether the compiled dual active set (motorbench/dual_kernel.c) was loaded for the run: then every solver uses
+    it unless the kernel refuses its data (a warning in the log); else the Python path."""
     from motorbench import dual_active_set
 
-    return "compiled (motorbench/dual_kernel.c)" if dual_active_set.KERNEL else "not built: the Python path"
+    if dual_active_set.KERNEL:
+        return "the compiled kernel (motorbench/dual_kernel.c), loaded"
+    return "the Python path: the kernel is not built or was ignored as stale (see the import warning)"
 
 
 def shipped_configs() -> list[Path]:

@@ -406,10 +406,11 @@ def _qp_targets(d: dict[str, Any], w, targets: list[list[str]]) -> None:
         targets.append(["... the same on the whole calibrated sequence (lean layer vs DAQP)",
                         f"{us(a)} us vs {us(b)} us", verdict(a <= b)])
     for t in d["qp"][1:]:  # issue 13's targets on the box-only sequences with constrained steps
-        a = (t["full"] or t["win"]).get("lean layer (active set)", {}).get("constrained")
-        b = (t["full"] or t["win"]).get("DAQP", {}).get("constrained")
+        part, what = (t["full"], "whole sequence") if t["full"] else (t["win"], "window")
+        a = part.get("lean layer (active set)", {}).get("constrained")
+        b = part.get("DAQP", {}).get("constrained")
         if a and b and a["n"]:
-            active_set_targets(f"{t['title']} (box only)", "constrained", a, b, targets)
+            active_set_targets(f"{t['title']} (box only, {what})", "constrained", a, b, targets)
     for t in d["qp"][1:]:
         for subset in ("all", "constrained"):
             lc = t["win"].get("lean layer (active set)", {}).get(subset, {}).get("median")
@@ -423,11 +424,11 @@ def _qp_targets(d: dict[str, Any], w, targets: list[list[str]]) -> None:
 
 
 FASTEST_PASS = (
-    "Issue 13's targets (summary table) are judged on the figure of record: every pass runs the whole sequence in "
-    "order from a fresh solver, each step timed on its own, and the median over the passes of each pass's median "
-    "and p99. On this shared 2-core machine a pass's p99 also holds the steps that other processes pre-empted, so "
-    "beside it stands the p99 (and median) over the steps of each step's fastest pass: the cost of the code on that "
-    "step without the pre-emptions, which every pass sees the same history for.")
+    "Issue 13's targets (summary table) are judged on the figure of record: every pass runs the whole sequence (or "
+    "the window, from its first step) in order from a fresh solver, each step timed on its own, and the median over "
+    "the passes of each pass's median and p99. On this shared 2-core machine a pass's p99 also holds the steps that "
+    "other processes pre-empted, so beside it stands the p99 (and median) over the steps of each step's fastest "
+    "pass: the cost of the code on that step without the pre-emptions, which every pass sees the same history for.")
 
 
 def active_set_targets(title: str, subset: str, a: dict[str, Any], b: dict[str, Any],
@@ -468,12 +469,12 @@ def render_qp_rows(rows: Any, w, targets: list[list[str]]) -> None:
     w("")
     _render_sequences(rows, w)
     for s in rows:
-        full = s["full"] or s["win"]
+        full, what = (s["full"], "whole sequence") if s["full"] else (s["win"], "window")
         for subset in ("constrained",):
             a = full.get("QP layer (active set)", {}).get(subset)
             b = full.get("DAQP", {}).get(subset)
             if a and b:
-                active_set_targets(s["title"], subset, a, b, targets)
+                active_set_targets(f"{s['title']} ({what})", subset, a, b, targets)
             for name in ("QP layer (active set)", "QP layer (default)"):
                 v = full.get(name, {}).get("all")
                 if v:

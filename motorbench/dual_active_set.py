@@ -38,9 +38,11 @@ for another interface version than :data:`KERNEL_ABI` (left from an older source
 
 from __future__ import annotations
 
+import hashlib
 import importlib
 import math
 import warnings
+from pathlib import Path
 from types import ModuleType
 from typing import Any
 
@@ -62,6 +64,12 @@ def _load_kernel() -> ModuleType | None:
     if abi != KERNEL_ABI:
         warnings.warn(f"{module.__file__} was built for kernel interface {abi}, this code calls {KERNEL_ABI}: it is "
                       f"ignored and the Python path used (rebuild it: {_REBUILD})", stacklevel=2)
+        return None
+    # a checkout (or an editable install) has the source beside the module: a build of other source is stale
+    source = Path(__file__).with_name("dual_kernel.c")
+    if source.is_file() and getattr(module, "SOURCE_SHA256", None) != hashlib.sha256(source.read_bytes()).hexdigest():
+        warnings.warn(f"{module.__file__} was built from another version of {source.name}: it is ignored and the "
+                      f"Python path used (rebuild it: {_REBUILD})", stacklevel=2)
         return None
     return module
 
@@ -97,8 +105,8 @@ class DualResult:
 
 class DualActiveSet:
     """The dual active-set solver for fixed ``M = G H^-1 G'`` (m, m), ``WT = (H^-1 G')'`` (m, nz) and ``G``, with
-    m >= 1 rows. ``kernel``: solve with the compiled kernel (None: when it is built and takes the data, else the
-    Python path with a warning; True: it must)."""
+    m >= 1 rows. ``kernel``: solve with the compiled kernel (None: when it is built, else the Python path, with a
+    warning only if the kernel refuses the data; True: it must; False: the Python path)."""
 
     def __init__(self, M: np.ndarray, WT: np.ndarray, G: np.ndarray, *, kernel: bool | None = None) -> None:
         if kernel and dual_kernel is None:
@@ -106,8 +114,11 @@ class DualActiveSet:
         self.M = np.ascontiguousarray(M, dtype=float)
         self.WT = np.ascontiguousarray(WT, dtype=float)
         self.G = np.ascontiguousarray(G, dtype=float)
-        if self.M.shape[0] < 1:
-            raise ValueError("DualActiveSet needs at least one row")
+        m = self.M.shape[0] if self.M.ndim == 2 else 0
+        if m < 1 or self.M.shape != (m, m) or self.WT.ndim != 2 or self.WT.shape[0] != m \
+                or self.G.shape != self.WT.shape:
+            raise ValueError(f"DualActiveSet needs at least one row, M (m, m) and WT, G (m, nz) of one shape; got M "
+                             f"{self.M.shape}, WT {self.WT.shape}, G {self.G.shape}")
         self._diag = np.ascontiguousarray(np.diag(self.M))
         pos = self._diag > 0.0
         self._pivot_min = PIVOT_MIN * self._diag  # the smallest squared pivot a row joins with
@@ -236,6 +247,8 @@ class DualActiveSet:
         lb, ib = self._lb, self._ib
         lam_old = lb[:k]
         bad_rows = np.flatnonzero(trial < 0.0)
+        if not bad_rows.size:  # a trial with NaN and no negative entry (rounding broke down): give up, as the kernel
+            return False
         lo = lam_old[bad_rows]
         ratios = lo / (lo - trial[bad_rows])
         q = int(ratios.argmin())

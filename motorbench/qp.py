@@ -50,19 +50,18 @@ only with a KKT certificate: primal feasibility of the free entries (1e-9 V; the
 multiplier wrong-signed by more than 1e-10 lambda_min(H), stationarity ``H U + g + lambda = 0`` measured by one
 mat-vec to ``KKT_EXACT``'s 1e-9 relative (``TrackingQP._certified``), complementarity by construction (lambda is
 zero off the bounds, U is the bound on them); a certified set is *the* optimum (to rounding, not to an
-interior-point tolerance). PIQP's plans are certified by ``kkt.check_box_kkt``. The first candidate is the
-previous step's active set shifted by one sample (the receding horizon; correct on ~90 % of the steps of a
-transition); an active set that is one run of bounds {a..b-1} is solved from cached inverse Cholesky factors of
-(H^-1)[a:, a:] (three mat-vecs, no factorisation: the iteration's step on that set; a tail {a..N-1} or a head
-{0..b-1} from blocks of triangular factors of H^-1 built once, two mat-vecs), and the iteration stays on
-such solves while its sets are one run; where that does not settle and the plan saturates at its far end, tails
-``{m..N-1}`` at one bound are tried by bisection (each candidate from the same tail factors: no factorisation
-either); other shapes go through the primal-dual active-set iteration with a gathered factorisation.
-Every solver option
-(``CONSTRAINED_SOLVERS``) runs it first except ``piqp_direct``: the default ``"piqp"`` with at most
-``min(max(20, N // 5), DEFAULT_PATH_STEPS)`` active sets of that iteration, ``"active_set"`` with
-``max(20, N // 5)`` (the same for N <= 150); PIQP solves the steps where it does not settle (status
-``"solved"``). Measured in docs/performance.md.
+interior-point tolerance). PIQP's plans are certified by ``kkt.check_box_kkt``. The first candidate is the previous
+step's active set shifted by one sample (the receding horizon; on the +-20 V, 0.1 s Case III transition of
+docs/performance.md it is the optimal set on 133 of the 148 constrained steps); an active set that is one run of
+bounds {a..b-1} is solved from cached inverse Cholesky factors of (H^-1)[a:, a:] (three mat-vecs, no factorisation:
+the iteration's step on that set; a tail {a..N-1} or a head {0..b-1} from blocks of triangular factors of H^-1 built
+once, two mat-vecs), and the iteration stays on such solves while its sets are one run; where that does not settle
+and the plan saturates at its far end, tails ``{m..N-1}`` at one bound are tried by bisection (each candidate from
+the same tail factors: no factorisation either); other shapes go through the primal-dual active-set iteration with a
+gathered factorisation. Every solver option (``CONSTRAINED_SOLVERS``) runs it first except ``piqp_direct``: the
+default ``"piqp"`` with at most ``min(max(20, N // 5), DEFAULT_PATH_STEPS)`` active sets of that iteration,
+``"active_set"`` with ``max(20, N // 5)`` (the same for N <= 150); PIQP solves the steps where it does not settle
+(status ``"solved"``). Measured in docs/performance.md.
 
 Polishing. Whenever PIQP solves a QP (where the active set did not settle, or on every constrained step with
 ``constrained="piqp_direct"``), the bounds its multipliers identify as active are solved exactly by the same
@@ -154,7 +153,7 @@ def _run_cache(L: np.ndarray) -> dict[int, np.ndarray]:
 
 
 def _frozen(M: np.ndarray) -> np.ndarray:
-    """A read-only C-ordered copy of M."""
+    """M read-only and C-ordered: M itself if it owns its C-ordered data, else a copy."""
     M = np.ascontiguousarray(M)
     if not M.flags.owndata:
         M = M.copy()
@@ -406,7 +405,8 @@ class TrackingQP:
         # the default solver's: the same iteration, at most DEFAULT_PATH_STEPS active sets (as constrained_qp)
         self._as_steps = self._as_max_iter if constrained == "active_set" else min(self._as_max_iter,
                                                                                    DEFAULT_PATH_STEPS)
-        # what _run_steps reads on every step, in one attribute (each attribute load costs on the hot path)
+        # what _run_steps reads on every step, in one attribute (each attribute load costs on the hot path); the
+        # bounds and matrices are fixed after __init__ (as everywhere in this class)
         self._run_env = (N, u_min, u_max, Hinv, Hc, self._runs, self._tail_plan, self._tail_factor, self._head_plan,
                          self._head_factor, self._buf_t, self._buf_r, _TOL_X, _TOL_LAMBDA * self._lam_min,
                          KKT_EXACT.stationarity ** 2)

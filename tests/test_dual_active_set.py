@@ -262,11 +262,23 @@ def test_the_kernel_is_built_where_required():
     """CI must not lose the kernel silently: with MOTORBENCH_REQUIRE_KERNEL=1 (``nox -s tests``, the CI command,
     sets it after ``pip install -e .``) motorbench.dual_kernel must have been built and be the one used. Elsewhere
     (a bare checkout on PYTHONPATH that nothing has built) the test is skipped with the command that builds it."""
-    if os.environ.get("MOTORBENCH_REQUIRE_KERNEL") != "1":
-        if not KERNEL:
-            pytest.skip(NO_KERNEL)
-        return
-    assert KERNEL, f"MOTORBENCH_REQUIRE_KERNEL=1 but {NO_KERNEL}"
+    verdict = kernel_requirement(os.environ.get("MOTORBENCH_REQUIRE_KERNEL"), KERNEL)
+    if verdict == "skip":
+        pytest.skip(NO_KERNEL)
+    assert verdict == "ok", f"MOTORBENCH_REQUIRE_KERNEL=1 but {NO_KERNEL}"
+
+
+def kernel_requirement(require: str | None, built: bool) -> str:
+    """"ok", "skip" or "fail": the kernel test's rule for the environment's MOTORBENCH_REQUIRE_KERNEL."""
+    if built:
+        return "ok"
+    return "fail" if require == "1" else "skip"
+
+
+def test_the_kernel_requirement_says_no_when_required_and_not_built():
+    assert kernel_requirement("1", False) == "fail"
+    assert kernel_requirement(None, False) == "skip" and kernel_requirement("0", False) == "skip"
+    assert kernel_requirement("1", True) == "ok" and kernel_requirement(None, True) == "ok"
 
 
 def test_a_built_kernel_is_built_from_this_checkouts_source(tmp_path):
@@ -298,7 +310,15 @@ def test_a_kernel_built_for_another_interface_is_ignored_with_a_warning(monkeypa
         return SimpleNamespace(__file__="dual_kernel.so", **versions)
 
     monkeypatch.setattr(das_module.importlib, "import_module", fake_import)
-    assert das_module._load_kernel() is not None
+    source = Path(das_module.__file__).with_name("dual_kernel.c")
+    if source.is_file():  # beside its source, a module must also be built from it
+        versions["SOURCE_SHA256"] = hashlib.sha256(source.read_bytes()).hexdigest()
+        assert das_module._load_kernel() is not None
+        versions["SOURCE_SHA256"] = "0" * 64
+        with pytest.warns(UserWarning, match="built from another version of dual_kernel.c"):
+            assert das_module._load_kernel() is None
+    else:
+        assert das_module._load_kernel() is not None
     versions = {"ABI": KERNEL_ABI + 1}
     with pytest.warns(UserWarning, match="built for kernel interface"):
         assert das_module._load_kernel() is None
@@ -371,6 +391,35 @@ def test_start_rows_out_of_range_are_refused_on_both_paths(kernel):
     assert das.solve(b, z_unc, np.array([2, 0]), rs, max_steps=10) is not None
     with pytest.raises(ValueError, match="at least one row"):
         DualActiveSet(np.zeros((0, 0)), np.zeros((0, 3)), np.zeros((0, 3)), kernel=kernel)
+    # data of mismatched shapes are refused by both paths alike (not handed to the Python path by a kernel refusal)
+    for M, WT, Gm in ((np.eye(3)[:2], np.eye(3), np.eye(3)), (np.eye(3), np.eye(3)[:2], np.eye(3)[:2]),
+                      (np.eye(3), np.eye(3), np.eye(3)[:, :2])):
+        with pytest.raises(ValueError, match=r"M \(m, m\) and WT, G \(m, nz\) of one shape"):
+            DualActiveSet(M, WT, Gm, kernel=kernel)
+
+
+def test_nan_data_give_the_same_answer_on_both_paths():
+    """A NaN in the dual's linear term (rounding broken down upstream) never raises inside the solve and never gives
+    an all-finite result (its plan or its violations carry the NaN, so the caller's certificate says no); the kernel
+    and the Python path agree on None versus a result."""
+    outcomes = {}
+    for path in ((False, True) if KERNEL else (False,)):
+        rng = np.random.default_rng(5)
+        got = []
+        for trial in range(40):
+            n, m = int(rng.integers(3, 10)), int(rng.integers(4, 20))
+            H, q, G, h = random_qp(rng, n, m)
+            das, z_unc = dual_data(H, q, G, path)
+            b = G @ z_unc - h
+            b[int(rng.integers(m))] = np.nan
+            start = np.sort(rng.choice(m, size=min(m, n) // 2, replace=False))
+            lam = rng.normal(size=m) if trial % 2 else None
+            res = das.solve(b, z_unc, start, 1.0 + np.abs(h), max_steps=50, start_lam=lam)
+            got.append(None if res is None else bool(np.isfinite(res.z).all() and np.isfinite(res.violation).all()))
+        assert not any(got), path
+        outcomes[path] = got
+    if KERNEL:
+        assert outcomes[True] == outcomes[False]
 
 
 # ----------------------------------------------------------------------------------------------------------
