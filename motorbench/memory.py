@@ -33,7 +33,8 @@ __all__ = ["MemoryEstimate", "available_memory", "check_memory", "estimate_task_
 FLOAT = 8
 #: Peak bytes per sample of one closed-loop task besides the controller (measured 380 B for the LQI, rounded up).
 SERIES_BYTES_PER_STEP = 600
-#: N x N float64 matrices alive at the peak of a flat MPC's construction (measured 27 at N = 400, rounded up).
+#: N x N float64 matrices alive at the peak of a flat MPC's construction (measured 27 at N = 400; 16.5 since the
+#: box active set keeps two triangular factors instead of its tail matrices; kept as a bound with margin).
 QP_MATRICES = 32
 #: The active-set run factors are cached only up to this horizon (``qp._TAIL_CACHE_MAX_N``).
 TAIL_CACHE_MAX_N = 200
