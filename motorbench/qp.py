@@ -170,6 +170,28 @@ def _posv(M: np.ndarray, b: np.ndarray) -> np.ndarray | None:
     return x if info == 0 else None
 
 
+def _stationary(r2: float, lam2: float, n_lam: int, stat2: float) -> bool:
+    """``max|r| <= KKT_EXACT.stationarity * max(max|lam|, 1)`` for the residual r with ``r2 = ||r||_2^2`` and
+    ``lam2 = ||lam||_2^2`` (``stat2``: the tolerance squared), tested in 2-norms (dot products instead of
+    reductions): ``||r||_2 >= max|r|`` and ``||lam||_2 / sqrt(n_lam) <= max|lam|`` (``n_lam``: the nonzero
+    multipliers), so the test is at least as strict (by up to sqrt(N n_lam); rounding leaves ~1e-13 relative, far
+    inside)."""
+    return r2 <= stat2 * max(lam2 / n_lam if n_lam else 0.0, 1.0)
+
+
+def _run_certificate(r: np.ndarray, a: int, b: int, upper: bool, tol_l: float, stat2: float) -> bool | None:
+    """The certificate of a plan whose active set is the one run ``a..b-1`` at the upper (or lower) bound, from
+    ``r = H (u_unc - U) = -(H U + g)``: None if the measured multipliers ``r[a:b]`` have the wrong sign by more than
+    ``tol_l`` (r untouched), else whether r vanishes off the run (:func:`_stationary`; ``r[a:b]`` is zeroed, so r is
+    then the residual off the run). The free entries' feasibility is the caller's."""
+    lam = r[a:b]
+    if (lam[lam.argmin()] < -tol_l) if upper else (lam[lam.argmax()] > tol_l):
+        return None
+    lam2 = float(lam @ lam)
+    r[a:b] = 0.0
+    return _stationary(float(r @ r), lam2, b - a, stat2)
+
+
 def _prefix(label: str) -> str:
     return f"{label}: " if label else ""
 
@@ -767,14 +789,11 @@ class TrackingQP:
                 r = np.dot(Hc, np.subtract(u_unc, U, out=buf_t), out=buf_r)  # H (u_unc - U)
                 lam = r[a:b]
             if feasible and (measured or (lam[lam.argmin()] >= -tol_l if upper else lam[lam.argmax()] <= tol_l)):
-                # the certificate of _run_certified, inlined (a method call costs about as much as a numpy call)
                 if not measured:
                     r = np.dot(Hc, np.subtract(u_unc, U, out=buf_t), out=buf_r)  # measured multipliers on the run
-                lam_m = r[a:b]
-                if lam_m[lam_m.argmin()] >= -tol_l if upper else lam_m[lam_m.argmax()] <= tol_l:
-                    lam2 = float(lam_m @ lam_m)
-                    r[a:b] = 0.0  # r is now the residual off the run: _stationary's test
-                    if float(r @ r) > stat2 * max(lam2 / n, 1.0):
+                certified = _run_certificate(r, a, b, upper, tol_l, stat2)
+                if certified is not None:  # the measured multipliers' signs are right
+                    if not certified:
                         self._set_masks(a, b, upper)
                         return None, k
                     if u_hi > hi:  # a free entry within tol_x above the box: clipped (as np.clip would)
@@ -808,27 +827,16 @@ class TrackingQP:
     def _run_certified(self, U: np.ndarray, u_unc: np.ndarray, a: int, b: int, upper: bool) -> bool:
         """The certificate of a plan whose active set is the one run ``a..b-1`` at the upper (or lower) bound: the
         multipliers measured, ``r = H (u_unc - U) = -(H U + g)``, have the bound's sign on the run (within
-        1e-10 lambda_min(H)) and vanish off it (:meth:`_stationary`); the free entries' feasibility is the caller's."""
+        1e-10 lambda_min(H)) and vanish off it (:func:`_stationary`); the free entries' feasibility is the caller's."""
         r = np.subtract(u_unc, U, out=self._buf_t)
         r = np.dot(self._Hc, r, out=self._buf_r)
-        lam = r[a:b]
-        tol = _TOL_LAMBDA * self._lam_min
-        if (lam[lam.argmin()] < -tol) if upper else (lam[lam.argmax()] > tol):
-            return False
-        off2 = 0.0  # ||r||^2 off the run
-        if a:
-            h = r[:a]
-            off2 = float(h @ h)
-        if b < r.size:
-            t = r[b:]
-            off2 += float(t @ t)
-        return self._stationary(off2, lam, b - a)
+        return bool(_run_certificate(r, a, b, upper, _TOL_LAMBDA * self._lam_min, KKT_EXACT.stationarity ** 2))
 
     def _certified(self, U: np.ndarray, lam: np.ndarray, u_unc: np.ndarray) -> bool:
         """Stationarity of an active-set plan, measured: ``H U + g + lambda = 0`` with ``g = -H u_unc`` and the
         iteration's signed multipliers ``lam`` (zero on the free entries), i.e. ``H (u_unc - U) = lam`` to
         ``KKT_EXACT.stationarity`` relative to ``max|lam|`` (at most check_kkt's scale, so at least as strict;
-        :meth:`_stationary`). The
+        :func:`_stationary`). The
         rest of the KKT certificate is checked where the iteration has it: primal feasibility of the free entries
         (1e-9 V; the bound entries are the bounds), multiplier signs (1e-10 lambda_min(H)), complementarity by
         construction (lambda is zero off the bounds, U is the bound on them). One mat-vec (the tail sets of
@@ -838,16 +846,7 @@ class TrackingQP:
         r = np.subtract(u_unc, U, out=self._buf_t)
         r = self._Hc @ r
         r -= lam
-        return self._stationary(float(r @ r), lam, int(np.count_nonzero(lam)))
-
-    @staticmethod
-    def _stationary(r2: float, lam: np.ndarray, n_lam: int) -> bool:
-        """``max|r| <= KKT_EXACT.stationarity * max(max|lam|, 1)`` for the residual r with ``r2 = ||r||_2^2``,
-        tested in 2-norms (dot products instead of reductions): ``||r||_2 >= max|r|`` and
-        ``||lam||_2 / sqrt(n_lam) <= max|lam|`` (``n_lam``: the nonzero multipliers), so the test is at least as
-        strict (by up to sqrt(N n_lam); rounding leaves ~1e-13 relative, far inside)."""
-        scale2 = max(float(lam @ lam) / n_lam if n_lam else 0.0, 1.0)
-        return r2 <= KKT_EXACT.stationarity ** 2 * scale2
+        return _stationary(float(r @ r), float(lam @ lam), int(np.count_nonzero(lam)), KKT_EXACT.stationarity ** 2)
 
     def _tail(self, u_unc: np.ndarray, b: float) -> tuple[QPSolution | None, int, int]:
         """Try the active set ``{m..N-1}`` at the bound b (the far end of the plan saturated, the common case of
