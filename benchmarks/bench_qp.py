@@ -518,26 +518,43 @@ WARM.update({"QP layer (active set)": "working set and multipliers of the previo
 # ----------------------------------------------------------------------------------------------------------
 # runs
 # ----------------------------------------------------------------------------------------------------------
-def run_contender(name: str, seq: dict[str, Any], idx: np.ndarray, repeats: int,
-                  contenders: dict[str, Callable] | None = None) -> dict[str, Any]:
-    times = []
-    plans = None
+def run_pass(name: str, seq: dict[str, Any], idx: np.ndarray,
+             contenders: dict[str, Callable] | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """One pass: a fresh solver of contender ``name`` runs the steps ``idx`` in order; returns (times, plans)."""
+    solve = (contenders or CONTENDERS)[name](seq)
+    t = np.empty(idx.size)
+    P = np.empty((idx.size, seq["N"]))
+    clock = time.perf_counter
+    with _quiet_stdout():
+        for j, k in enumerate(idx):
+            t0 = clock()
+            x = solve(k)
+            t[j] = clock() - t0
+            P[j] = x
+    return t, P
+
+
+def run_contenders(jobs: list[tuple[str, np.ndarray]], seq: dict[str, Any], repeats: int,
+                   contenders: dict[str, Callable] | None = None) -> dict[int, dict[str, Any]]:
+    """``repeats`` passes of every job (contender, steps), interleaved: pass r of every job runs before pass r + 1
+    of any, so a burst of load on the shared machine falls on every contender alike instead of on the passes of
+    one. A contender whose first pass has a median above SLOW_SOLVE runs once (its figures are per solve). Returns,
+    per job index, {"times": [per pass], "plans": the last pass's plans} or {"error": message}."""
+    out: dict[int, dict[str, Any]] = {j: {"times": [], "plans": None} for j in range(len(jobs))}
     for rep in range(repeats):
-        if rep and np.median(times[0]) > SLOW_SOLVE:  # a slow peer: one pass (the table's figures are per solve)
-            break
-        solve = (contenders or CONTENDERS)[name](seq)
-        t = np.empty(idx.size)
-        P = np.empty((idx.size, seq["N"]))
-        clock = time.perf_counter
-        with _quiet_stdout():
-            for j, k in enumerate(idx):
-                t0 = clock()
-                x = solve(k)
-                t[j] = clock() - t0
-                P[j] = x
-        times.append(t)
-        plans = P
-    return {"times": times, "plans": plans}
+        for j, (name, idx) in enumerate(jobs):
+            res = out[j]
+            if "error" in res or (rep and np.median(res["times"][0]) > SLOW_SOLVE):
+                continue
+            try:
+                t, P = run_pass(name, seq, idx, contenders)
+            except Exception as exc:  # a peer that is missing or fails must not stop the benchmark
+                out[j] = {"error": f"{type(exc).__name__}: {exc}"}
+                print(f"    {name}: {exc}")
+                continue
+            res["times"].append(t)
+            res["plans"] = P
+    return out
 
 
 def summarise(result: dict[str, Any], ref: np.ndarray, mask: np.ndarray) -> dict[str, float]:
@@ -620,25 +637,24 @@ def _bench(title: str, seq: dict[str, Any], ref_all: np.ndarray, contenders: dic
                            "window": [int(win[0]), int(win[-1])], "window_constrained": int(cons[win].sum()),
                            "ts": seq["ts"], "lo": seq["lo"], "hi": seq["hi"], "N": seq["N"],
                            "full": {}, "win": {}, **extra}
-    for name in contenders:
-        idxs = [("win", win)] + ([("full", all_idx)] if name in FAST_SOLVERS and n > win.size else [])
-        for key, idx in idxs:
-            try:
-                r = run_contender(name, seq, idx, repeats, contenders)
-            except Exception as exc:  # a peer that is missing or fails must not stop the benchmark
-                res[key][name] = {"error": f"{type(exc).__name__}: {exc}"}
-                print(f"    {name}: {exc}")
-                continue
-            ref = ref_all[idx]
-            c = cons[idx]
-            res[key][name] = {"all": summarise(r, ref, np.ones(idx.size, dtype=bool)),
-                              "constrained": summarise(r, ref, c),
-                              "unconstrained": summarise(r, ref, ~c)}
-            s = res[key][name]
-            print(f"    [{key:4s}] {name:22s} all: med {s['all']['median'] * 1e6:8.1f} us p99 "
-                  f"{s['all']['p99'] * 1e6:8.1f} | constrained: med {s['constrained']['median'] * 1e6:8.1f} us "
-                  f"p99 {s['constrained']['p99'] * 1e6:8.1f} | du0 {s['all']['du0']:.1e} dU {s['all']['dU']:.1e}",
-                  flush=True)
+    jobs = [(key, name, idx) for name in contenders
+            for key, idx in [("win", win)] + ([("full", all_idx)] if name in FAST_SOLVERS and n > win.size else [])]
+    runs = run_contenders([(name, idx) for _, name, idx in jobs], seq, repeats, contenders)
+    for j, (key, name, idx) in enumerate(jobs):
+        r = runs[j]
+        if "error" in r:
+            res[key][name] = {"error": r["error"]}
+            continue
+        ref = ref_all[idx]
+        c = cons[idx]
+        res[key][name] = {"all": summarise(r, ref, np.ones(idx.size, dtype=bool)),
+                          "constrained": summarise(r, ref, c),
+                          "unconstrained": summarise(r, ref, ~c)}
+        s = res[key][name]
+        print(f"    [{key:4s}] {name:22s} all: med {s['all']['median'] * 1e6:8.1f} us p99 "
+              f"{s['all']['p99'] * 1e6:8.1f} | constrained: med {s['constrained']['median'] * 1e6:8.1f} us "
+              f"p99 {s['constrained']['p99'] * 1e6:8.1f} | du0 {s['all']['du0']:.1e} dU {s['all']['dU']:.1e}",
+              flush=True)
     return res
 
 

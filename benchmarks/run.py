@@ -29,6 +29,8 @@ TARGET_MPC_P99 = 250e-6
 TARGET_QP_VS_PIQP = 10.0
 TARGET_REPRODUCTION = 60.0
 TARGET_SPEEDUP = 1.7
+#: Passes per QP sequence and contender in a full run (interleaved across contenders; bench_qp.run_contenders).
+QP_PASSES = 5
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -48,6 +50,8 @@ def main(argv: list[str] | None = None) -> int:
         print(f"wrote {args.out} from {args.render}")
         return 0
     repeats = args.repeats or (1 if args.quick else 3)
+    # the QP sequences: more passes (each is cheap; their median is the figure of record of issue 13's targets)
+    qp_passes = repeats if args.quick or args.repeats else QP_PASSES
     skip = set(args.skip) | ({"reproduction"} if args.quick else set())
 
     import bench_end_to_end
@@ -57,7 +61,7 @@ def main(argv: list[str] | None = None) -> int:
     import bench_steps
 
     t_start = time.perf_counter()
-    data: dict[str, Any] = {"machine": machine(), "quick": args.quick, "repeats": repeats}
+    data: dict[str, Any] = {"machine": machine(), "quick": args.quick, "repeats": repeats, "qp_passes": qp_passes}
     if "end_to_end" not in skip:  # first: the whole commands on the quietest machine of the run
         print("end-to-end commands ...", flush=True)
         data["end_to_end"] = bench_end_to_end.bench_end_to_end(args.quick, repeats)
@@ -70,10 +74,10 @@ def main(argv: list[str] | None = None) -> int:
         data["breakdown"] = bench_steps.breakdown(args.quick)
     if "qp" not in skip:
         print("QP layer vs peers ...", flush=True)
-        data["qp"] = bench_qp.bench_qp(args.quick, repeats, 600 if args.quick else 3000)
+        data["qp"] = bench_qp.bench_qp(args.quick, qp_passes, 600 if args.quick else 3000)
         print("QP layer with rate and current rows vs peers ...", flush=True)
         try:
-            data["qp_rows"] = bench_qp.bench_qp_rows(args.quick, repeats, 600)  # peers take ms per QP here
+            data["qp_rows"] = bench_qp.bench_qp_rows(args.quick, qp_passes, 600)  # peers take ms per QP here
         except Exception as exc:  # e.g. the shipped limits config missing: report it, keep the other sections
             data["qp_rows"] = {"error": f"{type(exc).__name__}: {exc}"}
     if "parallel" not in skip:
@@ -132,7 +136,9 @@ def render(d: dict[str, Any]) -> str:
         ["dual active set (rows beyond the box)", m.get("dual_kernel", "not recorded")],
         ["versions", ", ".join(f"{k} {v}" for k, v in m["versions"].items())],
         ["load average (1/5/15 min) at start", loads], ["load average at end", loade],
-        ["repeats per measurement", d["repeats"]], ["benchmark wall time", f"{d['wall']:.0f} s"],
+        ["repeats per measurement", d["repeats"]],
+        ["passes per QP sequence and contender (interleaved)", d.get("qp_passes", d["repeats"])],
+        ["benchmark wall time", f"{d['wall']:.0f} s"],
     ]))
     w("")
     w("The machine is shared: other processes ran during the measurement (see the load average; 2.0 means both "
@@ -426,9 +432,11 @@ def _qp_targets(d: dict[str, Any], w, targets: list[list[str]]) -> None:
 FASTEST_PASS = (
     "Issue 13's targets (summary table) are judged on the figure of record: every pass runs the whole sequence (or "
     "the window, from its first step) in order from a fresh solver, each step timed on its own, and the median over "
-    "the passes of each pass's median and p99. On this shared 2-core machine a pass's p99 also holds the steps that "
-    "other processes pre-empted, so beside it stands the p99 (and median) over the steps of each step's fastest "
-    "pass: the cost of the code on that step without the pre-emptions, which every pass sees the same history for.")
+    "the passes of each pass's median and p99. The passes are interleaved: pass r of every contender runs before "
+    "pass r + 1 of any, so a burst of load falls on every contender alike. On this shared 2-core machine a pass's "
+    "p99 also holds the steps that other processes pre-empted (a pre-emption costs a scheduler tick, ~4 ms), so "
+    "beside it stands the p99 (and median) over the steps of each step's fastest pass: the cost of the code on that "
+    "step without the pre-emptions, which every pass sees the same history for.")
 
 
 def active_set_targets(title: str, subset: str, a: dict[str, Any], b: dict[str, Any],
