@@ -9,7 +9,7 @@ nox.options.reuse_existing_virtualenvs = True
 @nox.session
 def tests(session: nox.Session) -> None:
     """Install motorbench with its test extras and run the test suite; the install must have built the compiled
-    kernel (MOTORBENCH_REQUIRE_KERNEL: tests/test_dual_active_set.py fails without it instead of skipping)."""
+    kernels (MOTORBENCH_REQUIRE_KERNEL: tests/test_kernels.py fails without one instead of skipping)."""
     session.install("-e", ".[test]")
     session.run("pytest", "-q", *session.posargs, env={"MOTORBENCH_REQUIRE_KERNEL": "1"})
 

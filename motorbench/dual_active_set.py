@@ -33,48 +33,25 @@ Compiled kernel: when ``motorbench.dual_kernel`` (motorbench/dual_kernel.c, buil
 :meth:`DualActiveSet.solve` runs the same algorithm there, with the same decisions and tolerances, on the same
 buffers; its results equal this module's to rounding (tests/test_dual_active_set.py runs both). The Python code
 below is the reference and the fallback (``DualActiveSet(..., kernel=False)``, or no kernel built). A module built
-for another interface version than :data:`KERNEL_ABI` (left from an older source) is ignored with a warning.
+for another interface version than :data:`KERNEL_ABI`, or from another version of its source, is ignored with a
+warning (motorbench.kernels).
 """
 
 from __future__ import annotations
 
-import hashlib
-import importlib
 import math
 import warnings
-from pathlib import Path
-from types import ModuleType
 from typing import Any
 
 import numpy as np
 import scipy.linalg
 
+from . import kernels
+
 #: The interface version of motorbench/dual_kernel.c this module calls (DUAL_KERNEL_ABI there).
 KERNEL_ABI = 1
 
-_REBUILD = "python setup.py build_ext --inplace, or pip install -e ."
-
-
-def _load_kernel() -> ModuleType | None:
-    try:
-        module = importlib.import_module(".dual_kernel", __package__)
-    except ImportError:  # not built (no C compiler at install): the Python path
-        return None
-    abi = getattr(module, "ABI", None)
-    if abi != KERNEL_ABI:
-        warnings.warn(f"{module.__file__} was built for kernel interface {abi}, this code calls {KERNEL_ABI}: it is "
-                      f"ignored and the Python path used (rebuild it: {_REBUILD})", stacklevel=2)
-        return None
-    # a checkout (or an editable install) has the source beside the module: a build of other source is stale
-    source = Path(__file__).with_name("dual_kernel.c")
-    if source.is_file() and getattr(module, "SOURCE_SHA256", None) != hashlib.sha256(source.read_bytes()).hexdigest():
-        warnings.warn(f"{module.__file__} was built from another version of {source.name}: it is ignored and the "
-                      f"Python path used (rebuild it: {_REBUILD})", stacklevel=2)
-        return None
-    return module
-
-
-dual_kernel = _load_kernel()
+dual_kernel = kernels.load("dual_kernel", KERNEL_ABI)
 
 __all__ = ["KERNEL", "KERNEL_ABI", "DualActiveSet", "DualResult"]
 
@@ -110,7 +87,7 @@ class DualActiveSet:
 
     def __init__(self, M: np.ndarray, WT: np.ndarray, G: np.ndarray, *, kernel: bool | None = None) -> None:
         if kernel and dual_kernel is None:
-            raise RuntimeError(f"motorbench.dual_kernel is not built ({_REBUILD})")
+            raise RuntimeError(kernels.not_built("dual_kernel"))
         self.M = np.ascontiguousarray(M, dtype=float)
         self.WT = np.ascontiguousarray(WT, dtype=float)
         self.G = np.ascontiguousarray(G, dtype=float)
@@ -148,7 +125,7 @@ class DualActiveSet:
     def kernel(self, on: bool) -> None:
         if on and self._problem is None:
             if dual_kernel is None:
-                raise RuntimeError(f"motorbench.dual_kernel is not built ({_REBUILD})")
+                raise RuntimeError(kernels.not_built("dual_kernel"))
             # G by rows without its zeros (CSR: the box and rate rows have one or two entries, so the violations
             # G dz cost a fifth of the dense product); the kernel holds M and WT and copies the CSR arrays
             rows, cols = np.nonzero(self.G)

@@ -5,9 +5,6 @@ wrong working set rejected by the KKT certificate, path counts summing to the st
 
 from __future__ import annotations
 
-import hashlib
-import importlib
-import os
 from pathlib import Path
 from types import SimpleNamespace
 
@@ -17,7 +14,7 @@ import pytest
 from motorbench import dual_active_set as das_module
 from motorbench.constrained_qp import PATHS, ConstrainedTrackingQP, current_row
 from motorbench.controllers import build_controller
-from motorbench.dual_active_set import KERNEL, KERNEL_ABI, PIVOT_MIN, DualActiveSet
+from motorbench.dual_active_set import KERNEL, PIVOT_MIN, DualActiveSet
 from motorbench.factory import build_context, build_plant, build_signals, initial_state
 from motorbench.kkt import KKT_EXACT, check_kkt, check_kkt_rows
 from motorbench.plant import MotorParameters
@@ -251,82 +248,6 @@ def test_the_kernel_and_the_python_path_plan_the_same_on_the_shipped_limits_scen
     assert plans[True][2]["qp_active_set"] > 50 and plans[True][2]["qp_last_resort"] == 0
     assert plans[True][1] == plans[False][1]
     np.testing.assert_allclose(plans[True][0], plans[False][0], rtol=0, atol=2e-11)
-
-
-def kernel_source_matches(module, source: Path) -> bool:
-    """Whether the compiled module was built from this file (setup.py compiles the source's SHA-256 into it)."""
-    return module.SOURCE_SHA256 == hashlib.sha256(source.read_bytes()).hexdigest()
-
-
-def test_the_kernel_is_built_where_required():
-    """CI must not lose the kernel silently: with MOTORBENCH_REQUIRE_KERNEL=1 (``nox -s tests``, the CI command,
-    sets it after ``pip install -e .``) motorbench.dual_kernel must have been built and be the one used. Elsewhere
-    (a bare checkout on PYTHONPATH that nothing has built) the test is skipped with the command that builds it."""
-    verdict = kernel_requirement(os.environ.get("MOTORBENCH_REQUIRE_KERNEL"), KERNEL)
-    if verdict == "skip":
-        pytest.skip(NO_KERNEL)
-    assert verdict == "ok", f"MOTORBENCH_REQUIRE_KERNEL=1 but {NO_KERNEL}"
-
-
-def kernel_requirement(require: str | None, built: bool) -> str:
-    """"ok", "skip" or "fail": the kernel test's rule for the environment's MOTORBENCH_REQUIRE_KERNEL."""
-    if built:
-        return "ok"
-    return "fail" if require == "1" else "skip"
-
-
-def test_the_kernel_requirement_says_no_when_required_and_not_built():
-    assert kernel_requirement("1", False) == "fail"
-    assert kernel_requirement(None, False) == "skip" and kernel_requirement("0", False) == "skip"
-    assert kernel_requirement("1", True) == "ok" and kernel_requirement(None, True) == "ok"
-
-
-def test_a_built_kernel_is_built_from_this_checkouts_source(tmp_path):
-    """A compiled module next to motorbench/dual_kernel.c must come from that file (a failed rebuild, e.g. a compile
-    error under the optional extension's warning, leaves the old module in place) and have the interface version
-    dual_active_set calls; a module of another version is not used. The check says no to another source."""
-    try:
-        module = importlib.import_module("motorbench.dual_kernel")
-    except ImportError:
-        pytest.skip(NO_KERNEL)
-    abi = getattr(module, "ABI", None)
-    assert abi == KERNEL_ABI and KERNEL, f"{module.__file__} is a stale build (interface {abi}): rebuild it: {BUILD}"
-    source = Path(das_module.__file__).with_name("dual_kernel.c")
-    if not source.exists():  # an installed wheel carries no source
-        pytest.skip("no motorbench/dual_kernel.c beside the module")
-    assert kernel_source_matches(module, source), \
-        f"{module.__file__} was built from another dual_kernel.c than {source}: rebuild it: {BUILD}"
-    edited = tmp_path / "dual_kernel.c"
-    edited.write_bytes(source.read_bytes() + b"\n")
-    assert not kernel_source_matches(module, edited)
-
-
-def test_a_kernel_built_for_another_interface_is_ignored_with_a_warning(monkeypatch):
-    versions = {"ABI": KERNEL_ABI}
-
-    def fake_import(name, package=None):
-        if versions is None:
-            raise ImportError(name)
-        return SimpleNamespace(__file__="dual_kernel.so", **versions)
-
-    monkeypatch.setattr(das_module.importlib, "import_module", fake_import)
-    source = Path(das_module.__file__).with_name("dual_kernel.c")
-    if source.is_file():  # beside its source, a module must also be built from it
-        versions["SOURCE_SHA256"] = hashlib.sha256(source.read_bytes()).hexdigest()
-        assert das_module._load_kernel() is not None
-        versions["SOURCE_SHA256"] = "0" * 64
-        with pytest.warns(UserWarning, match="built from another version of dual_kernel.c"):
-            assert das_module._load_kernel() is None
-    else:
-        assert das_module._load_kernel() is not None
-    versions = {"ABI": KERNEL_ABI + 1}
-    with pytest.warns(UserWarning, match="built for kernel interface"):
-        assert das_module._load_kernel() is None
-    versions = {}  # a module from before the version was exported
-    with pytest.warns(UserWarning, match="interface None"):
-        assert das_module._load_kernel() is None
-    versions = None
-    assert das_module._load_kernel() is None
 
 
 def small_qp():
