@@ -7,10 +7,12 @@ The wheel (and so ``pip install .``) gets
   record it (``results.provenance``); an sdist carries the revision of the checkout it was made from.
 Editable installs keep the checkout's files: there the configs and git are read at run time.
 
-It also compiles ``motorbench.dual_kernel`` (motorbench/dual_kernel.c: the dual active-set solve in plain C, no
-numpy headers or BLAS), with the SHA-256 of its source compiled in (``dual_kernel.SOURCE_SHA256``: the tests compare
-it with the checkout's file, so a module left from an older source is found). The extension is optional: without a
-C compiler the build goes on and motorbench.dual_active_set uses its Python path (the same algorithm). GCC and Clang
+It also compiles two kernels in plain C (no numpy headers or BLAS): ``motorbench.dual_kernel``
+(motorbench/dual_kernel.c: the dual active-set solve of the QP with rows) and ``motorbench.box_kernel``
+(motorbench/box_kernel.c: the run steps of the box QP's active set), each with the SHA-256 of its source compiled in
+(``SOURCE_SHA256``: motorbench.kernels and the tests compare it with the checkout's file, so a module left from an
+older source is found). The extensions are optional: without a C compiler the build goes on and motorbench's
+dual_active_set and qp use their Python paths (the same algorithms). GCC and Clang
 get ``-ffp-contract=off`` (the compiler fuses no multiply-adds, which would round differently from the written
 order where the target has them) and MSVC ``/fp:precise``; results may still differ across platforms by rounding
 (``hypot`` is the C library's, and an x87 build keeps extended precision). No ``-march``: wheels stay portable.
@@ -94,10 +96,15 @@ class BuildExt(build_ext):
         super().build_extensions()
 
 
-KERNEL_SOURCE = "motorbench/dual_kernel.c"
-KERNEL_SHA256 = hashlib.sha256((ROOT / KERNEL_SOURCE).read_bytes()).hexdigest()
-# a bare token (stringified in the source: no quotes to survive each compiler's command line)
-DUAL_KERNEL = Extension("motorbench.dual_kernel", [KERNEL_SOURCE], optional=True,
-                        define_macros=[("DUAL_KERNEL_SOURCE_SHA256", KERNEL_SHA256)])
+def kernel(name: str) -> Extension:
+    """The optional extension motorbench.<name> from motorbench/<name>.c, with the SHA-256 of its source compiled in
+    as <NAME>_SOURCE_SHA256 (a bare token, stringified in the source: no quotes to survive each compiler's command
+    line)."""
+    source = f"motorbench/{name}.c"
+    sha256 = hashlib.sha256((ROOT / source).read_bytes()).hexdigest()
+    return Extension(f"motorbench.{name}", [source], optional=True,
+                     define_macros=[(f"{name.upper()}_SOURCE_SHA256", sha256)])
 
-setup(cmdclass={"build_py": BuildPy, "build_ext": BuildExt, "sdist": SDist}, ext_modules=[DUAL_KERNEL])
+
+setup(cmdclass={"build_py": BuildPy, "build_ext": BuildExt, "sdist": SDist},
+      ext_modules=[kernel("dual_kernel"), kernel("box_kernel")])

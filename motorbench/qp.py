@@ -63,6 +63,18 @@ default ``"piqp"`` with at most ``min(max(20, N // 5), DEFAULT_PATH_STEPS)`` act
 ``"active_set"`` with ``max(20, N // 5)`` (the same for N <= 150); PIQP solves the steps where it does not settle
 (status ``"solved"``). Measured in docs/performance.md.
 
+Compiled kernel. When ``motorbench.box_kernel`` (motorbench/box_kernel.c, built by setup.py; optional) imports and
+N <= 200 (the run factors' cache), everything above up to the general iteration runs there in one call per
+constrained step (``TrackingQP(kernel=...)``): the shifted start set, the run steps (tails, heads, middle runs,
+every entry at a bound), the tail bisection and the run certificate, with the same decisions, tolerances and
+warm-start state (the previous set, the tail guess's ratio, the masks handed to the general iteration); plans equal
+the Python path's to rounding (tests/test_qp_kernel.py runs both). A middle run's factor that is not cached yet is
+built by Python when the kernel first needs it (the process cache, shared with the Python path). The general
+iteration (1 of the 25 711 constrained steps of the +-17 V Case III sequence, none of the 148 of the +-20 V
+transition) and PIQP with its polishing stay Python. The Python code is the reference and the fallback
+(``kernel=False``, no kernel built, N > 200); a module built for another interface version than
+:data:`KERNEL_ABI`, or from another version of its source, is ignored with a warning (motorbench.kernels).
+
 Polishing. Whenever PIQP solves a QP (where the active set did not settle, or on every constrained step with
 ``constrained="piqp_direct"``), the bounds its multipliers identify as active are solved exactly by the same
 active-set iteration and certified (status ``"solved"``, counted in ``piqp_polished``): the applied plan is exact
@@ -112,20 +124,32 @@ defaults (1e-7 V with 1e-12 / 1e-15). ``eps_abs`` and ``eps_duality_gap_abs`` mu
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import math
+import warnings
 from dataclasses import dataclass
 from numbers import Integral, Real
+from typing import Any
 
 import numpy as np
 import piqp
 import scipy.linalg
 
+from motorbench import kernels
 from motorbench.errors import ParameterError
 from motorbench.kkt import KKT_EXACT, KKT_PIQP, check_box_kkt
 from motorbench.recent import Recent
 
-__all__ = ["QPSolution", "TrackingQP", "condense"]
+__all__ = ["KERNEL", "KERNEL_ABI", "QPSolution", "TrackingQP", "condense"]
+
+#: The interface version of motorbench/box_kernel.c this module calls (BOX_KERNEL_ABI there).
+KERNEL_ABI = 1
+
+box_kernel = kernels.load("box_kernel", KERNEL_ABI)
+
+#: Whether the compiled run steps are available (then :class:`TrackingQP` uses them by default, for N <= 200).
+KERNEL = box_kernel is not None
 
 #: Smallest accepted ratio lambda_min(H) / lambda_max(H); below it the QP is numerically singular.
 _RCOND_MIN = 1e-12
@@ -150,6 +174,17 @@ _RUN_CACHES: Recent[dict[int, np.ndarray]] = Recent(4)
 def _run_cache(L: np.ndarray) -> dict[int, np.ndarray]:
     key = hashlib.blake2b(L.tobytes(), digest_size=16).digest() + str(L.shape).encode()
     return _RUN_CACHES.get(key, dict)
+
+
+def _make_run_factor(Hinv: np.ndarray, runs: dict[int, np.ndarray], a: int) -> np.ndarray:
+    """``inv(chol((H^-1)[a:, a:]))`` (lower triangular, C order, read-only), made and cached in ``runs`` (a
+    function of the data, not a method: the compiled kernel holds it, and a bound method would tie the kernel and
+    its TrackingQP in a reference cycle that the kernel cannot break)."""
+    C = np.linalg.cholesky(Hinv[a:, a:])
+    Ci = np.ascontiguousarray(scipy.linalg.solve_triangular(C, np.eye(C.shape[0]), lower=True))
+    Ci.setflags(write=False)
+    runs[a] = Ci
+    return Ci
 
 
 def _frozen(M: np.ndarray) -> np.ndarray:
@@ -291,7 +326,8 @@ class TrackingQP:
     is checked numerically); bounds ``u_min < u_max``; ``fast_path=False`` forces PIQP on every solve;
     ``constrained``, one of ``CONSTRAINED_SOLVERS``, the solver of the steps the fast path does not settle; PIQP's
     tolerances and ``max_iter`` (defaults from the accuracy study in the module docstring); ``label``
-    prefixes error messages.
+    prefixes error messages; ``kernel`` the active set's compiled run steps (None: where built and N <= 200, else
+    the Python path; True: they must be used; False: the Python path; see :attr:`kernel`).
     """
 
     def __init__(
@@ -314,6 +350,7 @@ class TrackingQP:
         eps_duality_gap_rel: float = 1e-14,
         max_iter: int = 250,
         label: str = "",
+        kernel: bool | None = None,
     ) -> None:
         if not isinstance(label, str):
             raise ParameterError(f"label must be a str, got {label!r}")
@@ -345,6 +382,8 @@ class TrackingQP:
             if tolerances[name] <= 0.0:
                 raise ParameterError(f"{p}{name} must be a finite number > 0, got {tolerances[name]!r}")
         max_iter = _check_int("max_iter", max_iter, 1, label)
+        if kernel not in (None, True, False):
+            raise ParameterError(f"{p}kernel must be None, True or False, got {kernel!r}")
 
         self.n = A.shape[0]
         self.horizon = N
@@ -432,6 +471,15 @@ class TrackingQP:
         self._run_env = (N, u_min, u_max, Hinv, Hc, self._runs, self._tail_plan, self._tail_factor, self._head_plan,
                          self._head_factor, self._buf_t, self._buf_r, _TOL_X, _TOL_LAMBDA * self._lam_min,
                          KKT_EXACT.stationarity ** 2)
+        self._kernel_on = False
+        self._box: Any = None  # the kernel's box_kernel.Box, made when the kernel is first switched on
+        if kernel is None and box_kernel is not None and N <= _TAIL_CACHE_MAX_N:
+            try:
+                self.kernel = True
+            except (TypeError, ValueError) as e:  # a module that does not take this data: the Python path
+                warnings.warn(f"motorbench.box_kernel refused the data ({e}); the Python path is used", stacklevel=2)
+        elif kernel:
+            self.kernel = True
 
         # --- KKT certificate of PIQP's plans (kkt.check_box_kkt: rows [I; -I] U <= [u_max; -u_min]) --------
         self.piqp_certified = 0  # PIQP plans whose KKT conditions passed kkt.KKT_PIQP
@@ -454,6 +502,30 @@ class TrackingQP:
         self._solver.setup(P=self._H, c=c0, x_l=self._x_l, x_u=self._x_u)
 
     # ------------------------------------------------------------------------------------------------------
+    @property
+    def kernel(self) -> bool:
+        """Whether the active set's start sets, run steps and tail bisection run in the compiled kernel
+        (motorbench/box_kernel.c; the same decisions, plans equal to rounding) or in the Python code below; may be
+        switched. The general iteration (:meth:`_pdas`) and PIQP's polishing stay Python either way."""
+        return self._box is not None and self._kernel_on
+
+    @kernel.setter
+    def kernel(self, on: bool) -> None:
+        if on and self._box is None:
+            if box_kernel is None:
+                raise RuntimeError(kernels.not_built("box_kernel"))
+            if self._head_plan is None or self._head_factor is None:
+                raise ParameterError(f"{_prefix(self.label)}the compiled box kernel needs horizon <= "
+                                     f"{_TAIL_CACHE_MAX_N} (the run factors' cache), got {self.horizon}")
+            # the kernel holds the factors, the masks and the run factors' cache; the builder of a missing run
+            # factor is a function of the data (a bound method would make a reference cycle through the kernel)
+            self._box = box_kernel.Box(self._Hc, self._Hinv, self._tail_plan, self._tail_factor, self._head_plan,
+                                       self._head_factor, self._runs,
+                                       functools.partial(_make_run_factor, self._Hinv, self._runs), self._as_up,
+                                       self._as_lo, self.u_min, self.u_max, _TOL_X, _TOL_LAMBDA * self._lam_min,
+                                       KKT_EXACT.stationarity ** 2)
+        self._kernel_on = bool(on)
+
     @property
     def hessian(self) -> np.ndarray:
         """H of ``1/2 U'HU + g'U`` (read-only, (N, N), f-contiguous)."""
@@ -654,7 +726,10 @@ class TrackingQP:
         set the bisection found; else the bounds the unconstrained plan violates. From a set that is one run of
         bounds {a..b-1} the iteration runs on cached factors (:meth:`_run_steps`) while its sets stay one run,
         from any other set in :meth:`_pdas`. At most ``budget`` active sets of the iteration in all (the tail
-        bisection's candidates not counted)."""
+        bisection's candidates not counted). With the compiled kernel (:attr:`kernel`) everything up to
+        :meth:`_pdas` runs there."""
+        if self._kernel_on:
+            return self._active_set_kernel(u_unc)
         N = self.horizon
         prev, self._as_prev = self._as_prev, None
         cached = N <= _TAIL_CACHE_MAX_N
@@ -703,6 +778,17 @@ class TrackingQP:
                 budget -= tried
         return self._pdas(u_unc, tries, "given", budget) if budget > 0 else None
 
+    def _active_set_kernel(self, u_unc: np.ndarray) -> QPSolution | None:
+        """:meth:`_active_set` with its start sets, run steps and tail bisection in box_kernel (the same decisions
+        and warm-start state: the previous set, the tail ratio, the masks it leaves to :meth:`_pdas`)."""
+        prev, self._as_prev = self._as_prev, None
+        U = np.empty(self.horizon)
+        code, its, run, self._tail_ratio, budget = self._box.solve(u_unc, U, prev, self._as_steps, self._tail_ratio)
+        if code == 0:
+            self._as_prev = run
+            return QPSolution(U, "active_set", False, its)
+        return self._pdas(u_unc, its, "given", budget) if code == 1 else None
+
     def _start_masks(self, u_unc: np.ndarray, start: str) -> None:
         """Set the active-set masks for ``start``: "given" (as the caller set them, e.g. PIQP's active bounds),
         "shifted" (receding horizon: entry i now is entry i + 1 of the previous plan), else the bounds the
@@ -740,12 +826,7 @@ class TrackingQP:
         factor of ``(H^-1)[a:b, a:b]`` (leading blocks of a Cholesky factor and of a triangular inverse), so any run
         {a..b-1} is solved by two mat-vecs on views, no factorisation per step."""
         Ci = self._runs.get(a)
-        if Ci is None:
-            C = np.linalg.cholesky(self._Hinv[a:, a:])
-            Ci = np.ascontiguousarray(scipy.linalg.solve_triangular(C, np.eye(C.shape[0]), lower=True))
-            Ci.setflags(write=False)
-            self._runs[a] = Ci
-        return Ci
+        return _make_run_factor(self._Hinv, self._runs, a) if Ci is None else Ci
 
     def _run_steps(self, u_unc: np.ndarray, a: int, b: int, upper: bool, tries: int,
                    budget: int) -> tuple[QPSolution | None, int]:

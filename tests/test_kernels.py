@@ -11,10 +11,10 @@ from types import ModuleType, SimpleNamespace
 
 import pytest
 
-from motorbench import dual_active_set, kernels
+from motorbench import dual_active_set, kernels, qp
 
 #: every compiled kernel and the module that calls it (which exports KERNEL, whether it loaded, and KERNEL_ABI)
-CALLERS: dict[str, ModuleType] = {"dual_kernel": dual_active_set}
+CALLERS: dict[str, ModuleType] = {"box_kernel": qp, "dual_kernel": dual_active_set}
 NAMES = sorted(CALLERS)
 
 
