@@ -8,8 +8,8 @@
  * _stationary) and the masks' start sets. Where the set leaves the one-run shape the masks hold it and Python's
  * general iteration (TrackingQP._pdas) continues. Only the arithmetic is done differently: the Python path's step
  * is a dozen or more numpy calls on N x N blocks (~1-2 us each at N = 100), here plain loops on the caller's
- * float64 buffers (no numpy headers, no BLAS; triangular blocks skip their zeros), so results differ from the
- * Python path's by rounding.
+ * float64 buffers (no numpy headers, no BLAS; triangular blocks skip their zeros and a plan skips the rows of its
+ * run, which are the bound), so results differ from the Python path's by rounding.
  *
  * Box(Hc, Hinv, R, V, C0, Ci0, runs, build, up, low, u_min, u_max, tol_x, tol_l, stat2): the fixed data of one
  * TrackingQP (every matrix (N, N) C-contiguous float64, held; the masks up, low (N,) writable bool, held: the
@@ -257,10 +257,8 @@ static void tail_plan(Ctx *c, idx_t a, double bound, double *U)
         d[j] = c->u[a + j] - bound;
     for (idx_t i = 0; i < n; i++) /* V upper: row a + i from column a + i */
         w[i] = dot(c->V + (a + i) * N + a + i, d + i, n - i);
-    for (idx_t i = 0; i < N; i++) { /* R upper: row i from column max(i, a) */
-        idx_t j0 = i > a ? i - a : 0;
-        U[i] = c->u[i] - dot(c->R + i * N + a + j0, w + j0, n - j0);
-    }
+    for (idx_t i = 0; i < a; i++) /* R upper: row i < a from column a (the rows of the run are the bound) */
+        U[i] = c->u[i] - dot(c->R + i * N + a, w, n);
     for (idx_t i = a; i < N; i++)
         U[i] = bound;
 }
@@ -274,12 +272,10 @@ static void head_plan(Ctx *c, idx_t b, double bound, double *U)
         d[j] = c->u[j] - bound;
     for (idx_t i = 0; i < b; i++) /* Ci0 lower: row i to column i */
         w[i] = dot(c->Ci0 + i * N, d, i + 1);
-    for (idx_t i = 0; i < N; i++) { /* C0 lower: row i to column min(i, b - 1) */
-        idx_t n = i < b ? i + 1 : b;
-        U[i] = c->u[i] - dot(c->C0 + i * N, w, n);
-    }
     for (idx_t i = 0; i < b; i++)
         U[i] = bound;
+    for (idx_t i = b; i < N; i++) /* C0 lower: row i >= b to column b - 1 (the rows of the run are the bound) */
+        U[i] = c->u[i] - dot(c->C0 + i * N, w, b);
 }
 
 /* the middle run {a..b-1} from Ci = inv(chol((H^-1)[a:, a:])) (lower, (N - a) x (N - a)): lam = Ci' (Ci d) into
@@ -300,11 +296,15 @@ static void middle_plan(Ctx *c, const double *Ci, idx_t a, idx_t b, double bound
         for (idx_t j = 0; j <= i; j++)
             lam[j] += wi * row[j];
     }
-    axpy_rows(c->Hinv, N, a, n, 0, N, lam, U); /* (H^-1)[:, a:b] lam = sum_j lam_j (H^-1)[a + j, :] */
-    for (idx_t i = 0; i < N; i++)
+    /* (H^-1)[:, a:b] lam = sum_j lam_j (H^-1)[a + j, :], off the run (its entries are the bound) */
+    axpy_rows(c->Hinv, N, a, n, 0, a, lam, U);
+    axpy_rows(c->Hinv, N, a, n, b, N - b, lam, U + b);
+    for (idx_t i = 0; i < a; i++)
         U[i] = c->u[i] - U[i];
     for (idx_t i = a; i < b; i++)
         U[i] = bound;
+    for (idx_t i = b; i < N; i++)
+        U[i] = c->u[i] - U[i];
 }
 
 /* the middle-run factor of start a: runs[a], else build(a) (which caches it); held in fb until released */
