@@ -66,6 +66,7 @@ def machine() -> dict[str, object]:
         "git": git_revision(),
         "load_start": load(),
         "dual_kernel": dual_kernel(),
+        "box_kernel": box_kernel(),
     }
 
 
@@ -76,6 +77,16 @@ def dual_kernel() -> str:
 
     if dual_active_set.KERNEL:
         return "the compiled kernel (motorbench/dual_kernel.c), loaded"
+    return "the Python path: the kernel is not built or was ignored as stale (see the import warning)"
+
+
+def box_kernel() -> str:
+    """Whether the compiled box active set (motorbench/box_kernel.c) was loaded for the run: then every box-only
+    TrackingQP with N <= 200 uses it unless the kernel refuses its data (a warning in the log); else the Python path."""
+    from motorbench import qp
+
+    if qp.KERNEL:
+        return "the compiled kernel (motorbench/box_kernel.c), loaded"
     return "the Python path: the kernel is not built or was ignored as stale (see the import warning)"
 
 

@@ -625,6 +625,12 @@ def folder_blocks(folder: FolderResults, paper: pd.DataFrame) -> list[Block]:
     return blocks
 
 
+def _kernels(kernels: Mapping[str, Any] | None) -> str:
+    if not kernels:
+        return "not recorded"
+    return ", ".join(f"{name} {'yes' if on else 'no (the Python path)'}" for name, on in kernels.items())
+
+
 def provenance_blocks(prov: Mapping[str, Any], date: str, folders: Sequence[FolderResults]) -> list[Block]:
     git = prov.get("git") or {}
     machine = prov.get("machine") or {}
@@ -633,6 +639,7 @@ def provenance_blocks(prov: Mapping[str, Any], date: str, folders: Sequence[Fold
         f"- report generated: {date}",
         f"- motorbench {prov.get('motorbench')}; {versions}",
         f"- code generating this report: git {_revision(git)}",
+        f"- compiled kernels loaded: {_kernels(prov.get('kernels'))}",
         f"- machine: {machine.get('platform')}, {machine.get('machine')}, {machine.get('cpu_count')} CPUs",
     ]
     blocks: list[Block] = [Heading("motorbench report", 1), Heading("Provenance"), Text("\n".join(lines))]

@@ -482,11 +482,17 @@ def recorded_git_revision() -> dict[str, Any]:
 
 
 def provenance() -> dict[str, Any]:
-    """Versions, git revision and machine: the manifest entries that do not depend on the run."""
+    """Versions, git revision, the compiled kernels loaded and machine: the manifest entries that do not depend on
+    the run."""
+    from . import dual_active_set, qp  # the QP modules load their kernels on import
+
     return {
         "motorbench": __version__,
         "versions": {"python": platform.python_version(), **{n: _package_version(n) for n in _DEPENDENCIES}},
         "git": recorded_git_revision(),
+        # which path solved the constrained QPs: the compiled kernels or their Python reference (the same decisions;
+        # plans equal to rounding, so metrics may differ in the last digits between an install with and without them)
+        "kernels": {"box_kernel": qp.KERNEL, "dual_kernel": dual_active_set.KERNEL},
         "machine": {
             "platform": platform.platform(),
             "machine": platform.machine(),

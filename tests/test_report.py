@@ -436,6 +436,18 @@ def test_report_with_no_folders_still_opens_with_provenance(tmp_path):
     md = out.read_text(encoding="utf-8")
     assert md.startswith("# motorbench report\n\n## Provenance")
     assert "No results folders were given." in md and md.count("| not evaluated |") == 6
+    assert "- compiled kernels loaded: box_kernel " in md
+
+
+def test_provenance_says_which_kernels_were_loaded():
+    def line(kernels):
+        blocks = report.provenance_blocks({"kernels": kernels}, "2026-01-01", [])
+        text = next(b.text for b in blocks if isinstance(b, report.Text))
+        return next(t for t in text.splitlines() if t.startswith("- compiled kernels loaded:"))
+
+    assert line({"box_kernel": True, "dual_kernel": False}) == (
+        "- compiled kernels loaded: box_kernel yes, dual_kernel no (the Python path)")
+    assert line(None) == "- compiled kernels loaded: not recorded"
 
 
 def test_claims_are_judged_per_variant():

@@ -221,8 +221,12 @@ def test_run_writes_the_documented_manifest_and_load_results_reads_it(tmp_path):
 
 
 def test_provenance_and_git_revision(tmp_path):
+    from motorbench import dual_active_set, qp
+
     info = provenance()
     assert info["versions"]["numpy"] == np.__version__
+    # which path solved the constrained QPs (metrics may differ in the last digits without the kernels)
+    assert info["kernels"] == {"box_kernel": qp.KERNEL, "dual_kernel": dual_active_set.KERNEL}
     assert git_revision(tmp_path) == {"revision": None, "dirty": None}
     rev = git_revision()
     repo = Path(results_module.__file__).resolve().parent.parent
