@@ -19,7 +19,7 @@
  * Box.solve(u_unc, out, prev, budget, tail_ratio) -> (code, iterations, run, tail_ratio, budget): u_unc (N,)
  * finite float64 (any stride), out (N,) C-contiguous float64 (written), prev the previous call's set (None, a run
  * tuple (a, b, upper) with a, b in 0..N (no run where b <= a once shifted), or any other object for "the masks hold it"), budget the active sets
- * the iteration may try, tail_ratio the tail guess's ratio (>= 0, finite). code 0: out is the certified plan after
+ * the iteration may try (>= 0), tail_ratio the tail guess's ratio (>= 0, finite). code 0: out is the certified plan after
  * ``iterations`` sets, run = (a, b, upper) its set; 1: the masks hold the set the general iteration continues from
  * after ``iterations`` sets, with ``budget`` (> 0) left; 2: no budget left (nothing settled).
  */
@@ -695,6 +695,10 @@ static PyObject *Box_solve(Box *self, PyObject *const *args, Py_ssize_t nargs)
     long budget = PyLong_AsLong(args[3]);
     if (budget == -1 && PyErr_Occurred())
         return NULL;
+    if (budget < 0) {
+        PyErr_SetString(PyExc_ValueError, "box_kernel: budget must be >= 0");
+        return NULL;
+    }
     double ratio = PyFloat_AsDouble(args[4]);
     if (ratio == -1.0 && PyErr_Occurred())
         return NULL;

@@ -242,8 +242,8 @@ def test_the_kernel_refuses_bad_data():
     """box_kernel.Box and Box.solve say no (TypeError/ValueError/RuntimeError, never a crash) to matrices of another
     shape, dtype or layout, masks that are not bool or are one array, bad bounds and tolerances, a second
     __init__, a solve on an uninitialised object, a plan vector of another size or non-finite entries, a previous
-    run out of range, a bad tail ratio, a middle-run factor of the wrong shape (or a failing builder) and a solve
-    re-entered from the builder."""
+    run out of range, a negative budget, a bad tail ratio, a middle-run factor of the wrong shape (or a failing
+    builder) and a solve re-entered from the builder."""
     Box = qp_module.box_kernel.Box
     qp = small(kernel=False, N=12)
     N = qp.horizon
@@ -284,6 +284,7 @@ def test_the_kernel_refuses_bad_data():
                         ((u, out, (-1, 3, True), 5, 1.0), ValueError),
                         ((u, out, (0, 3), 5, 1.0), ValueError),
                         ((u, out, None, 5, -1.0), ValueError), ((u, out, None, 5, np.nan), ValueError),
+                        ((u, out, None, -1, 1.0), ValueError),
                         ((u, out, None, "5", 1.0), TypeError)]:
         with pytest.raises(error):
             box.solve(*args)
