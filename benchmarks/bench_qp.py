@@ -320,9 +320,10 @@ CONTENDERS: dict[str, Callable] = {
     "Clarabel": c_clarabel,
     "quadprog": c_quadprog,
 }
-WARM = {"lean layer (active set)": "active set of the previous step, shifted by one sample",
-        "lean layer (default)": "the same active set first (at most min(max(20, N/5), 30) sets); else PIQP "
-                                "(interior point, no warm start) polished to its exact active set",
+WARM = {"lean layer (active set)": "active set of the previous step, shifted by one sample (start sets, run steps and "
+                                   "tail bisection in the compiled kernel motorbench/box_kernel.c where it is built)",
+        "lean layer (default)": "the same active set first, in the same compiled kernel (at most min(max(20, N/5), 30) "
+                                "sets); else PIQP (interior point, no warm start) polished to its exact active set",
         "fast path + PIQP": "no (interior point)",
         "PIQP dense (tight)": "no (interior point)", "PIQP dense (default)": "no (interior point)",
         "PIQP sparse (tight)": "no (interior point)", "DAQP": "yes (working set kept in the Model)",

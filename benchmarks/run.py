@@ -196,8 +196,10 @@ loop (`FlatMPC(lean=True)`, the default; `lean=False` keeps the straightforward 
   blocks of triangular factors of H^-1 built once, middle runs from a cached inverse Cholesky factor of
   (H^-1)[a:, a:]), staying on such solves while the sets are one run; then the tail bisection on the same factors;
   other shapes by the primal-dual active-set iteration with a gathered factorisation; PIQP only if that does not
-  settle. With rows beyond the box (`ConstrainedTrackingQP`) the dual active set runs in the compiled kernel
-  (`motorbench/dual_kernel.c`) where the install built it. Every accepted active set passes the
+  settle. The start sets, run steps and tail bisection run in the compiled kernel `motorbench/box_kernel.c` (one
+  call per constrained step; the Python code is the reference and the fallback) where the install built it. With
+  rows beyond the box (`ConstrainedTrackingQP`) the exact step (vertex, dual active set, certificate) runs in the
+  compiled kernel `motorbench/dual_kernel.c` likewise. Every accepted active set passes the
   KKT check (primal feasibility 1e-9 V, multiplier signs to 1e-10 lambda_min(H)).
 
 Equivalence (tests/test_performance_equivalence.py, no timing asserted): lean vs straightforward inputs within
