@@ -51,14 +51,17 @@ cannot be certified, raises ``SolverError`` (never a non-finite or out-of-bound 
 from __future__ import annotations
 
 import math
+import warnings
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 import piqp
 import scipy.linalg
 
+from . import kernels
 from .constraints import SLACK_NORMS
-from .dual_active_set import DualActiveSet
+from .dual_active_set import KERNEL, PIVOT_MIN, VIOLATION_TOL, DualActiveSet, dual_kernel
 from .errors import ParameterError, SolverError
 from .kkt import KKT_EXACT, KKT_PIQP, KKTReport, check_kkt, check_kkt_rows
 from .plant import MotorParameters
@@ -127,7 +130,9 @@ class ConstrainedTrackingQP:
     ``speed`` = (y_min, y_max) [rad/s] (None for an open side); ``current_soft``, ``speed_soft``; ``slack_weight``
     rho (cost units per unit relative violation), ``slack_norm``; ``solver`` "piqp" (default), "active_set" or
     "piqp_direct" (``qp.CONSTRAINED_SOLVERS``);
-    ``max_iter`` of the active-set iteration.
+    ``max_iter`` of the active-set iteration. ``kernel``: run the exact step (:meth:`_exact`: the vertex, the dual
+    active set, the certificate) as one call of the compiled kernel (``dual_kernel.Step``; None: when it is built,
+    else the Python path, with a warning if the kernel refuses the data); the Python code is the reference.
     """
 
     def __init__(self, A, B, C, *, horizon: int, qy: float, qu: float, qdu: float = 0.0, u_min: float,
@@ -135,7 +140,7 @@ class ConstrainedTrackingQP:
                  current: tuple[np.ndarray, float] | None = None,
                  speed: tuple[float | None, float | None] | None = None, current_soft: bool = True,
                  speed_soft: bool = True, slack_weight: float = 1e8, slack_norm: str = "max", solver: str = "piqp",
-                 max_iter: int = 60, label: str = "") -> None:
+                 max_iter: int = 60, label: str = "", kernel: bool | None = None) -> None:
         self.label = label
         pre = self._pre = f"{label}: " if label else ""
         self.base = TrackingQP(A, B, C, horizon=horizon, qy=qy, qu=qu, qdu=qdu, u_min=u_min, u_max=u_max,
@@ -340,6 +345,43 @@ class ConstrainedTrackingQP:
                            h_u=np.zeros(Gnb.shape[0]) if Gnb.shape[0] else None, x_l=x_l, x_u=x_u)
         self._has_g_rows = Gnb.shape[0] > 0
 
+        self._step: Any = None  # the kernel's dual_kernel.Step, made when the kernel is first switched on
+        self._kernel = False
+        if kernel is None and KERNEL:
+            try:
+                self.kernel = True
+            except (TypeError, ValueError) as e:  # a module that does not take this data: the Python path
+                warnings.warn(f"motorbench.dual_kernel refused the constrained QP's data ({e}); the Python path is "
+                              f"used", stacklevel=2)
+        elif kernel:
+            self.kernel = True
+
+    @property
+    def kernel(self) -> bool:
+        """Whether the exact step runs in the compiled kernel (True) or in the Python code; may be switched."""
+        return self._kernel
+
+    @kernel.setter
+    def kernel(self, on: bool) -> None:
+        if on and self._step is None:
+            if dual_kernel is None:
+                raise RuntimeError(kernels.not_built("dual_kernel"))
+            intp = np.intp
+            # each lower row's entries on U are its upper row's negated (box, and each family with both sides)
+            twin = np.full(self.m, -1, dtype=intp)
+            N = self.horizon
+            twin[N:2 * N] = np.arange(N)
+            for up, dn in self._fam_rows:
+                if up is not None and dn is not None:
+                    twin[dn] = np.arange(up.start, up.stop)
+            tol = (KKT_EXACT.primal, KKT_EXACT.dual, KKT_EXACT.stationarity, KKT_EXACT.complementarity)
+            self._step = dual_kernel.Step(
+                self._das.problem, self._H, np.ascontiguousarray(self._h0), self._Fxa,
+                np.ascontiguousarray(self._order, dtype=intp), np.ascontiguousarray(self._src, dtype=intp),
+                np.ascontiguousarray(self._slot, dtype=intp), twin, np.ascontiguousarray(self._lam_tol),
+                np.ascontiguousarray(self._soft_f), self.ns, self.rho, self._das.room, PIVOT_MIN, VIOLATION_TOL, tol)
+        self._kernel = bool(on)
+
     # ------------------------------------------------------------------------------------------------------
     @property
     def gains(self) -> dict[str, np.ndarray]:
@@ -399,7 +441,7 @@ class ConstrainedTrackingQP:
 
     def solve_from_unconstrained(self, u_unc: np.ndarray, x0: np.ndarray, u_prev: float) -> ConstrainedSolution:
         """As :meth:`solve`, from the unconstrained plan ``u_unc = -H^-1 g`` (the lean loop's gains)."""
-        u_unc = np.asarray(u_unc, dtype=float)
+        u_unc = np.ascontiguousarray(u_unc, dtype=float)
         n = self.n
         xa = np.empty(n + 1)
         xa[:n] = np.asarray(x0, dtype=float).reshape(n)
@@ -412,9 +454,30 @@ class ConstrainedTrackingQP:
             self._prev = None
             return ConstrainedSolution(u=u_unc.copy(), s=np.zeros(self.ns), lam=np.zeros(0), status="fast_path",
                                        iterations=0, kkt=None)
+        steps = self.max_iter if self.solver == "active_set" else min(self.max_iter, DEFAULT_PATH_STEPS)
+        if self._kernel:  # the exact step in one kernel call; h, rs, q only where PIQP must take over
+            sol = None if self.solver == "piqp_direct" else self._exact_kernel(u_unc, xa, None, None, "active_set",
+                                                                               0, steps)
+            if sol is None:
+                h, rs, q, z_unc = self._data(u_unc, xa)
+                sol = self._piqp(q, h, rs, z_unc, xa, last_resort=self.solver == "active_set")
+            self._record(sol)
+            return sol
+        h, rs, q, z_unc = self._data(u_unc, xa)
+        sol = None
+        if self.solver != "piqp_direct":
+            sol = self._exact(z_unc, h, rs, q, None, "active_set", 0, steps)
+        if sol is None:
+            sol = self._piqp(q, h, rs, z_unc, xa, last_resort=self.solver == "active_set")
+        self._record(sol)
+        return sol
+
+    def _data(self, u_unc: np.ndarray, xa: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """h, the row scales 1 + |h| (KKT certificate, dual active set), q and z_unc of ``xa = [x0; u_prev]`` and the
+        unconstrained plan."""
         h = self._Fxa @ xa
         h += self._h0
-        rs = np.abs(h)  # the rows' scales 1 + |h_i| (KKT certificate, dual active set)
+        rs = np.abs(h)
         rs += 1.0
         N = self.horizon
         if self.ns:
@@ -426,14 +489,37 @@ class ConstrainedTrackingQP:
             z_unc = u_unc
             q = self._H @ u_unc
             np.negative(q, out=q)
-        sol = None
-        if self.solver != "piqp_direct":
-            steps = self.max_iter if self.solver == "active_set" else min(self.max_iter, DEFAULT_PATH_STEPS)
-            sol = self._exact(z_unc, h, rs, q, None, "active_set", 0, steps)
-        if sol is None:
-            sol = self._piqp(q, h, rs, z_unc, last_resort=self.solver == "active_set")
-        self._record(sol)
-        return sol
+        return h, rs, q, z_unc
+
+    def _exact_kernel(self, u_unc: np.ndarray, xa: np.ndarray, start: np.ndarray | None,
+                      start_lam: np.ndarray | None, status: str, tries: int,
+                      max_steps: int) -> ConstrainedSolution | None:
+        """:meth:`_exact` by one call of the compiled kernel (``dual_kernel.Step.solve``: the same vertex try, dual
+        active set, certificate and warm-start state; h, rs and q from ``xa`` there)."""
+        prev = self._prev
+        m, N = self.m, self.horizon
+        cap = max(m if start is None else max(start.size, m), self.nz) + 1
+        z, lam, lamk, rep = np.empty(self.nz), np.empty(m), np.empty(cap), np.empty(4)
+        idx = np.empty(cap, dtype=np.intp)
+        if start is not None:
+            start = np.ascontiguousarray(start, dtype=np.intp)
+        if start_lam is not None:
+            start_lam = np.ascontiguousarray(start_lam, dtype=float)
+        if prev is None:
+            got = self._step.solve(u_unc, xa, start, start_lam, None, None, False, max_steps, tries, z, lam, idx,
+                                   lamk, rep)
+        else:
+            got = self._step.solve(u_unc, xa, start, start_lam, prev[0], prev[1], prev[2], max_steps, tries, z, lam,
+                                   idx, lamk, rep)
+        if got is None:
+            return None
+        path, k, iterations = got
+        self._prev = (idx[:k], lamk[:k], path == 1)
+        primal, dual, stationarity, complementarity = rep.tolist()
+        u = np.maximum(z[:N], self.u_min)  # within 1e-9 (1 + |u_max|) of the box by the check
+        np.minimum(u, self.u_max, out=u)
+        return ConstrainedSolution(u=u, s=np.maximum(z[N:], 0.0) if self.ns else self._no_slack, lam=lam,
+                                   status=status, iterations=iterations, kkt=KKTReport(primal, dual, stationarity, complementarity, True))
 
     # ------------------------------------------------------------------------------------------------------
     def _start(self, u_unc: np.ndarray, h: np.ndarray) -> np.ndarray:
@@ -577,7 +663,7 @@ class ConstrainedTrackingQP:
         return ConstrainedSolution(u=u, s=np.maximum(z[N:], 0.0), lam=lam, status=status, iterations=iterations,
                                    kkt=rep)
 
-    def _piqp(self, q, h, rs, z_unc, *, last_resort: bool) -> ConstrainedSolution:
+    def _piqp(self, q, h, rs, z_unc, xa, *, last_resort: bool) -> ConstrainedSolution:
         N, nb = self.horizon, self._nb
         if self._has_g_rows:
             self._solver.update(c=q, h_u=np.ascontiguousarray(h[nb]))
@@ -604,8 +690,11 @@ class ConstrainedTrackingQP:
         resid = h - self.G @ z
         scale = max(1.0, float(np.max(np.abs(lam))))
         guess = np.flatnonzero(lam / scale > resid / rs)
-        sol = self._exact(z_unc, h, rs, q, guess, "last_resort" if last_resort else "piqp_polished",
-                          int(res.info.iter), self.max_iter, start_lam=lam)
+        status_exact = "last_resort" if last_resort else "piqp_polished"
+        if self._kernel:
+            sol = self._exact_kernel(z_unc[:N], xa, guess, lam, status_exact, int(res.info.iter), self.max_iter)
+        else:
+            sol = self._exact(z_unc, h, rs, q, guess, status_exact, int(res.info.iter), self.max_iter, start_lam=lam)
         if sol is not None:
             return sol
         sol = self._certify_piqp(z, np.maximum(lam, 0.0), q, h, "last_resort" if last_resort else "piqp",

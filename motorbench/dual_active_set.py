@@ -49,11 +49,11 @@ import scipy.linalg
 from . import kernels
 
 #: The interface version of motorbench/dual_kernel.c this module calls (DUAL_KERNEL_ABI there).
-KERNEL_ABI = 1
+KERNEL_ABI = 2
 
 dual_kernel = kernels.load("dual_kernel", KERNEL_ABI)
 
-__all__ = ["KERNEL", "KERNEL_ABI", "DualActiveSet", "DualResult"]
+__all__ = ["KERNEL", "KERNEL_ABI", "VIOLATION_TOL", "DualActiveSet", "DualResult"]
 
 #: Whether the compiled kernel is available (then :class:`DualActiveSet` uses it by default).
 KERNEL = dual_kernel is not None
@@ -61,6 +61,8 @@ KERNEL = dual_kernel is not None
 #: A row joins as independent of the working rows when its Cholesky pivot keeps this share of its diagonal
 #: (d^2 > PIVOT_MIN M_jj: the row's angle to the working rows' span, in the M metric, above ~1e-6 rad).
 PIVOT_MIN = 1e-12
+#: A row counts as violated when ``(G z - h)_i > VIOLATION_TOL row_scale_i`` (:meth:`DualActiveSet.solve`'s tol).
+VIOLATION_TOL = 1e-10
 
 _ONE = (np.empty(1),)
 _pptrs, _potrf, _trttp, _tpttr = scipy.linalg.lapack.get_lapack_funcs(("pptrs", "potrf", "trttp", "tpttr"), _ONE)
@@ -124,14 +126,30 @@ class DualActiveSet:
     @kernel.setter
     def kernel(self, on: bool) -> None:
         if on and self._problem is None:
-            if dual_kernel is None:
-                raise RuntimeError(kernels.not_built("dual_kernel"))
-            # G by rows without its zeros (CSR: the box and rate rows have one or two entries, so the violations
-            # G dz cost a fifth of the dense product); the kernel holds M and WT and copies the CSR arrays
-            rows, cols = np.nonzero(self.G)
-            indptr = np.searchsorted(rows, np.arange(self._m + 1)).astype(np.intp)
-            self._problem = dual_kernel.Problem(self.M, self.WT, indptr, cols.astype(np.intp), self.G[rows, cols])
+            self._build_problem()
         self._kernel = bool(on)
+
+    def _build_problem(self) -> None:
+        if dual_kernel is None:
+            raise RuntimeError(kernels.not_built("dual_kernel"))
+        # G by rows without its zeros (CSR: the box and rate rows have one or two entries, so the violations G dz
+        # cost a fifth of the dense product); the kernel holds M and WT and copies the CSR arrays
+        rows, cols = np.nonzero(self.G)
+        indptr = np.searchsorted(rows, np.arange(self._m + 1)).astype(np.intp)
+        self._problem = dual_kernel.Problem(self.M, self.WT, indptr, cols.astype(np.intp), self.G[rows, cols])
+
+    @property
+    def problem(self) -> Any:
+        """The compiled kernel's ``dual_kernel.Problem`` on this solver's data (built on first use; RuntimeError when
+        the kernel is not built), for the constrained QP's compiled exact step."""
+        if self._problem is None:
+            self._build_problem()
+        return self._problem
+
+    @property
+    def room(self) -> int:
+        """The working rows the solver has room for (grown to a larger start set + 1, never shrunk)."""
+        return self._kmax
 
     def _room(self, kmax: int) -> None:
         self._kmax = kmax
@@ -260,7 +278,7 @@ class DualActiveSet:
 
     # ------------------------------------------------------------------------------------------------------
     def solve(self, b: np.ndarray, z_unc: np.ndarray, start: np.ndarray, row_scale: np.ndarray, *,
-              max_steps: int, tol: float = 1e-10, start_lam: np.ndarray | None = None) -> DualResult | None:
+              max_steps: int, tol: float = VIOLATION_TOL, start_lam: np.ndarray | None = None) -> DualResult | None:
         """Solve the dual for ``b = G z_unc - h`` from the working set ``start``. Settled: every row's violation
         ``(G z - h)_i <= tol row_scale_i`` and every multiplier >= 0 (the caller's KKT check decides whether the
         plan is accepted). None if more than ``max_steps`` working-set changes would be needed, or the QP is

@@ -37,7 +37,7 @@ typedef Py_ssize_t idx_t;
 
 /* The interface version motorbench.dual_active_set checks (its KERNEL_ABI): raise both with any change of Problem's
  * or solve's arguments, results or meaning, so that a module built from an older source is not used. */
-#define DUAL_KERNEL_ABI 1
+#define DUAL_KERNEL_ABI 2
 /* the SHA-256 of this file, passed by setup.py (tests/test_dual_active_set.py compares it with the checkout's) */
 #ifndef DUAL_KERNEL_SOURCE_SHA256
 #define DUAL_KERNEL_SOURCE_SHA256 unknown
@@ -544,6 +544,63 @@ static void Problem_dealloc(Problem *self)
     Py_TYPE(self)->tp_free((PyObject *)self);
 }
 
+/* one dual solve's state on a Problem's data: the workspace (the packed factor, the start factor's n0 x n0 matrix:
+ * only the start set is factored whole, lb, lam, trial, r, d, the rotations; ib, inw) in one block, returned for
+ * PyMem_Free; NULL with MemoryError set. Sizes checked in floating point first: no overflow */
+typedef struct {
+    double *work, *lam, *trial, *r, *d;
+} DasWork;
+
+/* the bytes of one dual solve's workspace, or 0 if that is more than a Py_ssize_t */
+static size_t das_bytes(idx_t kmax, idx_t n0, idx_t m)
+{
+    double need = (0.5 * (double)kmax * ((double)kmax + 1.0) + (double)n0 * (double)n0 + 7.0 * (double)kmax) *
+                  (double)sizeof(double) + (double)kmax * (double)sizeof(idx_t) + (double)m;
+    if (need > (double)PY_SSIZE_T_MAX)
+        return 0;
+    size_t nd = (size_t)COL(kmax) + (size_t)n0 * (size_t)n0 + 7 * (size_t)kmax;
+    return nd * sizeof(double) + (size_t)kmax * sizeof(idx_t) + (size_t)m;
+}
+
+/* wire the state of one dual solve on a Problem's data into mem (das_bytes of it) */
+static void das_wire(Das *s, const Problem *self, const double *b, const double *rs, idx_t kmax, idx_t n0,
+                     double pivot_min, DasWork *dw, void *mem)
+{
+    const idx_t m = self->m;
+    double *w = (double *)mem;
+    s->M = (const double *)self->data[0].view.buf;
+    s->WT = (const double *)self->data[1].view.buf;
+    s->Gp = self->Gp;
+    s->Gi = self->Gi;
+    s->Gx = self->Gx;
+    s->b = b;
+    s->rs = rs;
+    s->m = m;
+    s->nz = self->nz;
+    s->kmax = kmax;
+    s->pivot_min = pivot_min;
+    s->ap = w;
+    w += COL(kmax);
+    dw->work = w;
+    w += n0 * n0;
+    s->lb = w;
+    w += kmax;
+    dw->lam = w;
+    w += kmax;
+    dw->trial = w;
+    w += kmax;
+    dw->r = w;
+    w += kmax;
+    dw->d = w;
+    w += kmax;
+    s->cs = w;
+    w += kmax;
+    s->sn = w;
+    w += kmax;
+    s->ib = (idx_t *)w;
+    s->inw = (char *)(s->ib + kmax);
+}
+
 static int Problem_init(Problem *self, PyObject *args, PyObject *kwds)
 {
     PyObject *M, *WT, *Gp, *Gi, *Gx;
@@ -666,61 +723,23 @@ static PyObject *Problem_solve(Problem *self, PyObject *const *args, Py_ssize_t 
             goto done;
         }
     }
-    /* workspace: the packed factor, the start factor's n0 x n0 matrix (only the start set is factored whole), lb,
-     * lam, trial, r, d, the rotations; ib, inw. Sizes checked in floating point first: no overflow */
-    double need = (0.5 * (double)kmax * ((double)kmax + 1.0) + (double)n0 * (double)n0 + 7.0 * (double)kmax) *
-                  (double)sizeof(double) + (double)kmax * (double)sizeof(idx_t) + (double)m;
-    if (need > (double)PY_SSIZE_T_MAX) {
-        PyErr_NoMemory();
-        goto done;
-    }
-    size_t nd = (size_t)COL(kmax) + (size_t)n0 * (size_t)n0 + 7 * (size_t)kmax;
-    mem = PyMem_Malloc(nd * sizeof(double) + (size_t)kmax * sizeof(idx_t) + (size_t)m);
+    DasWork dw;
+    Das s;
+    size_t bytes = das_bytes(kmax, n0, m);
+    mem = bytes ? PyMem_Malloc(bytes) : NULL;
     if (mem == NULL) {
         PyErr_NoMemory();
         goto done;
     }
-    double *w = (double *)mem;
-    Das s;
-    s.M = (const double *)self->data[0].view.buf;
-    s.WT = (const double *)self->data[1].view.buf;
-    s.Gp = self->Gp;
-    s.Gi = self->Gi;
-    s.Gx = self->Gx;
-    s.b = (const double *)B[0].view.buf;
-    s.rs = (const double *)B[3].view.buf;
-    s.m = m;
-    s.nz = nz;
-    s.kmax = kmax;
-    s.pivot_min = pivot_min;
-    s.ap = w;
-    w += COL(kmax);
-    double *work = w;
-    w += n0 * n0;
-    s.lb = w;
-    w += kmax;
-    double *lam = w;
-    w += kmax;
-    double *trial = w;
-    w += kmax;
-    double *r = w;
-    w += kmax;
-    double *d = w;
-    w += kmax;
-    s.cs = w;
-    w += kmax;
-    s.sn = w;
-    w += kmax;
-    s.ib = (idx_t *)w;
-    s.inw = (char *)(s.ib + kmax);
+    das_wire(&s, self, (const double *)B[0].view.buf, (const double *)B[3].view.buf, kmax, n0, pivot_min, &dw, mem);
     idx_t k = 0;
     long steps = 0;
     int got;
     const double *start_lam = args[4] != Py_None ? (const double *)B[4].view.buf : NULL;
     Py_BEGIN_ALLOW_THREADS
-    got = das_solve(&s, start, n0, start_lam, max_steps, tol, (const double *)B[1].view.buf, lam, trial,
-                    (double *)B[6].view.buf, (idx_t *)B[5].view.buf, r, d, (double *)B[8].view.buf,
-                    (double *)B[9].view.buf, (double *)B[7].view.buf, work, &k, &steps);
+    got = das_solve(&s, start, n0, start_lam, max_steps, tol, (const double *)B[1].view.buf, dw.lam, dw.trial,
+                    (double *)B[6].view.buf, (idx_t *)B[5].view.buf, dw.r, dw.d, (double *)B[8].view.buf,
+                    (double *)B[9].view.buf, (double *)B[7].view.buf, dw.work, &k, &steps);
     Py_END_ALLOW_THREADS
     if (got == SETTLED)
         result = Py_BuildValue("(nl)", k, steps);
@@ -752,6 +771,701 @@ static PyTypeObject ProblemType = {
     .tp_methods = Problem_methods,
 };
 
+/* ---------------------------------------------------------------------------------------------------------- */
+/* the exact step of the constrained QP (ConstrainedTrackingQP._exact, _vertex and _certify_rows in
+ * motorbench/constrained_qp.py, check_kkt_rows in motorbench/kkt.py: the Python code is the specification)     */
+
+/* Python's max(a, b): a unless b is greater (so a NaN first stays, as in the reference's max(float(...), ...)) */
+static inline double pymax(double a, double b) { return b > a ? b : a; }
+
+typedef struct {
+    PyObject_HEAD
+    Problem *problem; /* M, WT and G (CSR) of the dual: a reference held */
+    double *H;        /* the plan's Hessian (N, N), then h0 (m), Fxa (m, na), lam_tol (m), soft_f (m): copies */
+    double *h0, *Fxa, *lam_tol, *soft_f;
+    idx_t *order, *src, *slot; /* the factor's order, the warm start's source row, the vertex slot: copies */
+    idx_t *twin;  /* an earlier row whose entries on U are this row's negated (-1: none): one dot serves both */
+    idx_t *ufirst, *ulen; /* a row's entries on U: columns ufirst.. of ulen entries, first in its CSR row (-1: not so) */
+    idx_t N, ns, na, kmax;
+    double rho, pivot_min, das_tol, tol[4]; /* tol: KKT primal, dual, stationarity, complementarity */
+    void *mem;
+    int ready;
+} Step;
+
+static void Step_dealloc(Step *self)
+{
+    Py_XDECREF(self->problem);
+    PyMem_Free(self->mem);
+    Py_TYPE(self)->tp_free((PyObject *)self);
+}
+
+/* y = A x for A (n, n) row-major */
+static void matvec(const double *A, const double *x, double *y, idx_t n)
+{
+    for (idx_t i = 0; i < n; i++)
+        y[i] = dot(A + i * n, x, n);
+}
+
+/* G_i,U x: row i's entries on the plan's columns (a run of columns, or any) */
+static double row_u(const Step *S, idx_t i, const double *x)
+{
+    const Problem *P = S->problem;
+    idx_t len = S->ulen[i], l = P->Gp[i], end = P->Gp[i + 1];
+    if (len >= 0)
+        return dot(P->Gx + l, x + S->ufirst[i], len);
+    double g = 0.0;
+    for (; l < end; l++)
+        if (P->Gi[l] < S->N)
+            g += P->Gx[l] * x[P->Gi[l]];
+    return g;
+}
+
+/* G_i,S x: row i's entries on the slacks' columns */
+static double row_s(const Step *S, idx_t i, const double *x)
+{
+    const Problem *P = S->problem;
+    idx_t l = P->Gp[i], end = P->Gp[i + 1];
+    double g = 0.0;
+    if (S->ulen[i] >= 0)
+        l += S->ulen[i];
+    for (; l < end; l++)
+        if (P->Gi[l] >= S->N)
+            g += P->Gx[l] * x[P->Gi[l]];
+    return g;
+}
+
+/* g = G_U x on every row; a twin row is its twin's negation (exactly: the same products, negated) */
+static void rows_u(const Step *S, const double *x, double *g)
+{
+    const idx_t m = S->problem->m;
+    for (idx_t i = 0; i < m; i++)
+        g[i] = S->twin[i] >= 0 ? -g[S->twin[i]] : row_u(S, i, x);
+}
+
+/* _vertex: the rows sel[:N] in sample order (sel[N]: the slack's bound when there is one slack) on U form a lower
+ * triangular G_A (row j involves u(0..j); entries right of the diagonal are not read, as LAPACK's trtrs reads one
+ * triangle), so G_A u = h_A and G_A' lambda = H (u_unc - u) = -(q_U + H u) are a forward and a back substitution on
+ * G's CSR rows. Writes z = [u; 0], lamk (N + ns), the violations v = (G z - h) / rs on every row and the
+ * stationarity terms (rows H_z z, q, G' lambda of 3 x nz); the slack's bound takes rho - (the soft rows'
+ * multipliers). 0 if a diagonal entry is zero (trtrs' failure). dg: N doubles of workspace. */
+static int vertex(const Step *S, const idx_t *sel, const double *h, const double *rs, const double *q, double *z,
+                  double *lamk, double *v, double *terms, double *dg)
+{
+    const Problem *P = S->problem;
+    const idx_t N = S->N, nz = N + S->ns, m = P->m;
+    const idx_t *Gp = P->Gp, *Gi = P->Gi;
+    const double *Gx = P->Gx;
+    double *u = z;
+    for (idx_t j = 0; j < N; j++) {
+        idx_t r = sel[j], f = S->ufirst[r], len = S->ulen[r];
+        double acc = 0.0, d = 0.0;
+        if (len >= 0) { /* a run of columns f..f+len-1: the diagonal at column j, the dot over the columns before */
+            if (f <= j && j < f + len) {
+                acc = dot(Gx + Gp[r], u + f, j - f);
+                d = Gx[Gp[r] + j - f];
+            }
+        } else {
+            for (idx_t l = Gp[r]; l < Gp[r + 1]; l++) {
+                idx_t c = Gi[l];
+                if (c < j)
+                    acc += Gx[l] * u[c];
+                else if (c == j)
+                    d = Gx[l];
+            }
+        }
+        if (d == 0.0)
+            return 0;
+        dg[j] = d;
+        u[j] = (h[r] - acc) / d;
+    }
+    double *Hu = terms, *Gl = terms + 2 * nz;
+    matvec(S->H, u, Hu, N);
+    memcpy(terms + nz, q, (size_t)nz * sizeof(double));
+    for (idx_t j = 0; j < N; j++)
+        lamk[j] = -(q[j] + Hu[j]);
+    for (idx_t j = N - 1; j >= 0; j--) { /* G_A' lambda = rhs, column by column of G_A' (row by row of G_A) */
+        idx_t r = sel[j], f = S->ufirst[r], len = S->ulen[r];
+        double lj = lamk[j] / dg[j];
+        lamk[j] = lj;
+        if (len >= 0) {
+            const double *g = Gx + Gp[r];
+            for (idx_t c = f; c < j; c++)
+                lamk[c] -= g[c - f] * lj;
+        } else {
+            for (idx_t l = Gp[r]; l < Gp[r + 1]; l++)
+                if (Gi[l] < j)
+                    lamk[Gi[l]] -= Gx[l] * lj;
+        }
+    }
+    memset(Gl, 0, (size_t)nz * sizeof(double));
+    for (idx_t j = 0; j < N; j++) { /* G_A,U' lambda_U from the rows themselves */
+        idx_t r = sel[j], f = S->ufirst[r], len = S->ulen[r];
+        double lj = lamk[j];
+        if (len >= 0) {
+            const double *g = Gx + Gp[r];
+            for (idx_t c = 0; c < len; c++)
+                Gl[f + c] += g[c] * lj;
+        } else {
+            for (idx_t l = Gp[r]; l < Gp[r + 1]; l++)
+                if (Gi[l] < N)
+                    Gl[Gi[l]] += Gx[l] * lj;
+        }
+    }
+    if (S->ns) { /* one slack, s = 0: stationarity in s gives its bound's multiplier */
+        double soft = 0.0;
+        for (idx_t j = 0; j < N; j++)
+            soft += lamk[j] * S->soft_f[sel[j]];
+        z[N] = 0.0;
+        Hu[N] = 0.0;
+        lamk[N] = S->rho - soft;
+        Gl[N] = -soft - lamk[N];
+    }
+    rows_u(S, u, v); /* z = [u; 0] */
+    for (idx_t i = 0; i < m; i++)
+        v[i] = (v[i] - h[i]) / rs[i];
+    return 1;
+}
+
+/* _certify_rows' wrong-sign test, then check_kkt_rows' residuals and verdict (KKT_EXACT's tolerances): -1 a
+ * multiplier below -lam_tol (no report), 0 rejected, 1 accepted; rep: primal, dual, stationarity, complementarity.
+ * v: (G z - h) / rs on every row; terms: the rows H_z z, q and G' lambda (3 x nz). */
+static int certify(const Step *S, const double *z, const idx_t *idx, const double *lamk, idx_t k, const double *v,
+                   const double *terms, double *rep)
+{
+    const idx_t nz = S->N + S->ns, m = S->problem->m;
+    for (idx_t i = 0; i < k; i++)
+        if (lamk[i] < -S->lam_tol[idx[i]])
+            return -1;
+    double sum = 0.0, sl = 0.0;
+    for (idx_t c = 0; c < nz; c++)
+        sum += z[c];
+    for (idx_t i = 0; i < k; i++)
+        sl += lamk[i];
+    if (!isfinite(sum + sl)) {
+        rep[0] = rep[1] = rep[2] = rep[3] = INFINITY;
+        return 0;
+    }
+    double primal = pymax(vmax(v, m), 0.0), dual = 0.0, comp = 0.0;
+    if (k) {
+        double lmin = vmin(lamk, k), lmax = vmax(lamk, k);
+        double lam_scale = pymax(pymax(lmax, -lmin), 1.0);
+        dual = pymax(-lmin, 0.0) / lam_scale;
+        double cmax = -INFINITY, cmin = INFINITY;
+        int nan = 0;
+        for (idx_t i = 0; i < k; i++) {
+            double c = lamk[i] * v[idx[i]];
+            if (c != c)
+                nan = 1;
+            if (c > cmax)
+                cmax = c;
+            if (c < cmin)
+                cmin = c;
+        }
+        comp = nan ? NAN : pymax(cmax, -cmin) / lam_scale;
+    }
+    double amax = 0.0, rmax = -INFINITY, rmin = INFINITY;
+    int nan = 0;
+    for (idx_t c = 0; c < nz; c++) {
+        double t0 = terms[c], t1 = terms[nz + c], t2 = terms[2 * nz + c];
+        double a = pymax(pymax(fabs(t0), fabs(t1)), fabs(t2));
+        double r = (t0 + t1) + t2;
+        if (a != a || r != r)
+            nan = 1;
+        if (a > amax)
+            amax = a;
+        if (r > rmax)
+            rmax = r;
+        if (r < rmin)
+            rmin = r;
+    }
+    double stat = nan ? NAN : pymax(rmax, -rmin) / pymax(amax, 1.0);
+    rep[0] = primal;
+    rep[1] = dual;
+    rep[2] = stat;
+    rep[3] = comp;
+    return primal <= S->tol[0] && dual <= S->tol[1] && stat <= S->tol[2] && comp <= S->tol[3];
+}
+
+/* the dual's stationarity terms for (z, lambda on the rows idx): H_z z = [H u; rho s], q, G' lambda */
+static void dual_terms(const Step *S, const double *z, const idx_t *idx, const double *lamk, idx_t k,
+                       const double *q, double *terms)
+{
+    const Problem *P = S->problem;
+    const idx_t N = S->N, nz = N + S->ns;
+    matvec(S->H, z, terms, N);
+    for (idx_t c = N; c < nz; c++)
+        terms[c] = S->rho * z[c];
+    memcpy(terms + nz, q, (size_t)nz * sizeof(double));
+    double *Gl = terms + 2 * nz;
+    memset(Gl, 0, (size_t)nz * sizeof(double));
+    for (idx_t i = 0; i < k; i++) {
+        idx_t r = idx[i];
+        for (idx_t l = P->Gp[r]; l < P->Gp[r + 1]; l++)
+            Gl[P->Gi[l]] += P->Gx[l] * lamk[i];
+    }
+}
+
+/* the start working set in the factor's order: the rows whose warm-start source (src) was in prev (have), else the
+ * rows [u_unc; 0] violates (gu = G_U u_unc) and the slacks' bounds; returns its size */
+static idx_t start_set(const Step *S, const idx_t *prev, idx_t np, const double *gu, const double *h, char *a,
+                       idx_t *out)
+{
+    const idx_t m = S->problem->m;
+    idx_t n = 0;
+    if (prev != NULL) {
+        memset(a, 0, (size_t)m);
+        for (idx_t i = 0; i < np; i++)
+            a[prev[i]] = 1;
+        for (idx_t t = 0; t < m; t++)
+            if (a[S->src[S->order[t]]])
+                out[n++] = S->order[t];
+        return n;
+    }
+    for (idx_t i = 0; i < m; i++)
+        a[i] = gu[i] > h[i];
+    for (idx_t i = m - S->ns; i < m; i++)
+        a[i] = 1;
+    for (idx_t t = 0; t < m; t++)
+        if (a[S->order[t]])
+            out[n++] = S->order[t];
+    return n;
+}
+
+static int Step_init(Step *self, PyObject *args, PyObject *kwds)
+{
+    PyObject *problem, *H, *h0, *Fxa, *order, *src, *slot, *twin, *lam_tol, *soft_f;
+    Py_ssize_t ns, kmax;
+    double rho, pivot_min, das_tol, tol[4];
+    static char *names[] = {"problem", "H", "h0", "Fxa", "order", "src", "slot", "twin", "lam_tol", "soft_f", "ns",
+                            "rho", "kmax", "pivot_min", "das_tol", "tol", NULL};
+    if (self->ready) {
+        PyErr_SetString(PyExc_TypeError, "dual_kernel.Step is already initialised (make a new one)");
+        return -1;
+    }
+    if (!PyArg_ParseTupleAndKeywords(args, kwds, "O!OOOOOOOOOndndd(dddd)", names, &ProblemType, &problem, &H, &h0,
+                                     &Fxa, &order, &src, &slot, &twin, &lam_tol, &soft_f, &ns, &rho, &kmax,
+                                     &pivot_min, &das_tol, &tol[0], &tol[1], &tol[2], &tol[3]))
+        return -1;
+    Problem *P = (Problem *)problem;
+    if (!P->ready) {
+        PyErr_SetString(PyExc_ValueError, "dual_kernel.Step: the Problem is not initialised");
+        return -1;
+    }
+    const idx_t m = P->m, nz = P->nz;
+    Buf B[9];
+    memset(B, 0, sizeof(B));
+    char *mem = NULL;
+    int rc = -1;
+    if (get(H, &B[0], "H", 0, 0, -1) < 0)
+        goto done;
+    if (B[0].view.ndim != 2 || B[0].view.shape[0] != B[0].view.shape[1] || B[0].view.shape[0] < 1 || ns < 0 ||
+        B[0].view.shape[0] + ns != nz) {
+        PyErr_SetString(PyExc_ValueError, "dual_kernel.Step: H must be (N, N) with N >= 1 and N + ns = nz");
+        goto done;
+    }
+    idx_t N = B[0].view.shape[0];
+    if (get(h0, &B[1], "h0", 0, 0, m) < 0 || get(Fxa, &B[2], "Fxa", 0, 0, -1) < 0)
+        goto done;
+    if (B[2].view.ndim != 2 || B[2].view.shape[0] != m || B[2].view.shape[1] < 1) {
+        PyErr_SetString(PyExc_ValueError, "dual_kernel.Step: Fxa must be (m, na) with na >= 1");
+        goto done;
+    }
+    idx_t na = B[2].view.shape[1];
+    if (get(order, &B[3], "order", 0, 1, m) < 0 || get(src, &B[4], "src", 0, 1, m) < 0 ||
+        get(slot, &B[5], "slot", 0, 1, m) < 0 || get(lam_tol, &B[6], "lam_tol", 0, 0, m) < 0 ||
+        get(soft_f, &B[7], "soft_f", 0, 0, m) < 0 || get(twin, &B[8], "twin", 0, 1, m) < 0)
+        goto done;
+    if (kmax < 1 || !(rho > 0.0)) {
+        PyErr_SetString(PyExc_ValueError, "dual_kernel.Step: kmax must be >= 1 and rho > 0");
+        goto done;
+    }
+    size_t nd = (size_t)N * (size_t)N + (size_t)m * ((size_t)na + 3), ni = 6 * (size_t)m;
+    mem = PyMem_Malloc(nd * sizeof(double) + ni * sizeof(idx_t));
+    if (mem == NULL) {
+        PyErr_NoMemory();
+        goto done;
+    }
+    double *x = (double *)mem;
+    idx_t *ix = (idx_t *)(x + nd);
+    memcpy(x, B[0].view.buf, (size_t)N * (size_t)N * sizeof(double));
+    double *c_h0 = x + (size_t)N * (size_t)N, *c_F = c_h0 + m, *c_lt = c_F + (size_t)m * (size_t)na,
+           *c_sf = c_lt + m;
+    memcpy(c_h0, B[1].view.buf, (size_t)m * sizeof(double));
+    memcpy(c_F, B[2].view.buf, (size_t)m * (size_t)na * sizeof(double));
+    memcpy(c_lt, B[6].view.buf, (size_t)m * sizeof(double));
+    memcpy(c_sf, B[7].view.buf, (size_t)m * sizeof(double));
+    memcpy(ix, B[3].view.buf, (size_t)m * sizeof(idx_t));
+    memcpy(ix + m, B[4].view.buf, (size_t)m * sizeof(idx_t));
+    memcpy(ix + 2 * m, B[5].view.buf, (size_t)m * sizeof(idx_t));
+    memcpy(ix + 3 * m, B[8].view.buf, (size_t)m * sizeof(idx_t));
+    idx_t *c_tw = ix + 3 * m, *c_uf = ix + 4 * m, *c_ul = ix + 5 * m;
+    int ok = 1;
+    for (idx_t i = 0; ok && i < m; i++)
+        ok = ix[i] >= 0 && ix[i] < m && ix[m + i] >= 0 && ix[m + i] < m && ix[2 * m + i] >= 0 &&
+             ix[2 * m + i] <= N && c_lt[i] > 0.0 && c_tw[i] >= -1 && c_tw[i] < i;
+    if (!ok) {
+        PyErr_SetString(PyExc_ValueError, "dual_kernel.Step: order and src must hold rows 0..m-1, slot 0..N, twin -1 "
+                        "or an earlier row, lam_tol positive entries");
+        goto done;
+    }
+    /* each row's entries on U: a run of columns at the start of its CSR row (the box, rate and current rows), else
+     * ulen -1 (read entry by entry) */
+    for (idx_t i = 0; i < m; i++) {
+        idx_t l = P->Gp[i], end = P->Gp[i + 1], cu = 0;
+        int run = 1;
+        for (idx_t t = l; t < end; t++) {
+            if (P->Gi[t] >= N)
+                continue;
+            if (t != l + cu || (cu && P->Gi[t] != P->Gi[l] + cu))
+                run = 0;
+            cu++;
+        }
+        c_uf[i] = cu ? P->Gi[l] : 0;
+        c_ul[i] = run ? cu : -1;
+    }
+    /* a twin's entries on U are exactly this row's negated (so -g of the twin is this row's dot, bit for bit) */
+    for (idx_t i = 0; ok && i < m; i++) {
+        idx_t t = c_tw[i];
+        if (t >= 0 && (c_ul[i] < 0 || c_ul[t] < 0))
+            c_tw[i] = t = -1; /* rows read entry by entry: each its own dot */
+        if (t < 0)
+            continue;
+        ok = c_tw[t] < 0 && c_ul[i] == c_ul[t] && c_uf[i] == c_uf[t];
+        for (idx_t c = 0; ok && c < c_ul[i]; c++)
+            ok = P->Gx[P->Gp[i] + c] == -P->Gx[P->Gp[t] + c];
+    }
+    if (!ok) {
+        PyErr_SetString(PyExc_ValueError, "dual_kernel.Step: a twin row's entries on U are not the row's negated");
+        goto done;
+    }
+    if (self->ready) {
+        PyErr_SetString(PyExc_TypeError, "dual_kernel.Step is already initialised (make a new one)");
+        goto done;
+    }
+    Py_INCREF(problem);
+    self->problem = P;
+    self->mem = mem;
+    mem = NULL;
+    self->H = x;
+    self->h0 = c_h0;
+    self->Fxa = c_F;
+    self->lam_tol = c_lt;
+    self->soft_f = c_sf;
+    self->order = ix;
+    self->src = ix + m;
+    self->slot = ix + 2 * m;
+    self->twin = c_tw;
+    self->ufirst = c_uf;
+    self->ulen = c_ul;
+    self->N = N;
+    self->ns = ns;
+    self->na = na;
+    self->kmax = kmax;
+    self->rho = rho;
+    self->pivot_min = pivot_min;
+    self->das_tol = das_tol;
+    memcpy(self->tol, tol, sizeof(tol));
+    self->ready = 1;
+    rc = 0;
+done:
+    release(B, 9);
+    PyMem_Free(mem);
+    return rc;
+}
+
+enum { NO_STEP = 0, VERTEX = 1, DUAL = 2 };
+
+/* the step's arithmetic (no Python calls; the GIL released): returns NO_STEP, VERTEX or DUAL, or -1 (out of
+ * memory, before anything was written) */
+typedef struct {
+    const double *u_unc, *xa, *start_lam, *prev_lam;
+    const idx_t *start, *prev;
+    idx_t n0, np;
+    int prev_vertex;
+    long max_steps;
+    idx_t kmax;
+    double *z, *lam, *lamk, *rep;
+    idx_t *idx;
+    idx_t k;
+    long steps;
+} StepIO;
+
+static int step_run(Step *S, StepIO *io)
+{
+    const Problem *P = S->problem;
+    const idx_t N = S->N, ns = S->ns, nz = N + ns, m = P->m, kv = N + ns;
+    /* h, rs, b, v, the start multipliers, the previous ones scattered, G_U u_unc (m each); q, z_unc (nz), terms
+     * (3 nz), the vertex's pivots (N); the start set (m), the vertex rows (kv); the membership (m) */
+    size_t nd = 7 * (size_t)m + 5 * (size_t)nz + (size_t)N, ni = (size_t)m + (size_t)kv;
+    char *mem = PyMem_RawMalloc(nd * sizeof(double) + ni * sizeof(idx_t) + (size_t)m);
+    if (mem == NULL)
+        return -1;
+    double *h = (double *)mem, *rs = h + m, *b = rs + m, *v = b + m, *slam = v + m, *lprev = slam + m;
+    double *gu = lprev + m, *q = gu + m, *z_unc = q + nz, *terms = z_unc + nz, *dg = terms + 3 * nz;
+    idx_t *sbuf = (idx_t *)(dg + N), *sel = sbuf + m;
+    char *a = (char *)(sel + kv);
+    int path = NO_STEP, have_gu = 0;
+    for (idx_t i = 0; i < m; i++) {
+        h[i] = S->h0[i] + dot(S->Fxa + i * S->na, io->xa, S->na);
+        rs[i] = 1.0 + fabs(h[i]);
+    }
+    matvec(S->H, io->u_unc, q, N);
+    for (idx_t c = 0; c < N; c++) {
+        q[c] = -q[c];
+        z_unc[c] = io->u_unc[c];
+    }
+    for (idx_t c = N; c < nz; c++) {
+        q[c] = S->rho;
+        z_unc[c] = -1.0; /* the slacks' unconstrained minimiser: rho (s + s^2/2) at s = -1 */
+    }
+    const idx_t *st = io->start;
+    idx_t n0 = io->n0;
+    if (st == NULL && (io->prev == NULL || !io->prev_vertex)) {
+        if (io->prev == NULL) {
+            rows_u(S, io->u_unc, gu);
+            have_gu = 1;
+        }
+        n0 = start_set(S, io->prev, io->np, gu, h, a, sbuf);
+        st = sbuf;
+    }
+    if (io->prev != NULL && ns <= 1) {
+        int ok = 1;
+        if (st == NULL) { /* the previous vertex shifted by one sample: row j is its row j + 1's predecessor */
+            for (idx_t j = 0; j < kv; j++)
+                sel[j] = j < N - 1 ? io->prev[j + 1] - 1 : io->prev[j];
+            for (idx_t j = 0; ok && j < kv; j++)
+                ok = sel[j] >= 0 && sel[j] < m && S->slot[sel[j]] == (j < N ? j : N);
+        } else if (n0 == kv) { /* one row per slot */
+            for (idx_t j = 0; j < kv; j++)
+                sel[j] = -1;
+            for (idx_t i = 0; i < n0; i++)
+                sel[S->slot[st[i]]] = st[i];
+            for (idx_t j = 0; ok && j < kv; j++)
+                ok = sel[j] >= 0;
+        } else
+            ok = 0;
+        if (ok && vertex(S, sel, h, rs, q, io->z, io->lamk, v, terms, dg) &&
+            certify(S, io->z, sel, io->lamk, kv, v, terms, io->rep) == 1) {
+            memcpy(io->idx, sel, (size_t)kv * sizeof(idx_t));
+            io->k = kv;
+            io->steps = 0;
+            path = VERTEX;
+            goto out;
+        }
+    }
+    if (st == NULL) { /* (here prev is a vertex: start_set reads no gu) */
+        n0 = start_set(S, io->prev, io->np, gu, h, a, sbuf);
+        st = sbuf;
+    }
+    if (!have_gu)
+        rows_u(S, io->u_unc, gu);
+    for (idx_t i = 0; i < m; i++) /* the dual's linear term b = G z_unc - h, on G's rows */
+        b[i] = (gu[i] + row_s(S, i, z_unc)) - h[i];
+    const double *start_lam = io->start_lam;
+    if (start_lam == NULL && io->prev != NULL) { /* the previous multipliers, shifted as the working set is */
+        memset(lprev, 0, (size_t)m * sizeof(double));
+        for (idx_t i = 0; i < io->np; i++)
+            lprev[io->prev[i]] = io->prev_lam[i];
+        for (idx_t i = 0; i < m; i++)
+            slam[i] = lprev[S->src[i]];
+        start_lam = slam;
+    }
+    idx_t kmax = io->kmax;
+    if (kmax > (n0 > m ? n0 : m) + 1)
+        kmax = (n0 > m ? n0 : m) + 1;
+    Das s;
+    DasWork dw;
+    size_t bytes = das_bytes(kmax, n0, m);
+    void *dmem = bytes ? PyMem_RawMalloc(bytes) : NULL;
+    if (dmem == NULL) {
+        PyMem_RawFree(mem);
+        return -1;
+    }
+    das_wire(&s, P, b, rs, kmax, n0, S->pivot_min, &dw, dmem);
+    double *dz = terms; /* dz is not needed after the solve: the terms are written later */
+    idx_t k = 0;
+    long steps = 0;
+    int got = das_solve(&s, st, n0, start_lam, io->max_steps, S->das_tol, z_unc, dw.lam, dw.trial, io->lamk,
+                        io->idx, dw.r, dw.d, dz, v, io->z, dw.work, &k, &steps);
+    PyMem_RawFree(dmem);
+    if (got == SETTLED) {
+        dual_terms(S, io->z, io->idx, io->lamk, k, q, terms);
+        if (certify(S, io->z, io->idx, io->lamk, k, v, terms, io->rep) == 1) {
+            io->k = k;
+            io->steps = steps;
+            path = DUAL;
+        }
+    }
+out:
+    if (path != NO_STEP) {
+        memset(io->lam, 0, (size_t)m * sizeof(double));
+        for (idx_t i = 0; i < io->k; i++)
+            io->lam[io->idx[i]] = io->lamk[i];
+    }
+    PyMem_RawFree(mem);
+    return path;
+}
+
+static PyObject *Step_solve(Step *self, PyObject *const *args, Py_ssize_t nargs)
+{
+    enum { NARGS = 14 };
+    if (nargs != NARGS) {
+        PyErr_Format(PyExc_TypeError, "Step.solve takes %d arguments (%zd given)", NARGS, nargs);
+        return NULL;
+    }
+    if (!self->ready) {
+        PyErr_SetString(PyExc_ValueError, "dual_kernel.Step is not initialised");
+        return NULL;
+    }
+    const idx_t m = self->problem->m, N = self->N, nz = N + self->ns;
+    int prev_vertex = PyObject_IsTrue(args[6]);
+    if (prev_vertex < 0)
+        return NULL;
+    long max_steps = PyLong_AsLong(args[7]);
+    if (max_steps == -1 && PyErr_Occurred())
+        return NULL;
+    long tries = PyLong_AsLong(args[8]);
+    if (tries == -1 && PyErr_Occurred())
+        return NULL;
+    Buf B[11];
+    memset(B, 0, sizeof(B));
+    PyObject *result = NULL;
+    /* u_unc, xa, start, start_lam, prev_idx, prev_lam | z, lam, idx, lamk, report */
+    if (get(args[0], &B[0], "u_unc", 0, 0, N) < 0 || get(args[1], &B[1], "xa", 0, 0, self->na) < 0 ||
+        (args[2] != Py_None && get(args[2], &B[2], "start", 0, 1, -1) < 0) ||
+        (args[3] != Py_None && get(args[3], &B[3], "start_lam", 0, 0, m) < 0) ||
+        (args[4] != Py_None && get(args[4], &B[4], "prev_idx", 0, 1, -1) < 0))
+        goto done;
+    StepIO io;
+    memset(&io, 0, sizeof(io));
+    io.np = args[4] != Py_None ? B[4].view.len / B[4].view.itemsize : 0;
+    if ((args[4] == Py_None) != (args[5] == Py_None)) {
+        PyErr_SetString(PyExc_TypeError, "dual_kernel: prev_idx and prev_lam are given together or not at all");
+        goto done;
+    }
+    if (args[5] != Py_None && get(args[5], &B[5], "prev_lam", 0, 0, io.np) < 0)
+        goto done;
+    io.n0 = args[2] != Py_None ? B[2].view.len / B[2].view.itemsize : 0;
+    io.start = args[2] != Py_None ? (const idx_t *)B[2].view.buf : NULL;
+    io.prev = args[4] != Py_None ? (const idx_t *)B[4].view.buf : NULL;
+    for (idx_t i = 0; i < io.n0; i++)
+        if (io.start[i] < 0 || io.start[i] >= m) {
+            PyErr_Format(PyExc_IndexError, "dual_kernel: start row %zd out of range for %zd rows", io.start[i], m);
+            goto done;
+        }
+    for (idx_t i = 0; i < io.np; i++)
+        if (io.prev[i] < 0 || io.prev[i] >= m) {
+            PyErr_Format(PyExc_IndexError, "dual_kernel: previous row %zd out of range for %zd rows", io.prev[i], m);
+            goto done;
+        }
+    if (io.prev != NULL && prev_vertex && io.np != N + self->ns) {
+        PyErr_Format(PyExc_ValueError, "dual_kernel: a previous vertex has %zd rows, not %zd", io.np, N + self->ns);
+        goto done;
+    }
+    /* the dual's room as DualActiveSet keeps it: grown to the start set's size + 1, at most max(that, m) + 1 rows;
+     * the outputs take the largest set either path can return */
+    idx_t n0max = io.start != NULL ? io.n0 : m;
+    if (n0max >= self->kmax)
+        self->kmax = n0max + 1;
+    idx_t cap = (n0max > m ? n0max : m) + 1;
+    if (cap < N + self->ns)
+        cap = N + self->ns;
+    if (get(args[9], &B[6], "z", 1, 0, nz) < 0 || get(args[10], &B[7], "lam", 1, 0, m) < 0 ||
+        get(args[11], &B[8], "idx", 1, 1, -1) < 0 || get(args[12], &B[9], "lamk", 1, 0, -1) < 0 ||
+        get(args[13], &B[10], "report", 1, 0, 4) < 0)
+        goto done;
+    if (B[8].view.len / B[8].view.itemsize < cap || B[9].view.len / B[9].view.itemsize < cap) {
+        PyErr_Format(PyExc_ValueError, "dual_kernel: idx and lamk need room for %zd rows", cap);
+        goto done;
+    }
+    io.u_unc = (const double *)B[0].view.buf;
+    io.xa = (const double *)B[1].view.buf;
+    io.start_lam = args[3] != Py_None ? (const double *)B[3].view.buf : NULL;
+    io.prev_lam = args[5] != Py_None ? (const double *)B[5].view.buf : NULL;
+    io.prev_vertex = prev_vertex;
+    io.max_steps = max_steps;
+    io.kmax = self->kmax;
+    io.z = (double *)B[6].view.buf;
+    io.lam = (double *)B[7].view.buf;
+    io.idx = (idx_t *)B[8].view.buf;
+    io.lamk = (double *)B[9].view.buf;
+    io.rep = (double *)B[10].view.buf;
+    int path;
+    Py_BEGIN_ALLOW_THREADS
+    path = step_run(self, &io);
+    Py_END_ALLOW_THREADS
+    if (path < 0)
+        PyErr_NoMemory();
+    else if (path == NO_STEP)
+        result = Py_NewRef(Py_None);
+    else
+        result = Py_BuildValue("(inl)", path, io.k, tries + io.steps + 1);
+done:
+    release(B, 11);
+    return result;
+}
+
+/* check_kkt_rows' verdict by the kernel (for tests): certify(z, idx, lamk, violation, terms, report) -> -1 (a wrong
+ * sign), 0 or 1, the residuals written to report */
+static PyObject *Step_certify(Step *self, PyObject *const *args, Py_ssize_t nargs)
+{
+    if (nargs != 6) {
+        PyErr_Format(PyExc_TypeError, "Step.certify takes 6 arguments (%zd given)", nargs);
+        return NULL;
+    }
+    if (!self->ready) {
+        PyErr_SetString(PyExc_ValueError, "dual_kernel.Step is not initialised");
+        return NULL;
+    }
+    const idx_t m = self->problem->m, nz = self->N + self->ns;
+    Buf B[6];
+    memset(B, 0, sizeof(B));
+    PyObject *result = NULL;
+    if (get(args[0], &B[0], "z", 0, 0, nz) < 0 || get(args[1], &B[1], "idx", 0, 1, -1) < 0)
+        goto done;
+    idx_t k = B[1].view.len / B[1].view.itemsize;
+    if (get(args[2], &B[2], "lamk", 0, 0, k) < 0 || get(args[3], &B[3], "violation", 0, 0, m) < 0 ||
+        get(args[4], &B[4], "terms", 0, 0, 3 * nz) < 0 || get(args[5], &B[5], "report", 1, 0, 4) < 0)
+        goto done;
+    const idx_t *idx = (const idx_t *)B[1].view.buf;
+    for (idx_t i = 0; i < k; i++)
+        if (idx[i] < 0 || idx[i] >= m) {
+            PyErr_Format(PyExc_IndexError, "dual_kernel: row %zd out of range for %zd rows", idx[i], m);
+            goto done;
+        }
+    int c = certify(self, (const double *)B[0].view.buf, idx, (const double *)B[2].view.buf, k,
+                    (const double *)B[3].view.buf, (const double *)B[4].view.buf, (double *)B[5].view.buf);
+    result = PyLong_FromLong(c);
+done:
+    release(B, 6);
+    return result;
+}
+
+static PyMethodDef Step_methods[] = {
+    {"solve", (PyCFunction)(void (*)(void))Step_solve, METH_FASTCALL,
+     "solve(u_unc, xa, start, start_lam, prev_idx, prev_lam, prev_vertex, max_steps, tries, z, lam, idx, lamk, "
+     "report) -> (path, k, iterations) or None: ConstrainedTrackingQP._exact's step (path 1 the vertex, 2 the dual "
+     "active set); the plan z, the multipliers lam (m) and lamk[:k] on the rows idx[:k], the KKT residuals"},
+    {"certify", (PyCFunction)(void (*)(void))Step_certify, METH_FASTCALL,
+     "certify(z, idx, lamk, violation, terms, report) -> -1, 0 or 1: the wrong-sign test and check_kkt_rows' "
+     "verdict"},
+    {NULL, NULL, 0, NULL},
+};
+
+static PyTypeObject StepType = {
+    PyVarObject_HEAD_INIT(NULL, 0)
+    .tp_name = "motorbench.dual_kernel.Step",
+    .tp_doc = "Step(problem, H, h0, Fxa, order, src, slot, twin, lam_tol, soft_f, ns, rho, kmax, pivot_min, das_tol, "
+              "tol): "
+              "the constrained QP's exact step on a Problem",
+    .tp_basicsize = sizeof(Step),
+    .tp_flags = Py_TPFLAGS_DEFAULT,
+    .tp_new = PyType_GenericNew,
+    .tp_init = (initproc)Step_init,
+    .tp_dealloc = (destructor)Step_dealloc,
+    .tp_methods = Step_methods,
+};
+
 static struct PyModuleDef module = {
     PyModuleDef_HEAD_INIT, "motorbench.dual_kernel",
     "The compiled dual active-set solve (DualActiveSet.solve's algorithm; motorbench/dual_active_set.py).", -1,
@@ -760,12 +1474,13 @@ static struct PyModuleDef module = {
 
 PyMODINIT_FUNC PyInit_dual_kernel(void)
 {
-    if (PyType_Ready(&ProblemType) < 0)
+    if (PyType_Ready(&ProblemType) < 0 || PyType_Ready(&StepType) < 0)
         return NULL;
     PyObject *mod = PyModule_Create(&module);
     if (mod == NULL)
         return NULL;
     if (PyModule_AddObjectRef(mod, "Problem", (PyObject *)&ProblemType) < 0 ||
+        PyModule_AddObjectRef(mod, "Step", (PyObject *)&StepType) < 0 ||
         PyModule_AddIntConstant(mod, "ABI", DUAL_KERNEL_ABI) < 0 ||
         PyModule_AddStringConstant(mod, "SOURCE_SHA256", STR(DUAL_KERNEL_SOURCE_SHA256)) < 0) {
         Py_DECREF(mod);

@@ -242,6 +242,7 @@ def test_the_kernel_and_the_python_path_plan_the_same_on_the_shipped_limits_scen
     plans = {}
     for kernel in (True, False):
         cqp = make().cqp
+        cqp.kernel = False  # the exact step's Python path, its dual active set on either path
         cqp._das.kernel = kernel
         sols = [cqp.solve_from_unconstrained(*c) for c in calls]
         plans[kernel] = (np.array([s.u for s in sols]), [s.status for s in sols], cqp.stats())
@@ -471,19 +472,20 @@ def closed_loop(qp: ConstrainedTrackingQP, steps=80, seed=5):
     return out
 
 
-def make(solver="active_set", soft=True):
+def make(solver="active_set", soft=True, kernel=None):
     A, B, C = MODEL
     c_i = current_row(MotorParameters(), A.shape[0])
     return ConstrainedTrackingQP(A, B, C, horizon=50, qy=1e5, qu=1.0, u_min=-20.0, u_max=20.0, rate_max=0.5,
-                                 current=(c_i, 3.0), current_soft=soft, solver=solver)
+                                 current=(c_i, 3.0), current_soft=soft, solver=solver, kernel=kernel)
 
 
 @pytest.mark.parametrize("solver", ["active_set", "piqp"])
 @pytest.mark.parametrize("soft", [False, True])
 def test_warm_started_and_vertex_solves_equal_a_cold_solve(solver, soft):
     """Every step of a closed loop, solved warm (the previous working set shifted by one sample; one-row-per-sample
-    sets as a triangular vertex solve), equals the same QP solved by a fresh instance (cold start)."""
-    qp = make(solver, soft)
+    sets as a triangular vertex solve), equals the same QP solved by a fresh instance (cold start). The exact step's
+    Python path (its vertex solves are observed here); the compiled step equals it (tests/test_exact_step.py)."""
+    qp = make(solver, soft, kernel=False)
     vertex, shifted = [], []
     original = qp._vertex
 
@@ -517,12 +519,13 @@ def test_warm_started_and_vertex_solves_equal_a_cold_solve(solver, soft):
 
 def test_a_wrong_vertex_working_set_is_rejected_and_the_solve_recovers():
     """A one-row-per-sample working set that is not optimal (every sample at the upper voltage bound) is solved as a
-    vertex, fails the KKT certificate, and the dual active set then finds the cold solve's optimum."""
+    vertex, fails the KKT certificate, and the dual active set then finds the cold solve's optimum (the Python path
+    of the exact step, whose start set is replaced here; the compiled step from the same start: below)."""
     steps = closed_loop(make(), steps=45)
     probe = make()
     U, x, u_prev = next(s for s in steps if not probe.rows_satisfied(*s))
     ref = make().solve_from_unconstrained(U, x, u_prev)
-    qp = make()
+    qp = make(kernel=False)
     N = qp.horizon
     h = qp.rhs(x, u_prev)
     wrong = np.r_[np.arange(N), qp.m - 1]  # u <= u_max held everywhere, slack at zero

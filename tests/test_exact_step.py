@@ -1,0 +1,353 @@
+"""Tests of the constrained QP's compiled exact step (``dual_kernel.Step``: ConstrainedTrackingQP(kernel=True)) against
+its Python reference (kernel=False): the recorded closed-loop QPs of configs/limits-case3.yaml (soft and hard current
+rows) and seeded random polyhedral QPs (against quadprog as well) give the same paths, working-set changes,
+counters and plans; the kernel's certificate gives kkt.check_kkt_rows' verdict and residuals, also where it must say
+no; bad arguments are refused with one clear error and a NaN plan is never accepted."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from motorbench import constrained_qp as cqp_module
+from motorbench.constrained_qp import ConstrainedTrackingQP, current_row
+from motorbench.controllers import build_controller
+from motorbench.dual_active_set import KERNEL, PIVOT_MIN, VIOLATION_TOL
+from motorbench.errors import SolverError
+from motorbench.factory import build_context, build_plant, build_signals, initial_state
+from motorbench.kkt import KKT_EXACT, check_kkt_rows
+from motorbench.plant import MotorParameters
+from motorbench.scenario import load_scenario
+from motorbench.simulate import simulate
+
+from .test_constrained_qp import build, reference
+from .test_qp import motor_model
+
+pytestmark = pytest.mark.skipif(not KERNEL, reason="motorbench.dual_kernel is not built (python setup.py "
+                                                   "build_ext --inplace, or pip install -e .)")
+CONFIGS = Path(__file__).resolve().parents[1] / "configs"
+#: plans of the two paths [V]: the same working sets, solved by other code (triangular solves, dot orders)
+PLAN_TOL = 1e-11
+
+
+def run(qp: ConstrainedTrackingQP, calls):
+    """Solve every (u_unc, x0, u_prev) in order: plans, statuses, iterations, whether each step settled on a vertex,
+    multipliers."""
+    out = []
+    for c in calls:
+        s = qp.solve_from_unconstrained(*c)
+        out.append((s.u, s.status, s.iterations, qp._prev is not None and qp._prev[2], s.lam, s.kkt))
+    return out
+
+
+def assert_same_stats(a: dict, b: dict) -> None:
+    """The manifest counters equal; the largest soft multiplier norm (a float of the multipliers) to rounding."""
+    key = "qp_soft_multiplier_max"
+    assert {k: v for k, v in a.items() if k != key} == {k: v for k, v in b.items() if k != key}
+    np.testing.assert_allclose(a[key], b[key], rtol=1e-11, atol=0)
+
+
+def assert_same(a, b, *, plan_tol=PLAN_TOL):
+    assert [x[1] for x in a] == [x[1] for x in b]  # statuses
+    assert [x[2] for x in a] == [x[2] for x in b]  # iterations (working-set changes + sets tried)
+    assert [x[3] for x in a] == [x[3] for x in b]  # vertex or dual active set
+    du = max(float(np.max(np.abs(x[0] - y[0]))) for x, y in zip(a, b, strict=True))
+    assert du <= plan_tol, du
+    for x, y in zip(a, b, strict=True):
+        if x[4].size:
+            scale = max(1.0, float(np.max(np.abs(x[4]))))
+            np.testing.assert_allclose(x[4], y[4], rtol=0, atol=1e-9 * scale)
+        if x[5] is not None:
+            assert x[5].ok and y[5].ok
+
+
+@pytest.fixture(scope="module", params=[True, False], ids=["soft", "hard"])
+def limits_sequence(request):
+    """The constrained-QP calls of MPC_p's loop on configs/limits-case3.yaml's first 4.3 s (the reference transition
+    at 1 s and the load step at 4 s), soft or hard current rows, and a factory of fresh QP layers."""
+    sc = load_scenario(CONFIGS / "limits-case3.yaml").with_overrides({"duration": 4.3,
+                                                                       "constraints.current_soft": request.param})
+    spec = next(c for c in sc.controllers if c.label == "MPC_p")
+    ctx = build_context(sc)
+
+    def make(kernel):
+        ctrl = build_controller(spec.type, ctx, label="MPC_p", params={**dict(spec.params),
+                                                                         "qp_solver": "active_set"})
+        ctrl.cqp.kernel = kernel
+        return ctrl
+
+    ctrl = make(False)
+    calls = []
+    original = ctrl.cqp.solve_from_unconstrained
+
+    def hook(u_unc, x0, u_prev):
+        calls.append((np.array(u_unc), np.array(x0), float(u_prev)))
+        return original(u_unc, x0, u_prev)
+
+    ctrl.cqp.solve_from_unconstrained = hook
+    signals = build_signals(sc, sc.seed)
+    plant = build_plant(sc)
+    simulate(ctrl, plant, signals, initial_state=initial_state(sc, plant, signals))
+    return calls, lambda kernel: make(kernel).cqp
+
+
+def test_the_compiled_step_equals_the_python_step_on_the_recorded_limits_sequences(limits_sequence):
+    """Every QP of the recorded sequence: the same status, iteration count and path (vertex or dual active set) on
+    both paths, the same manifest counters, plans within PLAN_TOL (measured: 2.6e-12 V on the full 8 s sequences,
+    where the vertex's triangular solves and the certificate's products round differently from LAPACK's)."""
+    calls, make = limits_sequence
+    qk, qp = make(True), make(False)
+    assert qk.kernel and not qp.kernel
+    a, b = run(qk, calls), run(qp, calls)
+    assert_same(a, b)
+    assert_same_stats(qk.stats(), qp.stats())
+    st = qk.stats()
+    assert st["qp_active_set"] > 200 and st["qp_last_resort"] == 0
+    vertex = sum(x[3] for x in a if x[1] == "active_set")
+    assert 0 < vertex < st["qp_active_set"]  # both the vertex and the dual active set were taken
+
+
+@pytest.mark.parametrize("solver", ["active_set", "piqp", "piqp_direct"])
+@pytest.mark.parametrize("soft,norm", [(False, "max"), (True, "max"), (True, "sum")])
+def test_the_compiled_step_equals_the_python_step_on_random_polyhedral_loops(solver, soft, norm):
+    """Seeded random models with rate, current and speed rows along receding-horizon loops (random references and
+    states, a kick half-way): both paths take the same paths with the same counts, their plans agree to 1e-10 V
+    (random models are less well conditioned than the motor's) and match quadprog's hard optimum to 1e-8 V."""
+    rng = np.random.default_rng(21)
+    compared = exact = 0
+    for trial in range(6):
+        seed = int(rng.integers(1 << 30))
+        qk = build(np.random.default_rng(seed), N=25, soft=soft, solver=solver, norm=norm)[0]
+        qp, c_i, model = build(np.random.default_rng(seed), N=25, soft=soft, solver=solver, norm=norm)
+        qk.kernel, qp.kernel = True, False
+        A, B, _ = model
+        x, u_prev = rng.normal(size=4) * 0.5, 0.0
+        calls = []
+        for k in range(40):
+            r = np.full(25, rng.normal() * 2)
+            calls.append((qp.base.unconstrained(x, r, 0.0, u_prev), x.copy(), u_prev))
+            try:
+                sol = qp.solve_from_unconstrained(*calls[-1])
+            except SolverError as e:  # a hard QP that is infeasible: both paths must say so
+                with pytest.raises(SolverError) as got:
+                    qk.solve_from_unconstrained(*calls[-1])
+                assert str(got.value) == str(e)
+                calls.pop()
+                break
+            ks = qk.solve_from_unconstrained(*calls[-1])
+            assert ks.status == sol.status and ks.iterations == sol.iterations, (trial, k)
+            np.testing.assert_allclose(ks.u, sol.u, rtol=0, atol=1e-10)
+            if sol.status != "fast_path":
+                compared += 1
+                if not soft:
+                    ref, _ = reference(qp, model, x, calls[-1][0], u_prev, du=0.3, cur=(c_i, -2.0, 2.0),
+                                       spd=(model[2], -1.5, 1.5))
+                    assert np.max(np.abs(ks.u - ref)) < 1e-8
+                    exact += 1
+            u_prev = float(sol.u[0])
+            x = A @ x + B * u_prev + (rng.normal(size=4) if k == 20 else 0.0)
+        assert_same_stats(qk.stats(), qp.stats())
+    assert compared >= 20 and (soft or exact >= 20)
+
+
+def motor_qp(kernel, soft=True, N=50):
+    A, B, C = motor_model(Ts=0.001, p=4)
+    c_i = current_row(MotorParameters(), A.shape[0])
+    return ConstrainedTrackingQP(A, B, C, horizon=N, qy=1e5, qu=1.0, u_min=-20.0, u_max=20.0, rate_max=0.5,
+                                 current=(c_i, 3.0), current_soft=soft, solver="active_set", kernel=kernel), (A, B)
+
+
+def a_constrained_step(qp, AB):
+    """The first (u_unc, x0, u_prev) of a loop to 0.2 rad/s whose unconstrained plan violates a row (a step the
+    dual active set settles from a cold start)."""
+    A, B = AB
+    x, u_prev = np.zeros(A.shape[0]), 0.0
+    for k in range(80):
+        if k == 40:
+            x[2:5] = [-2e3, -50.0, -1.0]
+        U = qp.base.unconstrained(x, np.full(qp.horizon, 0.2), 0.0, u_prev)
+        if not qp.rows_satisfied(U, x, u_prev):
+            return U, x.copy(), u_prev
+        u_prev = float(U[0])
+        x = A @ x + B * u_prev
+    raise AssertionError("no constrained step")
+
+
+@pytest.mark.parametrize("soft", [True, False])
+def test_the_kernels_certificate_gives_check_kkt_rows_verdict_and_says_no(soft):
+    """dual_kernel.Step.certify on the accepted plan of a constrained step and on perturbed plans, scaled, wrong-signed
+    and misplaced multipliers, no multipliers and NaN: the verdict of kkt.check_kkt_rows (KKT_EXACT) with the same
+    violation vector and stationarity terms, the same residuals to rounding; and -1 (rejected before the
+    certificate, as _certify_rows does) exactly where a multiplier is below -lam_tol."""
+    qp, AB = motor_qp(True, soft)
+    U, x, u_prev = a_constrained_step(qp, AB)
+    sol = qp.solve_from_unconstrained(U, x, u_prev)
+    assert sol.status == "active_set" and sol.kkt.ok
+    h = qp.rhs(x, u_prev)
+    rs = 1.0 + np.abs(h)
+    q = np.r_[-(qp.base.hessian @ U), np.full(qp.ns, qp.rho)]
+    z = np.r_[sol.u, sol.s]
+    idx = np.flatnonzero(sol.lam)
+    lam = sol.lam[idx]
+    inactive = np.flatnonzero(sol.lam == 0)[0]
+    tiny = -0.5 * qp._lam_tol[idx[0]]  # wrong-signed within the plan tolerance: the certificate decides
+    cases = [("accepted", z, idx, lam, 1), ("plan moved", z + 1e-3, idx, lam, 0),
+             ("multipliers scaled", z, idx, lam * 1.01, 0), ("one multiplier tiny negative", z, idx,
+                                                              np.r_[tiny, lam[1:]], None),
+             ("wrong sign", z, idx, -np.abs(lam) - 1e-3, -1),
+             ("a multiplier on an inactive row", z, np.r_[idx, inactive], np.r_[lam, 1.0], 0),
+             ("no multipliers", z, idx[:0], lam[:0], 0), ("NaN plan", np.full_like(z, np.nan), idx, lam, 0),
+             ("NaN multiplier", z, idx, np.r_[np.nan, lam[1:]], 0)]
+    seen = set()
+    for name, zz, ii, ll, want in cases:
+        v = (qp.G @ zz - h) / rs
+        terms = np.array([qp.Hz @ zz, q, ll @ qp.G[ii] if ii.size else np.zeros_like(q)])
+        rep = np.empty(4)
+        got = qp._step.certify(zz, np.ascontiguousarray(ii, dtype=np.intp), np.ascontiguousarray(ll), v,
+                               np.ascontiguousarray(terms), rep)
+        wrong_sign = bool(ll.size and np.any(ll < -qp._lam_tol[ii]))
+        ref = check_kkt_rows(qp.Hz, q, qp.G, h, zz, ii, ll, rs, KKT_EXACT, violation=v, terms=terms.copy())
+        assert got == (-1 if wrong_sign else int(ref.ok)), name
+        if want is not None:
+            assert got == want, name
+        seen.add(got)
+        if got >= 0 and np.isfinite(zz).all() and np.isfinite(ll).all():
+            np.testing.assert_allclose(rep, [ref.primal, ref.dual, ref.stationarity, ref.complementarity],
+                                       rtol=1e-12, atol=0)
+        elif got == 0:
+            assert not np.isfinite(rep).all() or not ref.ok
+    assert seen == {-1, 0, 1}
+
+
+def test_a_wrong_vertex_start_is_rejected_and_the_compiled_step_recovers():
+    """From a one-row-per-sample start that is not optimal (every sample at the upper voltage bound), as PIQP's
+    polishing passes a start: the vertex fails the certificate, the dual active set settles; the same status,
+    iterations and plan (to PLAN_TOL) on both paths, equal to a cold solve's."""
+    qk, AB = motor_qp(True)
+    qp, _ = motor_qp(False)
+    U, x, u_prev = a_constrained_step(qk, AB)
+    cold = motor_qp(True)[0].solve_from_unconstrained(U, x, u_prev)
+    N = qk.horizon
+    wrong = np.r_[np.arange(N), qk.m - 1]
+    xa = np.r_[x, u_prev]
+    out = []
+    for layer in (qk, qp):
+        layer._prev = (wrong, np.zeros(wrong.size), False)
+        if layer.kernel:
+            sol = layer._exact_kernel(U, xa, wrong, None, "active_set", 0, 10_000)
+        else:
+            h, rs, q, z_unc = layer._data(U, xa)
+            sol = layer._exact(z_unc, h, rs, q, wrong, "active_set", 0, 10_000)
+        assert sol is not None and sol.kkt.ok and sol.iterations > 1
+        out.append(sol)
+    assert out[0].iterations == out[1].iterations
+    np.testing.assert_allclose(out[0].u, out[1].u, rtol=0, atol=PLAN_TOL)
+    np.testing.assert_allclose(out[0].u, cold.u, rtol=0, atol=1e-9)
+
+
+def step_args(qp, U, x, u_prev, *, start=None, start_lam=None, prev=None, cap=None):
+    m = qp.m
+    cap = cap or max(m, qp.nz) + 1
+    outs = (np.empty(qp.nz), np.empty(m), np.empty(cap, dtype=np.intp), np.empty(cap), np.empty(4))
+    p = (None, None, False) if prev is None else prev
+    return [U, np.r_[x, u_prev], start, start_lam, p[0], p[1], p[2], 60, 0, *outs]
+
+
+def test_the_compiled_step_refuses_bad_arguments_and_never_accepts_nan():
+    """Step.solve: start and previous rows out of range (IndexError), a previous vertex of the wrong length,
+    previous rows without multipliers, output buffers too small, wrong dtypes or lengths (one clear error each);
+    NaN data give None (no plan claimed), as does a hard QP with no feasible plan. Step(...) refuses a second
+    __init__, data of the wrong shapes and a twin that is not the row's negation; an uninitialised Step refuses
+    to solve."""
+    qp, AB = motor_qp(True)
+    U, x, u_prev = a_constrained_step(qp, AB)
+    step = qp._step
+    assert step.solve(*step_args(qp, U, x, u_prev)) is not None
+    m = qp.m
+    bad = [
+        (IndexError, "out of range", dict(start=np.array([m], dtype=np.intp))),
+        (IndexError, "out of range", dict(start=np.array([-1], dtype=np.intp))),
+        (IndexError, "out of range", dict(prev=(np.array([m + 3], dtype=np.intp), np.zeros(1), False))),
+        (ValueError, "previous vertex", dict(prev=(np.arange(3, dtype=np.intp), np.zeros(3), True))),
+        (ValueError, "entries", dict(prev=(np.arange(3, dtype=np.intp), np.zeros(2), False))),
+        (TypeError, "together", dict(prev=(np.arange(3, dtype=np.intp), None, False))),
+        (ValueError, "room", dict(cap=10)),
+        (TypeError, "intp", dict(start=np.array([1.0]))),
+        (ValueError, "entries", dict(start_lam=np.zeros(m - 1))),
+    ]
+    for exc, match, kw in bad:
+        with pytest.raises(exc, match=match):
+            step.solve(*step_args(qp, U, x, u_prev, **kw))
+    with pytest.raises(ValueError, match="entries"):
+        step.solve(*step_args(qp, U[:-1], x, u_prev))
+    with pytest.raises(TypeError, match="14 arguments"):
+        step.solve(*step_args(qp, U, x, u_prev)[:-1])
+    Un = U.copy()
+    Un[3] = np.nan
+    assert step.solve(*step_args(qp, Un, x, u_prev)) is None
+    assert step.solve(*step_args(qp, U, np.full_like(x, np.nan), u_prev)) is None
+    # the layer itself refuses non-finite data before the kernel (SolverError), on both paths
+    with pytest.raises(SolverError, match="non-finite"):
+        qp.solve_from_unconstrained(Un, x, u_prev)
+
+    args = (qp._das.problem, qp._H, np.ascontiguousarray(qp._h0), qp._Fxa, qp._order.astype(np.intp),
+            qp._src.astype(np.intp), qp._slot.astype(np.intp))
+    tail = (np.ascontiguousarray(qp._lam_tol), np.ascontiguousarray(qp._soft_f), qp.ns, qp.rho, 101, PIVOT_MIN,
+            VIOLATION_TOL, (1e-9, 1e-9, 1e-9, 1e-9))
+    kernel = cqp_module.dual_kernel
+    twin = np.full(m, -1, dtype=np.intp)
+    fresh = kernel.Step(*args, twin, *tail)  # no twins: each row its own dot
+    assert fresh.solve(*step_args(qp, U, x, u_prev))[0] == step.solve(*step_args(qp, U, x, u_prev))[0]
+    with pytest.raises(TypeError, match="already initialised"):
+        fresh.__init__(*args, twin, *tail)
+    wrong_twin = twin.copy()
+    wrong_twin[qp.horizon + 1] = 0  # box row u_1 >= u_min is not the negation of u_0 <= u_max
+    with pytest.raises(ValueError, match="negation|negated"):
+        kernel.Step(*args, wrong_twin, *tail)
+    later = twin.copy()
+    later[0] = 5  # a twin must be an earlier row
+    with pytest.raises(ValueError, match="twin"):
+        kernel.Step(*args, later, *tail)
+    with pytest.raises(ValueError, match="N, N"):
+        kernel.Step(args[0], qp._H[:-1, :-1].copy(), *args[2:], twin, *tail)
+    bad_order = args[4].copy()
+    bad_order[0] = m
+    with pytest.raises(ValueError, match="order"):
+        kernel.Step(*args[:4], bad_order, *args[5:], twin, *tail)
+    with pytest.raises(ValueError, match="entries"):
+        kernel.Step(*args[:2], np.zeros(m - 1), *args[3:], twin, *tail)
+    blank = kernel.Step.__new__(kernel.Step)
+    with pytest.raises(ValueError, match="not initialised"):
+        blank.solve(*step_args(qp, U, x, u_prev))
+
+
+def test_the_switch_builds_the_step_only_when_asked(monkeypatch):
+    """kernel=False builds no compiled step (the Python path), switching it on builds it; without a built kernel the
+    switch is a clear RuntimeError and the default choice is the Python path."""
+    qp, AB = motor_qp(False)
+    assert not qp.kernel and qp._step is None
+    qp.kernel = True
+    assert qp.kernel and qp._step is not None
+    monkeypatch.setattr(cqp_module, "dual_kernel", None)
+    monkeypatch.setattr(cqp_module, "KERNEL", False)
+    with pytest.raises(RuntimeError, match="not built"):
+        motor_qp(True)
+    assert not motor_qp(None)[0].kernel
+
+
+def test_a_hard_infeasible_qp_is_none_in_the_kernel_and_a_clear_error_in_the_layer():
+    """No plan keeps the hard current rows (as tests/test_constrained_qp's infeasible case): the compiled step gives
+    up (None) and the layer then reports the infeasible QP from PIQP, as on the Python path."""
+    A, B, C = motor_model(Ts=0.001, p=0)
+    c_i = current_row(MotorParameters(), A.shape[0])
+    for kernel in (True, False):
+        qp = ConstrainedTrackingQP(A, B, C, horizon=30, qy=1e5, qu=1.0, u_min=40.0, u_max=48.0,
+                                   current=(c_i, 0.5), current_soft=False, solver="active_set", kernel=kernel)
+        x0 = np.array([5.0, 0.0, 0.0])
+        U = qp.base.unconstrained(x0, np.full(30, 5.0), 0.0)
+        if kernel:
+            assert qp._step.solve(*step_args(qp, U, x0, 0.0)) is None
+        with pytest.raises(SolverError, match="infeasible"):
+            qp.solve_from_unconstrained(U, x0, 0.0)
