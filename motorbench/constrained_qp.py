@@ -46,6 +46,14 @@ limits-case3 sequence most shifted working sets are such vertices. A multiplier 
 ``LAMBDA_PLAN_TOL / max|(H_z^-1 G')_:i|`` (at most 1e-10 V of plan). Whatever the path, a plan the loop may apply is
 either the fast-path optimum or KKT-certified (``kkt.check_kkt``); a hard QP that is infeasible, or a plan that
 cannot be certified, raises ``SolverError`` (never a non-finite or out-of-bound input).
+
+Compiled step: where motorbench/dual_kernel.c is built, the whole exact step (:meth:`_exact`: h, the row scales
+and q from ``[x0; u_prev]``, the vertex try, else the dual active set from the shifted working set and
+multipliers, then :meth:`_certify_rows`' wrong-sign test and ``check_kkt_rows``' verdict) is one call of
+``dual_kernel.Step`` (``kernel=``; PIQP's polishing calls it with its start set), which also returns the next
+step's warm-start state. It works on G's rows (CSR) in sample order: the vertex's substitutions without a gathered
+block, b = G z_unc - h, and each lower row's product as its upper row's negation. The Python code here is its
+reference and the fallback; tests/test_exact_step.py shows both give the same paths, counts and plans to ~1e-12 V.
 """
 
 from __future__ import annotations
@@ -518,8 +526,9 @@ class ConstrainedTrackingQP:
         primal, dual, stationarity, complementarity = rep.tolist()
         u = np.maximum(z[:N], self.u_min)  # within 1e-9 (1 + |u_max|) of the box by the check
         np.minimum(u, self.u_max, out=u)
+        report = KKTReport(primal, dual, stationarity, complementarity, True)
         return ConstrainedSolution(u=u, s=np.maximum(z[N:], 0.0) if self.ns else self._no_slack, lam=lam,
-                                   status=status, iterations=iterations, kkt=KKTReport(primal, dual, stationarity, complementarity, True))
+                                   status=status, iterations=iterations, kkt=report)
 
     # ------------------------------------------------------------------------------------------------------
     def _start(self, u_unc: np.ndarray, h: np.ndarray) -> np.ndarray:

@@ -32,7 +32,9 @@ violation of every row is one mat-vec ``G (W_W lambda_W)``; ``M`` itself is only
 Compiled kernel: when ``motorbench.dual_kernel`` (motorbench/dual_kernel.c, built by setup.py; optional) imports,
 :meth:`DualActiveSet.solve` runs the same algorithm there, with the same decisions and tolerances, on the same
 buffers; its results equal this module's to rounding (tests/test_dual_active_set.py runs both). The Python code
-below is the reference and the fallback (``DualActiveSet(..., kernel=False)``, or no kernel built). A module built
+below is the reference and the fallback (``DualActiveSet(..., kernel=False)``, or no kernel built). The same
+extension holds the constrained QP's whole exact step (``dual_kernel.Step``, on this solver's :attr:`problem`;
+motorbench/constrained_qp.py), which runs this algorithm inside it. A module built
 for another interface version than :data:`KERNEL_ABI`, or from another version of its source, is ignored with a
 warning (motorbench.kernels).
 """

@@ -25,6 +25,18 @@
  * written; the settled set is idx[:k], lam[:k]. None: more than max_steps working-set changes, an infeasible QP, or
  * rounding the Python path also gives up on (a joining row's own multiplier negative, a factor that cannot lose a
  * row, no room for a row).
+ *
+ * Step(problem, H, h0, Fxa, order, src, slot, twin, lam_tol, soft_f, ns, rho, kmax, pivot_min, das_tol, tol): the
+ * constrained QP's exact step (ConstrainedTrackingQP._exact, _vertex, _certify_rows in constrained_qp.py and
+ * kkt.check_kkt_rows: that Python code is the specification) on a Problem's M, WT and G; its data copied and
+ * checked once (a twin row's entries on U must be the row's negated). Step.solve(u_unc, xa, start, start_lam,
+ * prev_idx, prev_lam, prev_vertex, max_steps, tries, z, lam, idx, lamk, report) -> (path, k, iterations) or None:
+ * h = h0 + Fxa xa, the row scales and q; the vertex try (the previous vertex shifted, or a start with one row per
+ * slot): forward and back substitution on G's CSR rows in sample order; else the dual active set (das_solve) from
+ * the start (the previous set shifted, or the rows u_unc violates) with the shifted multipliers; then the
+ * wrong-sign test and check_kkt_rows' residuals and verdict. Path 1 (vertex) or 2 (dual); z, the multipliers
+ * scattered (lam, m) and on the rows idx[:k] (lamk), the four residuals written. Step.certify(...) exposes the
+ * certificate alone (for tests).
  */
 #define PY_SSIZE_T_CLEAN
 #include <Python.h>
