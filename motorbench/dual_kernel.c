@@ -1250,8 +1250,11 @@ static int step_run(Step *S, StepIO *io)
         } else if (n0 == kv) { /* one row per slot */
             for (idx_t j = 0; j < kv; j++)
                 sel[j] = -1;
-            for (idx_t i = 0; i < n0; i++)
-                sel[S->slot[st[i]]] = st[i];
+            for (idx_t i = 0; ok && i < n0; i++) { /* a slack's bound row has slot N: none without a slack */
+                ok = S->slot[st[i]] < kv;
+                if (ok)
+                    sel[S->slot[st[i]]] = st[i];
+            }
             for (idx_t j = 0; ok && j < kv; j++)
                 ok = sel[j] >= 0;
         } else
@@ -1282,6 +1285,10 @@ static int step_run(Step *S, StepIO *io)
             slam[i] = lprev[S->src[i]];
         start_lam = slam;
     }
+    /* the dual's room as DualActiveSet keeps it: grown to the start set's size + 1 (never shrunk), at most
+     * max(that size, m) + 1 rows */
+    if (n0 >= io->kmax)
+        io->kmax = n0 + 1;
     idx_t kmax = io->kmax;
     if (kmax > (n0 > m ? n0 : m) + 1)
         kmax = (n0 > m ? n0 : m) + 1;
@@ -1374,11 +1381,9 @@ static PyObject *Step_solve(Step *self, PyObject *const *args, Py_ssize_t nargs)
         PyErr_Format(PyExc_ValueError, "dual_kernel: a previous vertex has %zd rows, not %zd", io.np, N + self->ns);
         goto done;
     }
-    /* the dual's room as DualActiveSet keeps it: grown to the start set's size + 1, at most max(that, m) + 1 rows;
-     * the outputs take the largest set either path can return */
+    /* the outputs take the largest set either path can return: the dual's at most max(start size, m) + 1 rows (the
+     * start set made here has at most m) */
     idx_t n0max = io.start != NULL ? io.n0 : m;
-    if (n0max >= self->kmax)
-        self->kmax = n0max + 1;
     idx_t cap = (n0max > m ? n0max : m) + 1;
     if (cap < N + self->ns)
         cap = N + self->ns;
@@ -1406,6 +1411,8 @@ static PyObject *Step_solve(Step *self, PyObject *const *args, Py_ssize_t nargs)
     Py_BEGIN_ALLOW_THREADS
     path = step_run(self, &io);
     Py_END_ALLOW_THREADS
+    if (io.kmax > self->kmax)
+        self->kmax = io.kmax;
     if (path < 0)
         PyErr_NoMemory();
     else if (path == NO_STEP)

@@ -318,6 +318,21 @@ def test_the_compiled_step_refuses_bad_arguments_and_never_accepts_nan():
         kernel.Step(*args[:4], bad_order, *args[5:], twin, *tail)
     with pytest.raises(ValueError, match="entries"):
         kernel.Step(*args[:2], np.zeros(m - 1), *args[3:], twin, *tail)
+    # a start with one row per sample is tried as a vertex only with a slot for each row: a row whose slot is N
+    # (a slack's bound's) in a QP without slacks makes it no vertex (here: the dual active set from it)
+    hard, _ = motor_qp(True, soft=False)
+    N = hard.horizon
+    slot = hard._slot.astype(np.intp)
+    slot[0] = N
+    hard_args = (hard._das.problem, hard._H, np.ascontiguousarray(hard._h0), hard._Fxa,
+                 hard._order.astype(np.intp), hard._src.astype(np.intp), slot, np.full(hard.m, -1, dtype=np.intp),
+                 np.ascontiguousarray(hard._lam_tol), np.ascontiguousarray(hard._soft_f), 0, hard.rho, 101,
+                 PIVOT_MIN, VIOLATION_TOL, (1e-9, 1e-9, 1e-9, 1e-9))
+    odd = kernel.Step(*hard_args)
+    start = np.r_[0, np.arange(N + 1, 2 * N)].astype(np.intp)
+    prev = (start.copy(), np.zeros(N), False)
+    got = odd.solve(*step_args(hard, U, x, u_prev, start=start, prev=prev))
+    assert got is None or got[0] == 2
     blank = kernel.Step.__new__(kernel.Step)
     with pytest.raises(ValueError, match="not initialised"):
         blank.solve(*step_args(qp, U, x, u_prev))
