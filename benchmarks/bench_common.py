@@ -71,7 +71,8 @@ def machine() -> dict[str, object]:
 
 
 def dual_kernel() -> str:
-    """Whether the compiled dual active set (motorbench/dual_kernel.c) was loaded for the run: then every solver uses
+    """Whether the compiled exact step of the QP with rows (motorbench/dual_kernel.c: vertex, dual active set, KKT
+    certificate) was loaded for the run: then every solver uses
     it unless the kernel refuses its data (a warning in the log); else the Python path."""
     from motorbench import dual_active_set
 

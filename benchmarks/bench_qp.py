@@ -28,8 +28,8 @@ Sequences with rows (input increment and armature current, constrained_qp.Constr
 lean loop is run with the limits and every ``solve_from_unconstrained(U_unc, x0, u_prev)`` is captured; each step's
 QP in z = [U; s] is ``min 1/2 z'H_z z + q'z s.t. G z <= h``. Contenders (ROW_CONTENDERS):
     QP layer (active set)  ConstrainedTrackingQP(solver="active_set"): fast path, exact dual active set from the
-                         previous step's working set and multipliers shifted by one sample (vertex sets by two
-                         triangular solves),
+                         previous step's working set and multipliers shifted by one sample (vertex sets by
+                         substitution on G's rows; the exact step in the compiled dual_kernel where built),
                          up to 60 working-set changes, KKT-certified; PIQP + polish last (counted)
     QP layer (default)   ConstrainedTrackingQP(solver="piqp"), the default: fast path, the same exact active set
                          bounded to 30 changes, else PIQP polished to its active set; KKT-certified
@@ -509,9 +509,9 @@ ROW_CONTENDERS: dict[str, Callable] = {
     "quadprog": r_quadprog,
 }
 WARM.update({"QP layer (active set)": "working set and multipliers of the previous step, shifted by one sample "
-                                      "(vertex: two triangular solves; else the dual active set, in the "
-                                      "compiled kernel where it is built: factor grown per row); "
-                                      "up to 60 changes",
+                                      "(vertex: forward/back substitution on G's rows; else the dual active set, "
+                                      "factor grown per row; the whole step, certificate included, in the compiled "
+                                      "kernel motorbench/dual_kernel.c where it is built); up to 60 changes",
              "QP layer (default)": "the same exact active set first, bounded to 30 changes; else PIQP (interior point, "
                                 "no warm start) polished to its exact active set"})
 

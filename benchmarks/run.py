@@ -133,7 +133,7 @@ def render(d: dict[str, Any]) -> str:
     w(table(["item", "value"], [
         ["date", m["date"]], ["CPU", f"{m['cpu']} ({m['cores']} logical cores)"], ["platform", m["platform"]],
         ["Python", m["python"]], ["motorbench git", m["git"]],
-        ["dual active set (rows beyond the box)", m.get("dual_kernel", "not recorded")],
+        ["exact step of the QP with rows beyond the box", m.get("dual_kernel", "not recorded")],
         ["box active set (box-only QP)", m.get("box_kernel", "not recorded")],
         ["versions", ", ".join(f"{k} {v}" for k, v in m["versions"].items())],
         ["load average (1/5/15 min) at start", loads], ["load average at end", loade],
