@@ -1,31 +1,41 @@
 /* motorbench.box_kernel: the compiled run steps of the box QP's exact active set (motorbench/qp.py).
  *
- * TrackingQP._active_set's start sets and one-run iteration in plain C, with the same decisions, tolerances and
- * certificate as the Python reference (its docstrings and code are the specification): the previous call's set
- * shifted by one sample, the iteration while its sets are one run {a..b-1} at one bound (TrackingQP._run_steps:
- * tails from R and V = R^-1, heads from C and C^-1, middle runs from the per-start factors inv(chol((H^-1)[a:, a:])),
- * every entry at the bound), the tail bisection (TrackingQP._tail), the run certificate (_run_certificate,
- * _stationary) and the masks' start sets. Where the set leaves the one-run shape the masks hold it and Python's
- * general iteration (TrackingQP._pdas) continues. Only the arithmetic is done differently: the Python path's step
- * is a dozen or more numpy calls on N x N blocks (~1-2 us each at N = 100), here plain loops on the caller's
- * float64 buffers (no numpy headers, no BLAS; triangular blocks skip their zeros and a plan skips the rows of its
- * run, which are the bound), so results differ from the Python path's by rounding.
+ * TrackingQP._active_set's start sets and one-run iteration in plain C, with the same tolerances, certificate and
+ * decisions as the Python reference (its docstrings and code are the specification), except where a tested
+ * quantity is within rounding of its threshold (the two paths round differently; and where products overflow, near
+ * 1e306, the kernel skips structural zeros that BLAS multiplies: 0 * inf is NaN there, not here): the previous
+ * call's set shifted by one sample, the iteration while its sets are one run {a..b-1} at one bound
+ * (TrackingQP._run_steps: tails from R and V = R^-1, heads from C and C^-1, middle runs from the per-start factors
+ * inv(chol((H^-1)[a:, a:])), every entry at the bound), the tail bisection (TrackingQP._tail), the run certificate
+ * (_run_certificate, _stationary) and the masks' start sets. Where the set leaves the one-run shape the masks hold
+ * it and Python's general iteration (TrackingQP._pdas) continues. Only the arithmetic is done differently: the
+ * Python path's step is a dozen or more numpy calls on N x N blocks (~1-2 us each at N = 100), here plain loops on
+ * the caller's float64 buffers (no numpy headers, no BLAS; triangular blocks skip their zeros and a plan skips the
+ * rows of its run, which are the bound), so results differ from the Python path's by rounding.
  *
  * Box(Hc, Hinv, R, V, C0, Ci0, runs, build, up, low, u_min, u_max, tol_x, tol_l, stat2): the fixed data of one
- * TrackingQP (every matrix (N, N) C-contiguous float64, held; the masks up, low (N,) writable bool, held: the
- * Python iteration reads and writes the same arrays), checked once; initialised once. ``runs`` is the dict of
- * middle-run factors by start a (the process cache) and ``build(a)`` makes (and caches) a missing one; a factor is
- * checked ((N - a, N - a) C-contiguous float64) each time it is used and held only during the call.
- * Box.solve(u_unc, out, prev, budget, tail_ratio) -> (code, iterations, run, tail_ratio, budget): u_unc (N,)
- * finite float64 (any stride), out (N,) C-contiguous float64 (written), prev the previous call's set (None, a run
- * tuple (a, b, upper) with a, b in 0..N (no run where b <= a once shifted), or any other object for "the masks hold it"), budget the active sets
- * the iteration may try (>= 0), tail_ratio the tail guess's ratio (>= 0, finite). code 0: out is the certified plan after
- * ``iterations`` sets, run = (a, b, upper) its set; 1: the masks hold the set the general iteration continues from
- * after ``iterations`` sets, with ``budget`` (> 0) left; 2: no budget left (nothing settled).
+ * TrackingQP, checked once; initialised once. Every matrix (N, N) C-contiguous float64 and read-only: the kernel
+ * holds the caller's buffers, not copies (six N x N copies would double the QP's memory), so it refuses writable
+ * ones (qp.py passes frozen arrays; whoever holds a writable view of the same memory must not write it). The masks
+ * up, low: (N,) writable bool, held (the Python iteration reads and writes the same arrays), with no byte in
+ * common. ``runs`` is the dict of middle-run factors by start a (the process cache) and ``build(a)`` makes (and
+ * caches) a missing one; a factor is checked ((N - a, N - a) C-contiguous float64) each time it is used and held
+ * only during the call.
+ *
+ * Box.solve(u_unc, out, prev, budget, tail_ratio) -> (code, iterations, run, tail_ratio, budget):
+ * - u_unc: (N,) finite float64, any stride (copied);
+ * - out: (N,) C-contiguous float64, written; it must not overlap the masks;
+ * - prev: the previous call's set: None, a run tuple (a, b, upper) with a, b in 0..N (no run where b <= a once
+ *   shifted), or any other object for "the masks hold it";
+ * - budget: the active sets the iteration may try (>= 0); tail_ratio: the tail guess's ratio (>= 0, finite).
+ * code 0: out is the certified plan after ``iterations`` sets, run = (a, b, upper) its set; 1: the masks hold the
+ * set the general iteration continues from after ``iterations`` sets, with ``budget`` (> 0) left; 2: no budget
+ * left (nothing settled).
  */
 #define PY_SSIZE_T_CLEAN
 #include <Python.h>
 #include <math.h>
+#include <stdint.h>
 #include <string.h>
 
 typedef Py_ssize_t idx_t;
@@ -150,6 +160,13 @@ static int get(PyObject *obj, Buf *buf, const char *name, int writable, int bool
     return 0;
 }
 
+/* whether two buffers have a byte in common (C-contiguous: [buf, buf + len)) */
+static int overlap(const Py_buffer *x, const Py_buffer *y)
+{
+    const uintptr_t x0 = (uintptr_t)x->buf, y0 = (uintptr_t)y->buf;
+    return x->len > 0 && y->len > 0 && x0 < y0 + (uintptr_t)y->len && y0 < x0 + (uintptr_t)x->len;
+}
+
 /* ---------------------------------------------------------------------------------------------------------- */
 /* the Box object                                                                                               */
 
@@ -161,7 +178,7 @@ typedef struct {
     PyObject *runs, *build;
     idx_t N;
     double lo, hi, tol_x, tol_l, stat2;
-    double *work; /* u, cand, best, t, r, d, w: 7 N doubles; keep, same: 2 N chars */
+    double *work; /* u, cand, best, t, r, w: N doubles each, d: 2 N; keep, same: N chars each */
     int ready, busy;
 } Box;
 
@@ -546,17 +563,25 @@ static int Box_init(Box *self, PyObject *args, PyObject *kwds)
     }
     const idx_t N = B[0].view.shape[0];
     release(B, 1);
-    for (int i = 0; i < NMAT; i++)
+    for (int i = 0; i < NMAT; i++) {
         if (get(M[i], &B[i], mat_names[i], 0, 0, N, N) < 0)
             goto done;
+        if (!B[i].view.readonly) { /* held, not copied: a writable one could change under the kernel */
+            PyErr_Format(PyExc_ValueError, "box_kernel.Box: %s must be read-only (the kernel holds it, not a copy)",
+                         mat_names[i]);
+            goto done;
+        }
+    }
     if (get(up, &B[NMAT], "up", 1, 1, N, -1) < 0 || get(low, &B[NMAT + 1], "low", 1, 1, N, -1) < 0)
         goto done;
-    if (B[NMAT].view.buf == B[NMAT + 1].view.buf) {
-        PyErr_SetString(PyExc_ValueError, "box_kernel.Box: up and low must be two arrays");
-        goto done;
-    }
+    for (int i = 0; i < NMAT + 1; i++)
+        if (overlap(&B[i].view, &B[NMAT + 1].view) || (i < NMAT && overlap(&B[i].view, &B[NMAT].view))) {
+            PyErr_SetString(PyExc_ValueError, "box_kernel.Box: up and low must be two arrays with no byte in common "
+                                              "with each other or the matrices");
+            goto done;
+        }
     /* u, cand, best, t, r, w: N doubles each; d: 2 N (the run's differences, then a middle run's multipliers);
-     * keep, same: N chars each. N * 8 * 10 cannot overflow: N x N doubles already exist */
+     * keep, same: N chars each: 66 N bytes, which cannot overflow (N x N doubles already exist) */
     work = PyMem_Malloc((size_t)N * (8 * sizeof(double) + 2));
     if (work == NULL) {
         PyErr_NoMemory();
@@ -723,6 +748,12 @@ static PyObject *Box_solve(Box *self, PyObject *const *args, Py_ssize_t nargs)
     }
     if (get(args[1], &B[1], "out", 1, 0, N, -1) < 0)
         goto done;
+    for (int i = 0; i < NMAT + 2; i++)
+        if (overlap(&B[1].view, &self->data[i].view)) {
+            PyErr_SetString(PyExc_ValueError, "box_kernel: out must have no byte in common with the masks or the "
+                                              "matrices");
+            goto done;
+        }
     double *w = self->work;
     Ctx c;
     c.H = (const double *)self->data[HC].view.buf;

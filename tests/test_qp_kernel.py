@@ -240,10 +240,10 @@ def box_args(qp: TrackingQP, **changes):
 @needs_kernel
 def test_the_kernel_refuses_bad_data():
     """box_kernel.Box and Box.solve say no (TypeError/ValueError/RuntimeError, never a crash) to matrices of another
-    shape, dtype or layout, masks that are not bool or are one array, bad bounds and tolerances, a second
-    __init__, a solve on an uninitialised object, a plan vector of another size or non-finite entries, a previous
-    run out of range, a negative budget, a bad tail ratio, a middle-run factor of the wrong shape (or a failing
-    builder) and a solve re-entered from the builder."""
+    shape, dtype or layout or writable ones (the kernel holds them), masks that are not bool or share a byte, bad
+    bounds and tolerances, a second __init__, a solve on an uninitialised object, a plan vector of another size or
+    non-finite entries, an out that overlaps the masks, a previous run out of range, a negative budget, a bad tail
+    ratio, a middle-run factor of the wrong shape (or a failing builder) and a solve re-entered from the builder."""
     Box = qp_module.box_kernel.Box
     qp = small(kernel=False, N=12)
     N = qp.horizon
@@ -259,9 +259,19 @@ def test_the_kernel_refuses_bad_data():
     for changes, error in bad_inits:
         with pytest.raises(error):
             Box(**box_args(qp, **changes))
+    for name in ("Hc", "Hinv", "R", "V", "C0", "Ci0"):  # held, not copied: a writable matrix is refused
+        writable = np.array(box_args(qp)[name])
+        with pytest.raises(ValueError, match=f"{name} must be read-only"):
+            Box(**box_args(qp, **{name: writable}))
     shared = np.zeros(N, dtype=bool)
     with pytest.raises(ValueError, match="two arrays"):
         Box(**box_args(qp, up=shared, low=shared))
+    joint = np.zeros(N + 1, dtype=bool)  # masks that share all bytes but one, either way round
+    for up, low in [(joint[:N], joint[1:]), (joint[1:], joint[:N])]:
+        with pytest.raises(ValueError, match="no byte in common"):
+            Box(**box_args(qp, up=up, low=low))
+    masks = np.zeros(2 * N, dtype=bool)  # adjacent masks share no byte: accepted
+    Box(**box_args(qp, up=masks[:N], low=masks[N:]))
     readonly = np.zeros(N, dtype=bool)
     readonly.setflags(write=False)
     with pytest.raises((BufferError, ValueError, TypeError)):
@@ -290,6 +300,14 @@ def test_the_kernel_refuses_bad_data():
             box.solve(*args)
     with pytest.raises(TypeError, match="5 arguments"):
         box.solve(u, out, None, 5)
+    # an out (8 N bytes) that overlaps one mask or both is refused, the masks untouched
+    together = np.zeros(10 * N, dtype=bool)
+    overlapped = Box(**box_args(qp, up=together[:N], low=together[N:2 * N]))
+    for start in (0, 2 * N - 8, N - 3):
+        with pytest.raises(ValueError, match="out must have no byte in common"):
+            overlapped.solve(u, together[start:start + 8 * N].view(np.float64), None, 5, 1.0)
+    assert not together.any()
+    assert overlapped.solve(u, together[2 * N:2 * N + 8 * N].view(np.float64), None, 5, 1.0)[0] == 0  # adjacent
     assert box.solve(u[::-1].copy()[::-1], out, None, 5, 1.0)[0] == 0  # a strided plan is read by its strides
     # a middle run: the start set (3, 6) shifted by one is {2..4}; its factor comes from runs or build
     bump = np.zeros(N)
