@@ -76,18 +76,24 @@ def set_start(qp: TrackingQP, start, up, low) -> None:
 @needs_kernel
 @pytest.mark.parametrize("solver", ["active_set", "piqp"])
 @pytest.mark.parametrize("N, seed", [(30, 0), (100, 1), (100, 4), (200, 2)])
-def test_random_box_qps_give_the_same_plans_on_both_paths(N, seed, solver):
+def test_random_box_qps_give_the_same_plans_on_both_paths(N, seed, solver, monkeypatch):
     """Seeded random box QPs (one to three bumps beyond the box, up or down: heads, middles, tails, both bounds,
     several runs) from every kind of warm start (the optimum's masks one sample late; its outer run right, moved,
     widened, narrowed, at the opposite bound; every entry at a bound; none), then the same QPs as a sequence
     (each solve warm-starting the next): the kernel and the Python path give the same status, iterations and
     warm-start state and plans within 1e-13 V (|bounds| = 1), both within 1e-9 V of quadprog and 1e-8 V of DAQP.
-    The random models start with an empty run-factor cache, so the kernel builds middle-run factors through its
-    callback."""
+    The run-factor cache starts empty and the kernel solves first, so it builds middle-run factors through its
+    callback (counted)."""
     rng = np.random.default_rng(seed)
     make = random_qp(rng, N, constrained=solver)
-    ker, py = make(True), make(False)
+    built = []  # the starts whose middle-run factor the kernel asked for (its builder captures the function)
+    original = qp_module._make_run_factor
+    monkeypatch.setattr(qp_module, "_make_run_factor", lambda Hinv, runs, a: built.append(a) or original(Hinv, runs, a))
+    ker = make(True)
+    monkeypatch.setattr(qp_module, "_make_run_factor", original)
+    py = make(False)
     assert ker.kernel and not py.kernel
+    ker._runs.clear()  # the process cache the two share (and an earlier test of the same model may have filled)
     H = py.hessian
     checked = 0
     kinds = set()
@@ -115,7 +121,7 @@ def test_random_box_qps_give_the_same_plans_on_both_paths(N, seed, solver):
                 assert np.max(np.abs(s.u - ref)) <= 1e-9 and np.max(np.abs(s.u - ref_daqp)) <= 1e-8
             checked += 1
     assert checked >= 40 and {"head", "middle", "tail"} <= kinds
-    assert len(ker._runs) > 0  # middle runs were solved from their factors
+    assert built  # middle runs were solved from factors the kernel had built through its callback
     # the same QPs again as one sequence, each warm-started by the previous
     rng = np.random.default_rng(seed + 100)
     for _ in range(40):
@@ -219,13 +225,18 @@ def test_the_kernel_switch_and_its_refusals(monkeypatch):
 @needs_kernel
 def test_a_trackingqp_with_the_kernel_is_freed_without_a_cycle():
     """The kernel holds the factors and a builder that is a function of the data, not a bound method: a TrackingQP
-    is freed when its last reference goes (a cycle through the kernel object, which the garbage collector does not
-    traverse, would keep it forever)."""
+    is freed when its last reference goes, with the garbage collector off (a cycle through the kernel object, which
+    the collector does not traverse, would keep it forever; any other cycle would wait for a collection)."""
     qp = small(kernel=True, N=40)
     ref = weakref.ref(qp)
-    del qp
-    gc.collect()
-    assert ref() is None
+    enabled = gc.isenabled()
+    gc.disable()  # freed by reference counting alone: no cycle, not even one the collector could break
+    try:
+        del qp
+        assert ref() is None
+    finally:
+        if enabled:
+            gc.enable()
 
 
 def box_args(qp: TrackingQP, **changes):
@@ -341,7 +352,8 @@ def test_the_kernel_refuses_bad_data():
 def test_the_rare_branches_give_the_same_results_on_both_paths(case, monkeypatch):
     """Branches the shipped sequences hardly reach, forced on both paths alike: a budget of one or two active sets
     (the run steps run out and leave their set in the masks; PIQP takes the step), a feasibility tolerance of
-    0.05 V (free entries a little above the box are accepted and clipped), and a stationarity tolerance of 0 (no
+    0.05 V (the sets a looser test accepts; the run steps' clipping of a free entry beyond the box is forced in
+    test_a_free_entry_within_tol_x_beyond_the_box_is_clipped_on_both_paths), and a stationarity tolerance of 0 (no
     run certificate holds: the set goes to the general iteration, whose certificate fails too, then PIQP). The
     same statuses, iterations, warm-start state and plans (PIQP's to 1e-9 V: the two paths hand it the same QP)."""
     if case == "loose_feasibility":
@@ -380,3 +392,67 @@ def test_the_rare_branches_give_the_same_results_on_both_paths(case, monkeypatch
     expected = {"budget": {"fast_path", "active_set", "solved"}, "loose_feasibility": {"fast_path", "active_set"},
                 "no_stationarity": {"fast_path", "solved"}}
     assert statuses == expected[case]
+
+
+def clip_qp(kernel: bool, N: int = 20) -> TrackingQP:
+    A, B, C = np.array([[0.9, 0.1], [0.0, 0.8]]), np.array([0.1, 0.2]), np.array([1.0, 0.0])
+    return TrackingQP(A, B, C, horizon=N, qy=1.0, qu=0.1, qdu=0.3, u_min=-1.0, u_max=1.0, kernel=kernel,
+                      constrained="active_set")
+
+
+@needs_kernel
+@pytest.mark.parametrize("a, b, upper, pos, value", [
+    (5, 9, True, 12, 1.02), (0, 4, True, 10, 1.03), (14, 20, True, 3, 1.01), (5, 9, True, 15, -1.02),
+    (5, 9, False, 12, -1.02), (0, 4, False, 10, 1.02), (14, 20, False, 3, -1.03)])
+def test_a_free_entry_within_tol_x_beyond_the_box_is_clipped_on_both_paths(a, b, upper, pos, value, monkeypatch):
+    """The run step's clipping, with the feasibility tolerance at 0.05 V: the plan U* is the bound on {a..b-1}
+    (a middle run, a head, a tail; either bound) and free elsewhere, one free entry 0.01-0.03 V beyond the box (above
+    or below it); u_unc = U* + (H^-1)[:, a:b] lambda with lambda of the bound's sign, so U* is the optimum of the
+    set {a..b-1} with the right multipliers, which the previous run (a + 1, b + 1) shifted by one starts from. Both
+    paths accept it in one set and give U* with that entry clipped exactly to the bound it left."""
+    monkeypatch.setattr(qp_module, "_TOL_X", 0.05)
+    N = 20
+    ker, py = clip_qp(True, N), clip_qp(False, N)
+    rng = np.random.default_rng(pos)
+    bound = 1.0 if upper else -1.0
+    U = rng.uniform(-0.5, 0.5, N)
+    U[a:b] = bound
+    U[pos] = value
+    lam = rng.uniform(0.5, 2.0, b - a) * bound
+    u_unc = U + py._Hinv[:, a:b] @ lam
+    expected = np.clip(U, -1.0, 1.0)
+    assert expected[pos] == np.sign(value) and abs(U[pos]) - 1.0 >= 0.01
+    for q in (ker, py):
+        q._as_prev = (a + 1 if a else 0, b + 1 if b < N else N, upper)
+    sk, sp = ker.solve_from_unconstrained(u_unc), py.solve_from_unconstrained(u_unc)
+    assert_same_solutions(sk, sp, 1.0)
+    for s, q in ((sk, ker), (sp, py)):
+        assert (s.status, s.iterations, q._as_prev) == ("active_set", 1, (a, b, upper))
+        assert s.u[pos] == np.sign(value) and s.u.min() >= -1.0 and s.u.max() <= 1.0  # clipped exactly
+        assert np.max(np.abs(s.u - expected)) <= 1e-12
+
+
+@needs_kernel
+@pytest.mark.parametrize("ratio", [0.0, 0.2, 1.0])
+@pytest.mark.parametrize("upper", [True, False])
+def test_the_tail_guess_gives_the_same_results_on_both_paths(ratio, upper):
+    """The tail bisection from guesses of the tail's length: ratio 0 rounds the tail to none, and the guess is
+    capped at N - 1 (the last entry held); 0.2 and 1 start inside. The same statuses, candidates counted, learnt
+    ratio and plans on both paths, within 1e-9 V of quadprog."""
+    rng = np.random.default_rng(11)
+    N = 40
+    make = random_qp(rng, N, constrained="active_set")
+    ker, py = make(True), make(False)
+    H = py.hessian
+    t = np.arange(N)
+    sign = 1.0 if upper else -1.0
+    for k in range(6):  # a plan that leaves the box over its last 5..20 entries
+        u_unc = rng.normal(scale=0.2, size=N) + sign * 3.0 / (1.0 + np.exp(-(t - N + rng.uniform(5, 20)) / 2.0))
+        assert sign * u_unc[-1] > 1.0
+        for q in (ker, py):
+            q._as_prev, q._tail_ratio = None, ratio
+        sk, sp = ker.solve_from_unconstrained(u_unc), py.solve_from_unconstrained(u_unc)
+        assert_same_solutions(sk, sp, 1.0)
+        assert state(ker) == state(py), k
+        assert sk.status == "active_set" and ker._as_prev[1:] == (N, upper), k
+        assert np.max(np.abs(sk.u - quadprog_box(H, -(H @ u_unc), -1.0, 1.0))) <= 1e-9
