@@ -403,7 +403,12 @@ static int run_steps(Ctx *c, idx_t a, idx_t b, int upper, long budget, double *U
                 *rb = b;
                 return SOLVED;
             }
-            if (!measured) { /* the measured signs disagree with the solve's: the general iteration tries it */
+            /* The measured signs disagree with the solve's: the general iteration tries the set. Deliberately
+             * untested: the solve's multipliers and the measured ones H (u_unc - U) on the run are the same numbers
+             * in exact arithmetic, so this needs a multiplier within rounding (~1e-16 of |H| |u|) of -tol_l, where
+             * each path rounds its own way; no shipped sequence reaches it, and a forced case would test rounding,
+             * not the decision (which is the Python path's, line for line). */
+            if (!measured) {
                 *used = k;
                 set_masks(c, a, b, upper);
                 return GENERAL;

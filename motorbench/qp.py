@@ -66,10 +66,13 @@ default ``"piqp"`` with at most ``min(max(20, N // 5), DEFAULT_PATH_STEPS)`` act
 Compiled kernel. When ``motorbench.box_kernel`` (motorbench/box_kernel.c, built by setup.py; optional) imports and
 N <= 200 (the run factors' cache), everything above up to the general iteration runs there in one call per
 constrained step (``TrackingQP(kernel=...)``): the shifted start set, the run steps (tails, heads, middle runs,
-every entry at a bound), the tail bisection and the run certificate, with the same decisions, tolerances and
-warm-start state (the previous set, the tail guess's ratio, the masks handed to the general iteration); plans equal
-the Python path's to rounding (tests/test_qp_kernel.py runs both). A middle run's factor that is not cached yet is
-built by Python when the kernel first needs it (the process cache, shared with the Python path). The general
+every entry at a bound), the tail bisection and the run certificate, with the same tolerances and warm-start state
+(the previous set, the tail guess's ratio, the masks handed to the general iteration) and the same decisions except
+where a tested quantity is within rounding of its threshold (the paths round differently; near 1e306 products
+overflow where the kernel skips structural zeros that BLAS multiplies); plans equal the Python path's to rounding
+(tests/test_qp_kernel.py runs both; on the recorded Case III sequences every decision is alike). A middle run's
+factor that is not cached yet is built by Python when the kernel first needs it (the process cache, shared with the
+Python path). The general
 iteration (1 of the 25 711 constrained steps of the +-17 V Case III sequence, none of the 148 of the +-20 V
 transition) and PIQP with its polishing stay Python. The Python code is the reference and the fallback
 (``kernel=False``, no kernel built, N > 200); a module built for another interface version than
@@ -505,8 +508,9 @@ class TrackingQP:
     @property
     def kernel(self) -> bool:
         """Whether the active set's start sets, run steps and tail bisection run in the compiled kernel
-        (motorbench/box_kernel.c; the same decisions, plans equal to rounding) or in the Python code below; may be
-        switched. The general iteration (:meth:`_pdas`) and PIQP's polishing stay Python either way."""
+        (motorbench/box_kernel.c; the same decisions but within rounding of a threshold, plans equal to rounding)
+        or in the Python code below; may be switched. The general iteration (:meth:`_pdas`) and PIQP's polishing
+        stay Python either way."""
         return self._box is not None and self._kernel_on
 
     @kernel.setter
@@ -780,7 +784,8 @@ class TrackingQP:
 
     def _active_set_kernel(self, u_unc: np.ndarray) -> QPSolution | None:
         """:meth:`_active_set` with its start sets, run steps and tail bisection in box_kernel (the same decisions
-        and warm-start state: the previous set, the tail ratio, the masks it leaves to :meth:`_pdas`)."""
+        but within rounding of a threshold, and the same warm-start state: the previous set, the tail ratio, the
+        masks it leaves to :meth:`_pdas`)."""
         prev, self._as_prev = self._as_prev, None
         U = np.empty(self.horizon)
         code, its, run, self._tail_ratio, budget = self._box.solve(u_unc, U, prev, self._as_steps, self._tail_ratio)
