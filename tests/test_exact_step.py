@@ -179,12 +179,15 @@ def a_constrained_step(qp, AB):
 def test_the_kernels_certificate_gives_check_kkt_rows_verdict_and_says_no(soft):
     """dual_kernel.Step.certify on the accepted plan of a constrained step and on perturbed plans, scaled, wrong-signed
     and misplaced multipliers, no multipliers and NaN: the verdict of kkt.check_kkt_rows (KKT_EXACT) with the same
-    violation vector and stationarity terms, the same residuals to rounding; and -1 (rejected before the
-    certificate, as _certify_rows does) exactly where a multiplier is below -lam_tol."""
+    violation vector and stationarity terms, the same residuals to rounding (NaN where the reference's is NaN); and
+    -1 (rejected before the certificate, as _certify_rows does) exactly where a multiplier is below -lam_tol. Each of
+    the four residuals is the only one to fail in some case (primal, dual, stationarity, complementarity), so
+    neither verdict can drop one of its tests unseen."""
     qp, AB = motor_qp(True, soft)
     U, x, u_prev = a_constrained_step(qp, AB)
     sol = qp.solve_from_unconstrained(U, x, u_prev)
     assert sol.status == "active_set" and sol.kkt.ok
+    N = qp.horizon
     h = qp.rhs(x, u_prev)
     rs = 1.0 + np.abs(h)
     q = np.r_[-(qp.base.hessian @ U), np.full(qp.ns, qp.rho)]
@@ -193,32 +196,65 @@ def test_the_kernels_certificate_gives_check_kkt_rows_verdict_and_says_no(soft):
     lam = sol.lam[idx]
     inactive = np.flatnonzero(sol.lam == 0)[0]
     tiny = -0.5 * qp._lam_tol[idx[0]]  # wrong-signed within the plan tolerance: the certificate decides
-    cases = [("accepted", z, idx, lam, 1), ("plan moved", z + 1e-3, idx, lam, 0),
-             ("multipliers scaled", z, idx, lam * 1.01, 0), ("one multiplier tiny negative", z, idx,
-                                                              np.r_[tiny, lam[1:]], None),
-             ("wrong sign", z, idx, -np.abs(lam) - 1e-3, -1),
-             ("a multiplier on an inactive row", z, np.r_[idx, inactive], np.r_[lam, 1.0], 0),
-             ("no multipliers", z, idx[:0], lam[:0], 0), ("NaN plan", np.full_like(z, np.nan), idx, lam, 0),
-             ("NaN multiplier", z, idx, np.r_[np.nan, lam[1:]], 0)]
-    seen = set()
-    for name, zz, ii, ll, want in cases:
-        v = (qp.G @ zz - h) / rs
-        terms = np.array([qp.Hz @ zz, q, ll @ qp.G[ii] if ii.size else np.zeros_like(q)])
+    # complementarity alone: +c on an inactive upper box row and on its lower twin leaves G' lambda as it was (the
+    # rows' gradients cancel) and the plan feasible, but both rows are slack (v < 0), so lambda_i v_i != 0
+    v0 = (qp.G @ z - h) / rs
+    free = [i for i in range(N) if sol.lam[i] == 0 and sol.lam[N + i] == 0]
+    box = max(free, key=lambda i: min(-v0[i], -v0[N + i]))
+    assert (qp.G[box, :N] == -qp.G[N + box, :N]).all() and max(v0[box], v0[N + box]) < -0.1
+    c = 1e-2 * float(np.max(np.abs(lam)))  # lam_scale stays; c v / lam_scale ~ 1e-3
+    twins = np.r_[idx, box, N + box], np.r_[lam, c, c]
+    v_nan = v0.copy()
+    v_nan[idx[0]] = np.nan  # a working row's: the complementarity products meet the NaN too
+    v_out = v0.copy()
+    v_out[inactive] = 1e-6  # primal alone: a row outside the working set violated (the violations given)
+    cases = [("accepted", z, idx, lam, 1, {}), ("plan moved", z + 1e-3, idx, lam, 0, {}),
+             ("multipliers scaled", z, idx, lam * 1.01, 0, {}),
+             ("one multiplier tiny negative", z, idx, np.r_[tiny, lam[1:]], None, {}),
+             ("wrong sign", z, idx, -np.abs(lam) - 1e-3, -1, {}),
+             ("a multiplier on an inactive row", z, np.r_[idx, inactive], np.r_[lam, 1.0], 0, {}),
+             ("complementarity only: +c on a box row and its twin", z, *twins, 0, {}),
+             ("no multipliers", z, idx[:0], lam[:0], 0, {}), ("NaN plan", np.full_like(z, np.nan), idx, lam, 0, {}),
+             ("NaN multiplier", z, idx, np.r_[np.nan, lam[1:]], 0, {}),
+             ("primal only: a row outside the working set violated", z, idx, lam, 0, {"v": v_out}),
+             ("NaN in the violations (finite plan)", z, idx, lam, 0, {"v": v_nan}),
+             ("NaN in q (finite plan)", z, idx, lam, 0, {"q": np.r_[np.nan, q[1:]]})]
+    if soft:
+        # dual feasibility alone: the slack's bound (v = 0 at s = 0, lam_tol 1e-2) at -1e-3, above -lam_tol (no
+        # wrong sign) but -1e-3 / lam_scale > 1e-9; q taken as -(H z + G' lambda), the QP this point is
+        # stationary for (the certificate judges the numbers it is given)
+        bound = qp.m - 1
+        assert qp._lam_tol[bound] > 1e-3 and v0[bound] == 0.0
+        ld = np.where(idx == bound, -1e-3, lam)
+        cases.append(("dual only: the slack's bound slightly negative", z, idx, ld, 0,
+                      {"q": -(qp.Hz @ z + ld @ qp.G[idx])}))
+    seen, failing = set(), set()
+    for name, zz, ii, ll, want, over in cases:
+        v = over.get("v", (qp.G @ zz - h) / rs)
+        qq = over.get("q", q)
+        terms = np.array([qp.Hz @ zz, qq, ll @ qp.G[ii] if ii.size else np.zeros_like(q)])
         rep = np.empty(4)
         got = qp._step.certify(zz, np.ascontiguousarray(ii, dtype=np.intp), np.ascontiguousarray(ll), v,
                                np.ascontiguousarray(terms), rep)
         wrong_sign = bool(ll.size and np.any(ll < -qp._lam_tol[ii]))
-        ref = check_kkt_rows(qp.Hz, q, qp.G, h, zz, ii, ll, rs, KKT_EXACT, violation=v, terms=terms.copy())
+        ref = check_kkt_rows(qp.Hz, qq, qp.G, h, zz, ii, ll, rs, KKT_EXACT, violation=v, terms=terms.copy())
         assert got == (-1 if wrong_sign else int(ref.ok)), name
         if want is not None:
             assert got == want, name
         seen.add(got)
+        res = np.array([ref.primal, ref.dual, ref.stationarity, ref.complementarity])
         if got >= 0 and np.isfinite(zz).all() and np.isfinite(ll).all():
-            np.testing.assert_allclose(rep, [ref.primal, ref.dual, ref.stationarity, ref.complementarity],
-                                       rtol=1e-12, atol=0)
+            np.testing.assert_allclose(rep, res, rtol=1e-12, atol=1e-300, err_msg=name)  # NaN where ref's is NaN
+            bad = np.flatnonzero(~(res <= np.array([KKT_EXACT.primal, KKT_EXACT.dual, KKT_EXACT.stationarity,
+                                                     KKT_EXACT.complementarity])))
+            if bad.size == 1:
+                failing.add(int(bad[0]))
         elif got == 0:
             assert not np.isfinite(rep).all() or not ref.ok
     assert seen == {-1, 0, 1}
+    # a case where only the primal, only the stationarity, only the complementarity (and, with slacks, only the
+    # dual) residual fails
+    assert failing == ({0, 1, 2, 3} if soft else {0, 2, 3}), failing
 
 
 def test_a_wrong_vertex_start_is_rejected_and_the_compiled_step_recovers():
