@@ -291,6 +291,97 @@ def step_args(qp, U, x, u_prev, *, start=None, start_lam=None, prev=None, cap=No
     return [U, np.r_[x, u_prev], start, start_lam, p[0], p[1], p[2], 60, 0, *outs]
 
 
+def step_on(qp, problem, twin=None):
+    """A dual_kernel.Step of ``qp`` on another Problem (the same rows, stored otherwise), with ``twin`` (default:
+    the layer's own, as the switch builds it)."""
+    if twin is None:
+        N = qp.horizon
+        twin = np.full(qp.m, -1, dtype=np.intp)
+        twin[N:2 * N] = np.arange(N)
+        for up, dn in qp._fam_rows:
+            if up is not None and dn is not None:
+                twin[dn] = np.arange(up.start, up.stop)
+    tol = (KKT_EXACT.primal, KKT_EXACT.dual, KKT_EXACT.stationarity, KKT_EXACT.complementarity)
+    return cqp_module.dual_kernel.Step(
+        problem, qp._H, np.ascontiguousarray(qp._h0), qp._Fxa, qp._order.astype(np.intp), qp._src.astype(np.intp),
+        qp._slot.astype(np.intp), twin, np.ascontiguousarray(qp._lam_tol), np.ascontiguousarray(qp._soft_f), qp.ns,
+        qp.rho, qp._das.room, PIVOT_MIN, VIOLATION_TOL, tol)
+
+
+def reversed_rows(qp):
+    """A Problem of ``qp``'s dual whose CSR rows hold their entries in reverse column order: no row with two entries
+    on U (or one on a slack) starts with a run of U's columns, so the Step reads them entry by entry."""
+    G = qp.G
+    rows, cols = np.nonzero(G)
+    indptr = np.searchsorted(rows, np.arange(qp.m + 1)).astype(np.intp)
+    Gi, Gx = cols.astype(np.intp), G[rows, cols]
+    for i in range(qp.m):
+        a, b = indptr[i], indptr[i + 1]
+        Gi[a:b], Gx[a:b] = Gi[a:b][::-1].copy(), Gx[a:b][::-1].copy()
+    return cqp_module.dual_kernel.Problem(qp._M, qp._WT, indptr, Gi, Gx)
+
+
+def same_step_on_both(steps, qp, U, x, u_prev, **kw):
+    """Step.solve on each of ``steps`` with the same arguments: the same (path, k, count) and working set, plans,
+    multipliers and residuals equal to rounding; returns the first's (got, idx, lamk)."""
+    outs = []
+    for st in steps:
+        a = step_args(qp, U, x, u_prev, **kw)
+        got = st.solve(*a)
+        assert got is not None
+        outs.append((got, *a[9:]))
+    (g0, z0, l0, i0, lk0, r0), (g1, z1, l1, i1, lk1, r1) = outs
+    assert g0 == g1
+    assert (i0[:g0[1]] == i1[:g1[1]]).all()
+    np.testing.assert_allclose(z1, z0, rtol=0, atol=PLAN_TOL)
+    np.testing.assert_allclose(l1, l0, rtol=0, atol=1e-9 * max(1.0, float(np.max(np.abs(l0)))))
+    np.testing.assert_allclose(r1, r0, rtol=0, atol=1e-12)
+    return g0, i0[:g0[1]].copy(), lk0[:g0[1]].copy()
+
+
+@pytest.mark.parametrize("soft", [True, False])
+def test_rows_stored_in_any_column_order_give_the_same_step(soft):
+    """The Step reads a row whose entries on U are not a leading run of columns entry by entry (its vertex
+    substitutions, G' lambda, G z; and such a row gets no twin: the layer's twins are dropped): on G's rows stored
+    in reverse column order it takes the same path with the same working set and count, and gives the same plan,
+    multipliers and residuals (to rounding: other summation orders) as on the layer's own Problem: the dual active
+    set from cold starts and previous sets along a loop, and the vertex from a one-row-per-sample start (a rate
+    limited ramp) and from that vertex shifted by a sample."""
+    qp, AB = motor_qp(True, soft)
+    A, B = AB
+    assert max(np.flatnonzero(qp.G[i, :qp.horizon]).size for i in range(qp.m)) > 1  # rate, current rows
+    steps = (qp._step, step_on(qp, reversed_rows(qp)))
+    x, u_prev = np.zeros(A.shape[0]), 0.0
+    kinds = []
+    for k in range(60):
+        if k == 40:
+            x[2:5] = [-2e3, -50.0, -1.0]
+        U = qp.base.unconstrained(x, np.full(qp.horizon, 0.2), 0.0, u_prev)
+        if not qp.rows_satisfied(U, x, u_prev):
+            kinds.append(same_step_on_both(steps, qp, U, x, u_prev)[0][0])
+            if qp._prev is not None:
+                kinds.append(same_step_on_both(steps, qp, U, x, u_prev, prev=qp._prev)[0][0])
+        u_prev = float(qp.solve_from_unconstrained(U, x, u_prev).u[0])
+        x = A @ x + B * u_prev
+    assert kinds.count(2) >= 4
+    # a ramp the rate rows limit: the upper rate rows (and the slack's bound) are the optimal vertex
+    A, B, C = motor_model(Ts=0.001, p=4)
+    N = 30
+    ramp = ConstrainedTrackingQP(A, B, C, horizon=N, qy=1e5, qu=1.0, u_min=-20.0, u_max=20.0, rate_max=0.5,
+                                 current=(current_row(MotorParameters(), A.shape[0]), 300.0), current_soft=soft,
+                                 solver="active_set", kernel=True)
+    up = ramp._fam_rows[0][0]
+    start = np.r_[np.arange(up.start, up.stop), [ramp.m - 1] * ramp.ns].astype(np.intp)
+    steps = (ramp._step, step_on(ramp, reversed_rows(ramp)))
+    x = np.zeros(A.shape[0])
+    got, idx, lamk = same_step_on_both(steps, ramp, 2.0 * np.arange(1, N + 1), x, 0.0, start=start,
+                                       prev=(start.copy(), np.zeros(start.size), False))
+    assert got[0] == 1 and (idx == start).all()
+    got, idx, lamk = same_step_on_both(steps, ramp, 2.0 * np.arange(1, N + 1) + 0.5, x, 0.5,
+                                       prev=(idx, lamk, True))
+    assert got[0] == 1 and (idx == start).all()
+
+
 def test_the_compiled_step_refuses_bad_arguments_and_never_accepts_nan():
     """Step.solve: start and previous rows out of range (IndexError), a previous vertex of the wrong length,
     previous rows without multipliers, output buffers too small, wrong dtypes or lengths (one clear error each);
@@ -355,9 +446,12 @@ def test_the_compiled_step_refuses_bad_arguments_and_never_accepts_nan():
     with pytest.raises(ValueError, match="entries"):
         kernel.Step(*args[:2], np.zeros(m - 1), *args[3:], twin, *tail)
     # a start with one row per sample is tried as a vertex only with a slot for each row: a row whose slot is N
-    # (a slack's bound's) in a QP without slacks makes it no vertex (here: the dual active set from it)
-    hard, _ = motor_qp(True, soft=False)
+    # (a slack's bound's) in a QP without slacks makes it no vertex; the dual active set settles from it (on the
+    # hard QP's own constrained step) at the cold solve's plan
+    hard, hAB = motor_qp(True, soft=False)
     N = hard.horizon
+    hU, hx, hu = a_constrained_step(hard, hAB)
+    cold = hard.solve_from_unconstrained(hU, hx, hu)
     slot = hard._slot.astype(np.intp)
     slot[0] = N
     hard_args = (hard._das.problem, hard._H, np.ascontiguousarray(hard._h0), hard._Fxa,
@@ -366,9 +460,11 @@ def test_the_compiled_step_refuses_bad_arguments_and_never_accepts_nan():
                  PIVOT_MIN, VIOLATION_TOL, (1e-9, 1e-9, 1e-9, 1e-9))
     odd = kernel.Step(*hard_args)
     start = np.r_[0, np.arange(N + 1, 2 * N)].astype(np.intp)
-    prev = (start.copy(), np.zeros(N), False)
-    got = odd.solve(*step_args(hard, U, x, u_prev, start=start, prev=prev))
-    assert got is None or got[0] == 2
+    a = step_args(hard, hU, hx, hu, start=start, prev=(start.copy(), np.zeros(N), False))
+    a[7] = 10_000
+    got = odd.solve(*a)
+    assert got is not None and got[0] == 2 and got[2] > 1
+    np.testing.assert_allclose(a[9], cold.u, rtol=0, atol=1e-9)
     blank = kernel.Step.__new__(kernel.Step)
     with pytest.raises(ValueError, match="not initialised"):
         blank.solve(*step_args(qp, U, x, u_prev))
