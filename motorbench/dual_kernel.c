@@ -1076,6 +1076,11 @@ static int Step_init(Step *self, PyObject *args, PyObject *kwds)
         goto done;
     }
     idx_t N = B[0].view.shape[0];
+    if (ns > m) { /* the slacks' bounds are the last ns rows (start_set writes a[m - ns .. m - 1]) */
+        PyErr_Format(PyExc_ValueError, "dual_kernel.Step: ns = %zd slacks need as many bound rows; the Problem has %zd "
+                     "rows", (Py_ssize_t)ns, (Py_ssize_t)m);
+        goto done;
+    }
     if (get(h0, &B[1], "h0", 0, 0, m) < 0 || get(Fxa, &B[2], "Fxa", 0, 0, -1) < 0)
         goto done;
     if (B[2].view.ndim != 2 || B[2].view.shape[0] != m || B[2].view.shape[1] < 1) {
@@ -1114,10 +1119,12 @@ static int Step_init(Step *self, PyObject *args, PyObject *kwds)
     int ok = 1;
     for (idx_t i = 0; ok && i < m; i++)
         ok = ix[i] >= 0 && ix[i] < m && ix[m + i] >= 0 && ix[m + i] < m && ix[2 * m + i] >= 0 &&
-             ix[2 * m + i] <= N && c_lt[i] > 0.0 && c_tw[i] >= -1 && c_tw[i] < i;
+             ix[2 * m + i] <= N && (ns != 1 || i < m - 1 || ix[2 * m + i] == N) && c_lt[i] > 0.0 &&
+             c_tw[i] >= -1 && c_tw[i] < i;
     if (!ok) {
-        PyErr_SetString(PyExc_ValueError, "dual_kernel.Step: order and src must hold rows 0..m-1, slot 0..N, twin -1 "
-                        "or an earlier row, lam_tol positive entries");
+        PyErr_SetString(PyExc_ValueError, "dual_kernel.Step: order and src must hold rows 0..m-1, slot 0..N (N on the "
+                        "last row, the slack's bound, with one slack), twin -1 or an earlier row, lam_tol positive "
+                        "entries");
         goto done;
     }
     /* each row's entries on U: a run of columns at the start of its CSR row (the box, rate and current rows), else
@@ -1325,6 +1332,15 @@ out:
     return path;
 }
 
+/* whether two held buffers share a byte (C-contiguous: each is the byte range [buf, buf + len)) */
+static int overlaps(const Buf *a, const Buf *b)
+{
+    if (!a->held || !b->held || a->view.len <= 0 || b->view.len <= 0)
+        return 0;
+    uintptr_t a0 = (uintptr_t)a->view.buf, b0 = (uintptr_t)b->view.buf;
+    return a0 < b0 + (uintptr_t)b->view.len && b0 < a0 + (uintptr_t)a->view.len;
+}
+
 static PyObject *Step_solve(Step *self, PyObject *const *args, Py_ssize_t nargs)
 {
     enum { NARGS = 14 };
@@ -1395,6 +1411,15 @@ static PyObject *Step_solve(Step *self, PyObject *const *args, Py_ssize_t nargs)
         PyErr_Format(PyExc_ValueError, "dual_kernel: idx and lamk need room for %zd rows", cap);
         goto done;
     }
+    /* the outputs are written while the inputs are still read (and the outputs in turn): no two may share bytes */
+    static const char *names[11] = {"u_unc", "xa", "start", "start_lam", "prev_idx", "prev_lam", "z", "lam", "idx",
+                                    "lamk", "report"};
+    for (int o = 6; o < 11; o++)
+        for (int i = 0; i < o; i++)
+            if (overlaps(&B[o], &B[i])) {
+                PyErr_Format(PyExc_ValueError, "dual_kernel: the output %s must not overlap %s", names[o], names[i]);
+                goto done;
+            }
     io.u_unc = (const double *)B[0].view.buf;
     io.xa = (const double *)B[1].view.buf;
     io.start_lam = args[3] != Py_None ? (const double *)B[3].view.buf : NULL;
@@ -1464,7 +1489,8 @@ static PyMethodDef Step_methods[] = {
     {"solve", (PyCFunction)(void (*)(void))Step_solve, METH_FASTCALL,
      "solve(u_unc, xa, start, start_lam, prev_idx, prev_lam, prev_vertex, max_steps, tries, z, lam, idx, lamk, "
      "report) -> (path, k, iterations) or None: ConstrainedTrackingQP._exact's step (path 1 the vertex, 2 the dual "
-     "active set); the plan z, the multipliers lam (m) and lamk[:k] on the rows idx[:k], the KKT residuals"},
+     "active set); the plan z, the multipliers lam (m) and lamk[:k] on the rows idx[:k], the KKT residuals "
+     "report; the outputs must not share bytes with the inputs or with each other (ValueError)"},
     {"certify", (PyCFunction)(void (*)(void))Step_certify, METH_FASTCALL,
      "certify(z, idx, lamk, violation, terms, report) -> -1, 0 or 1: the wrong-sign test and check_kkt_rows' "
      "verdict"},

@@ -498,3 +498,151 @@ def test_a_hard_infeasible_qp_is_none_in_the_kernel_and_a_clear_error_in_the_lay
             assert qp._step.solve(*step_args(qp, U, x0, 0.0)) is None
         with pytest.raises(SolverError, match="infeasible"):
             qp.solve_from_unconstrained(U, x0, 0.0)
+
+
+@pytest.mark.parametrize("soft", [True, False])
+def test_a_previous_vertex_shifted_off_the_rows_is_no_vertex(soft):
+    """A previous vertex whose shift by one sample names row -1 (rows 0, 0, ...: row j + 1's predecessor of row 0)
+    is not tried as a vertex (the range guard); the dual active set settles from the shifted working set at the cold
+    solve's plan."""
+    qp, AB = motor_qp(True, soft)
+    U, x, u_prev = a_constrained_step(qp, AB)
+    cold = motor_qp(True, soft)[0].solve_from_unconstrained(U, x, u_prev)
+    n = qp.horizon + qp.ns
+    a = step_args(qp, U, x, u_prev, prev=(np.zeros(n, dtype=np.intp), np.zeros(n), True))
+    a[7] = 10_000
+    got = qp._step.solve(*a)
+    assert got is not None and got[0] == 2
+    np.testing.assert_allclose(a[9][:qp.horizon], cold.u, rtol=0, atol=1e-9)
+
+
+@pytest.mark.parametrize("reverse", [False, True], ids=["runs", "entry by entry"])
+def test_a_vertex_with_a_zero_pivot_is_rejected(reverse):
+    """Slots that put a row on a sample it does not involve (the first two upper rate rows' slots swapped: the row of
+    u_0 - u_prev in slot 1 has no u_1) give G_A a zero diagonal entry: no vertex (as trtrs' failure on the Python
+    path), the dual active set solves the ramp at the plan the right slots' vertex gives."""
+    A, B, C = motor_model(Ts=0.001, p=4)
+    N = 30
+    ramp = ConstrainedTrackingQP(A, B, C, horizon=N, qy=1e5, qu=1.0, u_min=-20.0, u_max=20.0, rate_max=0.5,
+                                 current=(current_row(MotorParameters(), A.shape[0]), 300.0), current_soft=False,
+                                 solver="active_set", kernel=True)
+    up = ramp._fam_rows[0][0]
+    start = np.arange(up.start, up.stop, dtype=np.intp)
+    problem = reversed_rows(ramp) if reverse else ramp._das.problem
+    good = step_on(ramp, problem)
+    slot = ramp._slot.astype(np.intp)
+    slot[[up.start, up.start + 1]] = slot[[up.start + 1, up.start]]
+    tol = (KKT_EXACT.primal, KKT_EXACT.dual, KKT_EXACT.stationarity, KKT_EXACT.complementarity)
+    swapped = cqp_module.dual_kernel.Step(
+        problem, ramp._H, np.ascontiguousarray(ramp._h0), ramp._Fxa, ramp._order.astype(np.intp),
+        ramp._src.astype(np.intp), slot, np.full(ramp.m, -1, dtype=np.intp), np.ascontiguousarray(ramp._lam_tol),
+        np.ascontiguousarray(ramp._soft_f), 0, ramp.rho, ramp._das.room, PIVOT_MIN, VIOLATION_TOL, tol)
+    outs = []
+    for st in (good, swapped):
+        a = step_args(ramp, 2.0 * np.arange(1, N + 1), np.zeros(A.shape[0]), 0.0, start=start,
+                      prev=(start.copy(), np.zeros(N), False))
+        a[7] = 10_000
+        outs.append((st.solve(*a), a[9]))
+    assert outs[0][0][0] == 1 and outs[1][0][0] == 2
+    np.testing.assert_allclose(outs[1][1], outs[0][1], rtol=0, atol=1e-9)
+
+
+def step_init_args(qp):
+    """Step(...)'s arguments for ``qp`` (no twins)."""
+    return [qp._das.problem, qp._H, np.ascontiguousarray(qp._h0), qp._Fxa, qp._order.astype(np.intp),
+            qp._src.astype(np.intp), qp._slot.astype(np.intp), np.full(qp.m, -1, dtype=np.intp),
+            np.ascontiguousarray(qp._lam_tol), np.ascontiguousarray(qp._soft_f), qp.ns, qp.rho, 101, PIVOT_MIN,
+            VIOLATION_TOL, (1e-9, 1e-9, 1e-9, 1e-9)]
+
+
+def test_step_init_and_certify_refuse_bad_arguments():
+    """Step(...) refuses an unready Problem, Fxa of the wrong shape, kmax < 1, rho <= 0, more slacks than rows and a
+    slack's bound row (the last ns rows) whose slot is not N; Step.certify refuses the wrong number of arguments,
+    rows out of range, multipliers of another length, and an uninitialised Step."""
+    qp, AB = motor_qp(True)
+    kernel = cqp_module.dual_kernel
+    good = step_init_args(qp)
+    assert kernel.Step(*good) is not None
+
+    def with_(i, value):
+        args = list(good)
+        args[i] = value
+        return args
+
+    bad = [(ValueError, "not initialised", with_(0, kernel.Problem.__new__(kernel.Problem))),
+           (ValueError, "Fxa", with_(3, np.ascontiguousarray(qp._Fxa[:-1]))),
+           (ValueError, "Fxa", with_(3, np.zeros((qp.m, 0)))),
+           (ValueError, "kmax", with_(12, 0)), (ValueError, "rho", with_(11, 0.0)),
+           (ValueError, "rho", with_(11, float("nan")))]
+    slot = good[6].copy()
+    slot[qp.m - 1] = 0  # the slack's bound row in slot 0
+    bad.append((ValueError, "slot", with_(6, slot)))
+    for exc, match, args in bad:
+        with pytest.raises(exc, match=match):
+            kernel.Step(*args)
+    # a Problem of one row and three columns: one input and two slacks, more slacks than rows
+    tiny = kernel.Problem(np.ones((1, 1)), np.ones((1, 3)), np.array([0, 1], dtype=np.intp),
+                          np.array([0], dtype=np.intp), np.ones(1))
+    one = np.zeros(1, dtype=np.intp)
+    with pytest.raises(ValueError, match="ns"):
+        kernel.Step(tiny, np.ones((1, 1)), np.zeros(1), np.ones((1, 1)), one, one, np.ones(1, dtype=np.intp),
+                    np.full(1, -1, dtype=np.intp), np.ones(1), np.zeros(1), 2, 1.0, 2, PIVOT_MIN, VIOLATION_TOL,
+                    (1e-9, 1e-9, 1e-9, 1e-9))
+
+    step = qp._step
+    z, v, terms, rep = np.zeros(qp.nz), np.zeros(qp.m), np.zeros(3 * qp.nz), np.empty(4)
+    idx, lam = np.array([0, 1], dtype=np.intp), np.ones(2)
+    assert step.certify(z, idx, lam, v, terms, rep) in (0, 1)
+    with pytest.raises(TypeError, match="6 arguments"):
+        step.certify(z, idx, lam, v, terms)
+    for rows in ([qp.m], [-1]):
+        with pytest.raises(IndexError, match="out of range"):
+            step.certify(z, np.array(rows, dtype=np.intp), np.ones(1), v, terms, rep)
+    with pytest.raises(ValueError, match="entries"):
+        step.certify(z, idx, np.ones(3), v, terms, rep)
+    with pytest.raises(ValueError, match="entries"):
+        step.certify(z, idx, lam, v, terms[:-1], rep)
+    with pytest.raises(ValueError, match="not initialised"):
+        kernel.Step.__new__(kernel.Step).certify(z, idx, lam, v, terms, rep)
+
+
+def test_the_compiled_step_refuses_outputs_that_overlap_its_inputs():
+    """Step.solve writes z, lam, idx, lamk and report while it reads u_unc, xa, start, start_lam and the previous
+    rows and multipliers: any two of those buffers sharing bytes (an output over an input or over another output)
+    is refused (ValueError), not solved into wrong numbers."""
+    qp, AB = motor_qp(True, soft=False)  # nz = N: z can lie over u_unc
+    U, x, u_prev = a_constrained_step(qp, AB)
+    step = qp._step
+    first = step_args(qp, U, x, u_prev)
+    got = step.solve(*first)
+    k = got[1]
+    prev = (first[11][:k].copy(), first[12][:k].copy(), got[0] == 1)
+    assert step.solve(*step_args(qp, U, x, u_prev, prev=prev)) is not None
+
+    def overlap(mutate):
+        a = step_args(qp, U.copy(), x, u_prev, prev=(prev[0].copy(), prev[1].copy(), prev[2]))
+        mutate(a)
+        with pytest.raises(ValueError, match="overlap"):
+            step.solve(*a)
+
+    overlap(lambda a: a.__setitem__(9, a[0]))  # z over u_unc
+
+    def lamk_over_prev_lam(a):
+        a[12][:k] = a[5]
+        a[5] = a[12][:k]
+
+    def idx_over_prev_idx(a):
+        a[11][:k] = a[4]
+        a[4] = a[11][:k]
+
+    def report_in_lam(a):
+        a[13] = a[10][2:6]
+
+    def lamk_over_start_lam(a):
+        a[12][:] = 0.0
+        a[3] = a[12][:qp.m]
+
+    overlap(lamk_over_prev_lam)
+    overlap(idx_over_prev_idx)
+    overlap(report_in_lam)
+    overlap(lamk_over_start_lam)
