@@ -323,19 +323,20 @@ def reversed_rows(qp):
 
 def same_step_on_both(steps, qp, U, x, u_prev, **kw):
     """Step.solve on each of ``steps`` with the same arguments: the same (path, k, count) and working set, plans,
-    multipliers and residuals equal to rounding; returns the first's (got, idx, lamk)."""
+    multipliers and residuals as the first's to rounding; returns the first's (got, idx, lamk)."""
     outs = []
     for st in steps:
         a = step_args(qp, U, x, u_prev, **kw)
         got = st.solve(*a)
         assert got is not None
         outs.append((got, *a[9:]))
-    (g0, z0, l0, i0, lk0, r0), (g1, z1, l1, i1, lk1, r1) = outs
-    assert g0 == g1
-    assert (i0[:g0[1]] == i1[:g1[1]]).all()
-    np.testing.assert_allclose(z1, z0, rtol=0, atol=PLAN_TOL)
-    np.testing.assert_allclose(l1, l0, rtol=0, atol=1e-9 * max(1.0, float(np.max(np.abs(l0)))))
-    np.testing.assert_allclose(r1, r0, rtol=0, atol=1e-12)
+    g0, z0, l0, i0, lk0, r0 = outs[0]
+    for g1, z1, l1, i1, _lk1, r1 in outs[1:]:
+        assert g0 == g1
+        assert (i0[:g0[1]] == i1[:g1[1]]).all()
+        np.testing.assert_allclose(z1, z0, rtol=0, atol=PLAN_TOL)
+        np.testing.assert_allclose(l1, l0, rtol=0, atol=1e-9 * max(1.0, float(np.max(np.abs(l0)))))
+        np.testing.assert_allclose(r1, r0, rtol=0, atol=1e-12)
     return g0, i0[:g0[1]].copy(), lk0[:g0[1]].copy()
 
 
@@ -346,11 +347,19 @@ def test_rows_stored_in_any_column_order_give_the_same_step(soft):
     in reverse column order it takes the same path with the same working set and count, and gives the same plan,
     multipliers and residuals (to rounding: other summation orders) as on the layer's own Problem: the dual active
     set from cold starts and previous sets along a loop, and the vertex from a one-row-per-sample start (a rate
-    limited ramp) and from that vertex shifted by a sample."""
+    limited ramp) and from that vertex shifted by a sample. A twin named for such rows is dropped, not trusted (its
+    entries are not compared there): lower rate rows given the wrong upper rows as twins change nothing."""
     qp, AB = motor_qp(True, soft)
     A, B = AB
     assert max(np.flatnonzero(qp.G[i, :qp.horizon]).size for i in range(qp.m)) > 1  # rate, current rows
-    steps = (qp._step, step_on(qp, reversed_rows(qp)))
+    rev = reversed_rows(qp)
+    wrong = np.full(qp.m, -1, dtype=np.intp)
+    up, dn = qp._fam_rows[0]
+    assert up.stop <= dn.start
+    wrong[dn] = up.start + (np.arange(dn.stop - dn.start) + 1) % (up.stop - up.start)  # each the next one's negation
+    steps = (qp._step, step_on(qp, rev), step_on(qp, rev, wrong))
+    with pytest.raises(ValueError, match="negated"):  # on rows stored as runs the twins are checked
+        step_on(qp, qp._das.problem, wrong)
     x, u_prev = np.zeros(A.shape[0]), 0.0
     kinds = []
     for k in range(60):
