@@ -301,10 +301,9 @@ class ProcessExecutor(_Base):
         pool = self._pool(size)
         depth = size * self.queue_depth
         running: dict[Future[Any], int] = {}
-        clean = stuck = False
+        clean = stuck = broken = False
         done: set[Future[Any]] | None = None
         try:
-            broken = False
             while (todo or running) and not broken:
                 broken = self._fill(pool, fn, items, todo, running, depth)
                 if not running:
@@ -337,11 +336,11 @@ class ProcessExecutor(_Base):
                     else:
                         yield outcome
                 running.clear()
-            clean = not stuck
+            clean = not stuck and not broken
         finally:
             if clean:
                 pool.shutdown(wait=True)
-            else:  # interrupted (Ctrl-C, generator closed) or stuck: do not wait for running tasks
+            else:  # broken, interrupted (Ctrl-C, generator closed) or stuck: do not wait for the pool's thread
                 _terminate(pool)
 
     #: Items in flight per worker: 2 keeps a worker's next task queued while the caller is busy with an outcome.
@@ -422,6 +421,12 @@ class ProcessExecutor(_Base):
 
 def _terminate(pool: ProcessPoolExecutor) -> None:
     """Shut a pool down without waiting for its running tasks (their workers are killed).
+
+    Also the only safe end of a broken pool: ``shutdown(wait=True)`` joins the pool's manager thread, which (CPython
+    3.11) kills only the workers it knew when the break began; a worker that ``submit`` was starting just then (it
+    starts them on demand, holding the pool's lock, which the manager thread then waits for) is added after that,
+    never told to stop, and joined forever (``test_a_worker_started_while_the_pool_breaks_does_not_hang``). Killing
+    every worker in ``_processes`` here (complete by then: workers are started only in ``submit``) ends that join.
 
     CPython < 3.14 has no public API for this, so this reaches into the pool: ``shutdown()`` drops
     ``_processes``, hence they are taken first. A worker killed while it was sending its result leaves the

@@ -3,9 +3,11 @@ right task while every other task completes."""
 
 from __future__ import annotations
 
+import json
 import os
 import pickle
 import signal
+import subprocess
 import sys
 import textwrap
 import time
@@ -141,6 +143,100 @@ def test_a_worker_dying_while_sending_its_result_does_not_hang_the_pool(tasks_mo
     assert all(len(o.result) == 200_000 for o in outcomes if o.ok)
 
 
+# A pool whose second worker is still starting (``submit`` starts workers on demand, holding the pool's lock) when
+# the first dies: Python 3.11's manager thread kills only the workers it knows, then waits for that lock and joins
+# the new worker, which nobody stops. Deterministic: the second start returns only after the manager thread has
+# begun killing. Run in a child process so that a hang fails this test instead of stalling the suite.
+GATED_MODULE = textwrap.dedent(
+    """
+    import json
+    import os
+    import sys
+    import threading
+    import time
+    from multiprocessing.context import ForkServerContext, ForkServerProcess
+
+    FOLDER = os.environ["MB_GATE_FOLDER"]  # the pool's first and second worker's pids, once started
+    killing = threading.Event()
+    started = []
+
+    def pid_of(n):
+        with open(os.path.join(FOLDER, f"worker{n}")) as f:
+            return int(f.read())
+
+    class GatedProcess(ForkServerProcess):
+        def start(self):
+            super().start()
+            started.append(self)
+            if len(started) <= 2:
+                path = os.path.join(FOLDER, f"worker{len(started)}")
+                with open(path + ".tmp", "w") as f:
+                    f.write(str(self.pid))
+                os.replace(path + ".tmp", path)
+            if len(started) == 2:  # the pool's second worker
+                killing.wait(30)
+                time.sleep(0.5)  # the manager thread reaches the pool's lock, which submit holds
+
+        def terminate(self):
+            killing.set()
+            super().terminate()
+
+    class GatedContext(ForkServerContext):
+        Process = GatedProcess
+
+    def first_dies(x):
+        # In the pool: the first worker dies (whichever item it runs) once the second exists, while submit still
+        # holds the lock; the second keeps its item until the first is gone (so that each runs one) and stays
+        # alive: the one nobody stops. Run alone (the rerun of the suspects): item 0 dies.
+        deadline = time.monotonic() + 30
+        while not os.path.exists(os.path.join(FOLDER, "worker2")) and time.monotonic() < deadline:
+            time.sleep(0.01)
+        if os.getpid() == pid_of(1):
+            os._exit(3)
+        if os.getpid() == pid_of(2):
+            while time.monotonic() < deadline:
+                try:
+                    os.kill(pid_of(1), 0)
+                except ProcessLookupError:
+                    break
+                time.sleep(0.01)
+        elif x == 0:
+            os._exit(3)
+        return x
+
+    if __name__ == "__main__":
+        from gated_pool import GatedContext, first_dies, started  # the workers unpickle these by this name
+
+        from motorbench.executors import ProcessExecutor
+
+        outcomes = ProcessExecutor(2, mp_context=GatedContext()).map_unordered(first_dies, [0, 1], describe=str)
+        errors = {o.index: str(o.error) if o.error else o.result for o in outcomes}
+        for process in started:
+            process.join(timeout=10)
+        print(json.dumps({"outcomes": errors, "alive": sum(p.is_alive() for p in started)}))
+    """
+)
+
+
+@pytest.mark.skipif(sys.platform == "win32", reason="forkserver is POSIX only")
+def test_a_worker_started_while_the_pool_breaks_does_not_hang(tmp_path):
+    script = tmp_path / "gated_pool.py"
+    script.write_text(GATED_MODULE)
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(tmp_path), *sys.path]),
+           "MB_GATE_FOLDER": str(tmp_path)}
+    child = subprocess.Popen([sys.executable, str(script)], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                             text=True, env=env, cwd=tmp_path, start_new_session=True)
+    try:
+        out, err = child.communicate(timeout=90)
+    except subprocess.TimeoutExpired:
+        os.killpg(child.pid, signal.SIGKILL)
+        child.communicate()
+        pytest.fail("the executor hung after a worker died while another was starting")
+    assert child.returncode == 0, err
+    report = json.loads(out.strip().splitlines()[-1])
+    assert report == {"outcomes": {"0": "worker process died (exit code 3) while running 0", "1": 1}, "alive": 0}
+
+
 def test_unpicklable_exceptions_become_task_errors(tasks_module):
     (outcome,) = ProcessExecutor(1).map_unordered(tasks_module.raise_unpicklable, [1])
     assert str(outcome.error) == "Unpicklable: odd"
@@ -232,7 +328,8 @@ def test_warm_up_starts_the_forkserver_with_the_figure_modules_only_when_asked(t
     import subprocess
 
     (tmp_path / "probe.py").write_text(WARM_UP_PROBE)
-    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(tmp_path), *sys.path])}
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(tmp_path), *sys.path]),
+           "MB_GATE_FOLDER": str(tmp_path)}
     done = subprocess.run([sys.executable, str(tmp_path / "probe.py"), mode], cwd=tmp_path, env=env,
                           capture_output=True, text=True, timeout=120)
     assert json.loads(done.stdout.strip().splitlines()[-1]) == {"worker": mode == "figures", "parent": False}, done
